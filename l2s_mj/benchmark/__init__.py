@@ -1,0 +1,11 @@
+"""The benchmark: scenes x utilities x episodes (+ noise cases), aggregated into the paper's tables.
+
+``config`` parses and validates a TOML config, ``jobs`` lays out the episodes and their folders,
+``runner`` runs them (process pool or Ray, resumable), ``aggregate`` computes the tables,
+``report`` writes results.json, report.md and the plots.
+"""
+
+from l2s_mj.benchmark.config import BenchConfig, load_config
+from l2s_mj.benchmark.runner import run_benchmark
+
+__all__ = ["BenchConfig", "load_config", "run_benchmark"]

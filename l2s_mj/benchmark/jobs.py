@@ -1,0 +1,48 @@
+"""Benchmark jobs: one episode of one utility on one scene from one start pose, under one noise case."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import l2s_mj
+from l2s_mj.benchmark.config import BenchConfig
+
+EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint")
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    scene: str
+    utility: str
+    start_index: int
+    noise: str = "none"
+
+    @property
+    def label(self) -> str:
+        return self.utility if self.noise == "none" else f"{self.utility}.{self.noise}"
+
+    def folder(self, out_dir: Path) -> Path:
+        return Path(out_dir) / "episodes" / Path(self.scene).name / self.label / str(self.start_index)
+
+    def key(self, config: BenchConfig) -> str:
+        """Hash of everything that changes this episode's result; a finished job with it is reused."""
+        settings = {name: getattr(config, name) for name in EPISODE_KEYS}
+        payload = {"job": asdict(self), "settings": settings, "version": l2s_mj.__version__}
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def plan_jobs(config: BenchConfig) -> list[EpisodeJob]:
+    """Every episode of the config: all utilities noise-free, then the noise cases."""
+    jobs = []
+    for scene in config.scenes:
+        for start in range(config.episodes):
+            jobs += [EpisodeJob(scene, utility, start) for utility in config.utilities]
+            jobs += [
+                EpisodeJob(scene, utility, start, noise)
+                for noise in config.noise_levels
+                for utility in config.noise_utilities
+            ]
+    return jobs

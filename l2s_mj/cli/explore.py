@@ -1,0 +1,75 @@
+"""``l2s explore`` (one greedy episode -> trace.json + run.rrd) and ``l2s replay`` (noise-free re-run)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    explore = subparsers.add_parser("explore", help="run one exploration episode with a utility")
+    explore.add_argument("--scene", required=True, help="scene name or folder")
+    explore.add_argument("--utility", required=True, help="utility name (see l2s_mj.utilities.UTILITIES)")
+    explore.add_argument("--steps", type=int, default=200, help="episode length t_e (default 200)")
+    explore.add_argument("--seed", type=int, default=0, help="seed of the start poses and noise (default 0)")
+    explore.add_argument("--start-index", type=int, default=0, help="which of the seed's start poses (default 0)")
+    explore.add_argument("--noise", default="none", help="depth noise level (default none)")
+    explore.add_argument("--out", default=None, help="output folder (default runs/SCENE-UTILITY-sSEED)")
+    explore.add_argument("--no-lazy", action="store_true", help="score every candidate every step")
+    explore.add_argument("--width", type=int, default=640, help="depth image width (default 640)")
+    explore.add_argument("--height", type=int, default=480, help="depth image height (default 480)")
+    explore.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view, deg (default 90)")
+    explore.add_argument("--rerun-every", type=int, default=10, help="log the map every k steps (default 10)")
+    explore.add_argument("--no-mesh", action="store_true", help="leave the scene mesh out of run.rrd")
+    explore.add_argument("--checkpoint", default=None, help="weights of the learned utility")
+    explore.add_argument("--device", default="cpu", help="torch device of the learned utility (default cpu)")
+    explore.set_defaults(func=explore_command)
+
+    replay = subparsers.add_parser("replay", help="re-integrate a trace's viewpoints with noise-free depth")
+    replay.add_argument("trace", help="trace.json written by l2s explore")
+    replay.add_argument("--depth", choices=["ground_truth"], default="ground_truth",
+                        help="depth used for the replay (the paper's protocol: ground_truth)")
+    replay.add_argument("--scene", default=None, help="scene to replay in (default: the trace's)")
+    replay.set_defaults(func=replay_command)
+
+
+def explore_command(args) -> int:
+    from l2s_mj.episode import EpisodeConfig, run_episode
+    from l2s_mj.geometry import CameraSpec
+    from l2s_mj.io import atomic_dir
+
+    config = EpisodeConfig(
+        scene=args.scene, utility=args.utility, steps=args.steps, seed=args.seed, noise=args.noise,
+        camera=CameraSpec(args.width, args.height, args.hfov), lazy=not args.no_lazy,
+        rerun_every=args.rerun_every, checkpoint=args.checkpoint, device=args.device,
+        start_index=args.start_index, rerun_mesh=not args.no_mesh,
+    )
+    out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scene).name}-{args.utility}-s{args.seed}"
+    with atomic_dir(out) as tmp:
+        config.rerun_path = str(tmp / "run.rrd")
+        trace = run_episode(config, progress=True)
+        trace.config["rerun_path"] = str(out / "run.rrd")
+        (tmp / "trace.json").write_text(trace.to_json())
+    print(json.dumps({
+        "scene": trace.scene, "utility": trace.utility, "seed": trace.seed, "steps": len(trace.poses) - 1,
+        "efficiency": trace.efficiency, "final_obs_surf": float(trace.obs_surf[-1]),
+        "collisions": trace.collisions, "lazy": trace.lazy,
+        "mean_step_seconds": {phase: sum(v) / max(len(v), 1) for phase, v in trace.phase_times.items()},
+        "trace": str(out / "trace.json"), "rerun": str(out / "run.rrd"),
+    }, indent=1))
+    print(f"lazy evaluation saved {trace.lazy['saved']} of {trace.lazy['exhaustive']} utility scores")
+    return 0
+
+
+def replay_command(args) -> int:
+    from l2s_mj.episode import Trace, replay
+
+    trace = Trace.load(args.trace)
+    curve = replay(trace, scene=args.scene)
+    print(json.dumps({
+        "trace": args.trace, "scene": trace.scene, "utility": trace.utility, "noise": trace.noise,
+        "depth": args.depth, "efficiency": float(curve.sum()), "recorded_efficiency": trace.efficiency,
+        "ratio": float(curve.sum() / trace.efficiency) if trace.efficiency else None,
+        "final_obs_surf": float(curve[-1]),
+    }, indent=1))
+    return 0

@@ -1,0 +1,112 @@
+"""``l2s datagen``, ``l2s train`` and ``l2s eval-model``: the learning room's commands."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from l2s_mj.errors import L2SError
+
+
+def register(subparsers) -> None:
+    datagen = subparsers.add_parser("datagen", help="generate oracle-labelled samples (x(M, p), s(M, p))")
+    datagen.add_argument("--scene", required=True, help="scene name or folder")
+    datagen.add_argument("--samples", type=int, required=True, help="stop once the dataset holds this many")
+    datagen.add_argument("--out", required=True, help="dataset folder (created, or continued when it exists)")
+    parallel = datagen.add_mutually_exclusive_group()
+    parallel.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+    parallel.add_argument("--ray", default=None, metavar="ADDRESS",
+                          help="run episodes as Ray tasks: a cluster address, or 'local' (2 CPUs)")
+    datagen.add_argument("--seed", type=int, default=0, help="base seed; episode i gets its own seed from it")
+    datagen.add_argument("--steps", type=int, default=200, help="episode length t_e (default 200)")
+    datagen.add_argument("--episodes", type=int, default=None, help="stop after this many episodes in total")
+    datagen.add_argument("--width", type=int, default=640, help="depth image width (default 640)")
+    datagen.add_argument("--height", type=int, default=480, help="depth image height (default 480)")
+    datagen.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view in degrees")
+    datagen.add_argument("--quiet", action="store_true", help="no progress bar")
+    datagen.set_defaults(func=run_datagen_command)
+
+    train = subparsers.add_parser("train", help="train the ScoreNet on datagen folders")
+    train.add_argument("--data", nargs="+", required=True, help="dataset folder(s)")
+    train.add_argument("--out", required=True, help="checkpoint path (.pt); logs and plot go beside it")
+    train.add_argument("--epochs", type=int, default=100, help="maximum epochs (default 100)")
+    train.add_argument("--patience", type=int, default=5, help="early-stopping patience in epochs (default 5)")
+    train.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    train.add_argument("--batch-size", type=int, default=128, help="mini-batch size (default 128)")
+    train.add_argument("--weight-reg", type=float, default=1e-4, help="L2 weight regularisation lambda")
+    train.add_argument("--seed", type=int, default=0, help="seed of the split, init and batch order")
+    train.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    train.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    train.add_argument("--fresh", action="store_true", help="ignore a resumable state beside --out")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.set_defaults(func=run_train_command)
+
+    evaluate = subparsers.add_parser("eval-model", help="Spearman's rho and loss of a checkpoint per dataset")
+    evaluate.add_argument("checkpoint", help="checkpoint (.pt) written by l2s train")
+    evaluate.add_argument("--data", nargs="+", required=True, help="dataset folder(s), one row per scene")
+    evaluate.add_argument("--json", default=None, help="write the results JSON here")
+    evaluate.add_argument("--markdown", default=None, help="write the Table-1 style markdown table here")
+    evaluate.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    evaluate.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the forward pass")
+    evaluate.set_defaults(func=run_eval_command)
+
+
+def run_datagen_command(args) -> int:
+    from l2s_mj.geometry import CameraSpec
+    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+
+    if args.workers is not None and args.workers < 1:
+        raise L2SError(f"datagen: --workers must be >= 1, got {args.workers}")
+    config = DatagenConfig(scene=args.scene, samples=args.samples, steps=args.steps, seed=args.seed,
+                           camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes)
+    result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet)
+    print(json.dumps({
+        "out": str(result.out), "samples": result.samples, "episodes": result.episodes,
+        "new_samples": result.new_samples, "seconds": round(result.seconds, 3),
+        "samples_per_second": round(result.samples_per_second, 3),
+        "samples_per_second_per_core": round(result.samples_per_second_per_core, 3),
+        "cores": result.cores, "bytes_per_sample": round(result.bytes_per_sample, 1),
+    }))
+    return 0
+
+
+def run_train_command(args) -> int:
+    import torch
+
+    from l2s_mj.learning.train import TrainConfig, train
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    config = TrainConfig(lr=args.lr, batch_size=args.batch_size, weight_reg=args.weight_reg,
+                         max_epochs=args.epochs, patience=args.patience, seed=args.seed, device=args.device)
+    _check_device(args.device)
+    result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
+    print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,
+                      "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
+                      "stopped_early": result.stopped_early}))
+    return 0
+
+
+def run_eval_command(args) -> int:
+    import torch
+
+    from l2s_mj.learning.evaluate import evaluate_checkpoint, markdown_table, write_report
+
+    _check_device(args.device)
+    result = evaluate_checkpoint(args.checkpoint, args.data, device=args.device,
+                                 autocast_dtype=torch.bfloat16 if args.bf16 else None)
+    write_report(result, args.json, args.markdown)
+    sys.stdout.write(markdown_table(result))
+    print(json.dumps(result))
+    return 0
+
+
+def _check_device(device: str) -> None:
+    import torch
+
+    try:
+        resolved = torch.device(device)
+    except RuntimeError:
+        raise L2SError(f"--device {device!r}: not a torch device") from None
+    if resolved.type == "cuda" and not torch.cuda.is_available():
+        raise L2SError(f"--device {device!r}: CUDA is not available here")

@@ -1,0 +1,1 @@
+"""Learning room: oracle dataset generation, the 3D ConvNet, training and evaluation."""

@@ -1,0 +1,337 @@
+"""Oracle dataset generation (paper section 4.5): oracle-driven episodes through the episode loop.
+
+At each step t of an episode driven by the ``oracle`` utility, for every collision-free neighbour
+p of the current pose, a ``SampleRecorder`` observer stores the multi-scale input x(M_t, p) and
+the oracle score s(M_t, p) = ObsSurf(M_t after measuring at p) - ObsSurf(M_t), measured with the
+ground-truth ray source of the episode's utility context. Episodes are the unit of work and of
+storage: episode i runs with its own seed, its samples land in one shard atomically, and a
+restarted run skips the episodes its manifest (or shard folder) already holds. Episodes run in a
+local process pool or as Ray tasks; both call ``generate_episode``, so the same seeds give the same
+samples.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec
+from l2s_mj.learning.dataset import DatasetManifest, EpisodeSamples, write_shard
+
+ORACLE = "oracle"
+
+
+@dataclass
+class DatagenConfig:
+    """What a datagen run produces: ``samples`` samples (at least) from episodes of ``scene``."""
+
+    scene: str
+    samples: int
+    steps: int = 200
+    seed: int = 0
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    utility_stride: int = 8
+    max_episodes: int | None = None
+    render_backend: str = "render"
+
+    def __post_init__(self):
+        if isinstance(self.camera, dict):
+            self.camera = CameraSpec(**self.camera)
+        if self.samples <= 0:
+            raise L2SError(f"datagen: --samples must be positive, got {self.samples}")
+        if self.steps < 0:
+            raise L2SError(f"datagen: --steps must be >= 0, got {self.steps}")
+        if self.max_episodes is not None and self.max_episodes <= 0:
+            raise L2SError(f"datagen: --episodes must be positive, got {self.max_episodes}")
+
+    def generator_settings(self, scene_name: str) -> dict:
+        """The settings recorded in the manifest; a resumed run must match them."""
+        return {
+            "scene": scene_name,
+            "steps": self.steps,
+            "seed": self.seed,
+            "camera": asdict(self.camera),
+            "utility": ORACLE,
+            "utility_stride": self.utility_stride,
+            "render_backend": self.render_backend,
+        }
+
+
+def episode_seed(base_seed: int, episode: int) -> int:
+    """The seed of episode ``episode`` of a run with ``base_seed`` (31-bit, independent streams)."""
+    return int(np.random.SeedSequence([int(base_seed), int(episode), 0x4C32]).generate_state(1)[0] >> 1)
+
+
+def map_configuration(camera: CameraSpec | None = None) -> dict:
+    """The map configuration that datagen records in the manifest (and training in checkpoints)."""
+    from l2s_mj.learning.model import make_input_layout
+    from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, MultiscaleConfig, SensorModel
+
+    multiscale = MultiscaleConfig()
+    sensor = SensorModel()
+    return {
+        "input_layout": make_input_layout(multiscale.levels, multiscale.network_grid, multiscale.voxel_size),
+        "multiscale": _plain(asdict(multiscale)),
+        "sensor_model": _plain(asdict(sensor)),
+        "ray_bin_deg": DEFAULT_RAY_BIN_DEG,
+    }
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+class SampleRecorder:
+    """Episode observer: x(M_t, p) and s(M_t, p) for every collision-free neighbour p at every step."""
+
+    def __init__(self):
+        from l2s_mj.mapping import MultiscaleConfig
+
+        self.multiscale = MultiscaleConfig()
+        self.inputs: list[np.ndarray] = []
+        self.targets: list[np.ndarray] = []
+        self.steps: list[np.ndarray] = []
+        self.poses: list[np.ndarray] = []
+        self.obs_surf: list[np.ndarray] = []
+
+    def on_step(self, state) -> None:
+        from l2s_mj.mapping import multiscale_input, oracle_gains
+
+        poses = np.asarray(state.neighbours, dtype=np.float64).reshape(-1, 6)
+        if not len(poses):
+            return
+        ray_source = state.context["ray_source"]
+        inputs = multiscale_input(state.map, poses, self.multiscale)
+        gains = oracle_gains(state.map, state.context["surface_flat"], [ray_source(pose) for pose in poses])
+        count = len(poses)
+        self.inputs.append(inputs.numpy().astype(np.float16))
+        self.targets.append(np.asarray(gains, dtype=np.float32))
+        self.steps.append(np.full(count, state.t, dtype=np.int32))
+        self.poses.append(poses.astype(np.float32))
+        self.obs_surf.append(np.full(count, state.obs_surf, dtype=np.float32))
+
+    def samples(self, scene: str, episode: int, seconds: float) -> EpisodeSamples:
+        if not self.targets:
+            from l2s_mj.mapping import MultiscaleConfig
+
+            shape = (0, 2 * self.multiscale.levels, *MultiscaleConfig().network_grid)
+            return EpisodeSamples(scene, episode, np.zeros(shape, np.float16), np.zeros(0, np.float32),
+                                  np.zeros(0, np.int32), np.zeros((0, 6), np.float32), np.zeros(0, np.float32),
+                                  seconds)
+        return EpisodeSamples(
+            scene=scene,
+            episode=episode,
+            inputs=np.concatenate(self.inputs),
+            targets=np.concatenate(self.targets),
+            step=np.concatenate(self.steps),
+            pose=np.concatenate(self.poses),
+            obs_surf=np.concatenate(self.obs_surf),
+            seconds=seconds,
+        )
+
+
+def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
+    """Run episode ``episode`` of ``config`` with the oracle and return its samples."""
+    import torch
+
+    from l2s_mj.episode import EpisodeConfig, run_episode
+    from l2s_mj.scenes import load_scene
+
+    torch.set_num_threads(1)
+    started = time.perf_counter()
+    recorder = SampleRecorder()
+    episode_config = EpisodeConfig(
+        scene=config.scene,
+        utility=ORACLE,
+        steps=config.steps,
+        seed=episode_seed(config.seed, episode),
+        camera=config.camera,
+        utility_stride=config.utility_stride,
+        render_backend=config.render_backend,
+    )
+    run_episode(episode_config, observer=recorder)
+    return recorder.samples(load_scene(config.scene).name, episode, time.perf_counter() - started)
+
+
+class _PoolRunner:
+    """Episodes in a local process pool (spawned workers), or inline for one worker."""
+
+    def __init__(self, config: DatagenConfig, workers: int):
+        self.config = config
+        self.workers = workers
+        self.pool = None
+        if workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_worker_setup)
+        self.pending: dict = {}
+        self.inline: list[int] = []
+
+    @property
+    def slots(self) -> int:
+        return self.workers
+
+    def submit(self, episode: int) -> None:
+        if self.pool is None:
+            self.inline.append(episode)
+        else:
+            self.pending[self.pool.submit(generate_episode, self.config, episode)] = episode
+
+    def busy(self) -> int:
+        return len(self.pending) + len(self.inline)
+
+    def next_result(self) -> EpisodeSamples:
+        if self.pool is None:
+            return generate_episode(self.config, self.inline.pop(0))
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        done, _ = wait(list(self.pending), return_when=FIRST_COMPLETED)
+        future = min(done, key=lambda f: self.pending[f])
+        del self.pending[future]
+        return future.result()
+
+    def close(self) -> None:
+        if self.pool is not None:
+            for future in self.pending:
+                future.cancel()
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _worker_setup() -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ["OMP_NUM_THREADS"] = "1"
+
+
+class _RayRunner:
+    """Episodes as Ray tasks (``address``: a cluster address, or ``local`` for a 2-CPU local instance)."""
+
+    def __init__(self, config: DatagenConfig, address: str):
+        import ray
+
+        self.ray = ray
+        if not ray.is_initialized():
+            env = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+            try:
+                if address == "local":
+                    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": env},
+                             log_to_driver=False)
+                else:
+                    ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
+            except (ConnectionError, RuntimeError, ValueError) as error:
+                raise L2SError(f"datagen: cannot connect to Ray at {address!r} ({error})") from None
+        self.task = ray.remote(num_cpus=1)(generate_episode)
+        self.config_ref = ray.put(config)
+        self.pending: dict = {}
+
+    @property
+    def slots(self) -> int:
+        return max(1, int(self.ray.cluster_resources().get("CPU", 1)))
+
+    def submit(self, episode: int) -> None:
+        self.pending[self.task.remote(self.config_ref, episode)] = episode
+
+    def busy(self) -> int:
+        return len(self.pending)
+
+    def next_result(self) -> EpisodeSamples:
+        done, _ = self.ray.wait(list(self.pending), num_returns=1)
+        ref = done[0]
+        del self.pending[ref]
+        return self.ray.get(ref)
+
+    def close(self) -> None:
+        for ref in self.pending:
+            self.ray.cancel(ref, force=True)
+        self.pending.clear()
+
+
+@dataclass
+class DatagenResult:
+    out: Path
+    samples: int
+    new_samples: int
+    episodes: int
+    new_episodes: int
+    seconds: float
+    samples_per_second: float
+    samples_per_second_per_core: float
+    bytes_per_sample: float
+    cores: int
+
+
+def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_address: str | None = None,
+                progress: bool = True) -> DatagenResult:
+    """Generate (or continue) the dataset at ``out`` until it holds ``config.samples`` samples."""
+    from tqdm import tqdm
+
+    from l2s_mj.scenes import load_scene
+
+    out = Path(out)
+    scene_name = load_scene(config.scene).name
+    manifest = DatasetManifest.open_or_create(out, map_configuration(config.camera),
+                                              config.generator_settings(scene_name))
+    finished = manifest.finished_episodes(scene_name)
+    runner = _RayRunner(config, ray_address) if ray_address else _PoolRunner(config, max(1, workers or os.cpu_count() or 1))
+    cores = runner.slots
+    start_samples = manifest.samples
+    next_episode = 0
+    started = time.perf_counter()
+    new_samples = new_episodes = 0
+    bar = tqdm(total=config.samples, initial=min(start_samples, config.samples), unit="sample",
+               desc=f"datagen {scene_name}", disable=not progress, dynamic_ncols=True)
+
+    def episodes_allowed() -> bool:
+        return config.max_episodes is None or len(manifest.shards) + runner.busy() < config.max_episodes
+
+    def expected_pending() -> float:
+        per_episode = manifest.samples / len(manifest.shards) if manifest.shards else 9.0 * (config.steps + 1)
+        return runner.busy() * per_episode
+
+    try:
+        while True:
+            while (runner.busy() < cores and episodes_allowed()
+                   and manifest.samples + expected_pending() < config.samples):
+                while next_episode in finished:
+                    next_episode += 1
+                runner.submit(next_episode)
+                next_episode += 1
+            if not runner.busy():
+                break
+            samples = runner.next_result()
+            entry = write_shard(out, samples)
+            manifest.add(entry, input_shape=samples.inputs.shape[1:])
+            new_samples += len(samples)
+            new_episodes += 1
+            bar.update(min(len(samples), max(0, config.samples - bar.n)))
+            rate = new_samples / max(time.perf_counter() - started, 1e-9)
+            bar.set_postfix(episodes=len(manifest.shards), per_core=f"{rate / cores:.2f}/s")
+    finally:
+        bar.close()
+        runner.close()
+    seconds = time.perf_counter() - started
+    rate = new_samples / seconds if seconds > 0 else 0.0
+    result = DatagenResult(out, manifest.samples, new_samples, len(manifest.shards), new_episodes, seconds, rate,
+                           rate / cores, manifest.bytes_per_sample(), cores)
+    if progress:
+        print(
+            f"datagen: {result.samples} samples in {result.episodes} episodes at {out} "
+            f"({result.new_samples} new in {seconds:.1f} s: {rate:.2f} samples/s, "
+            f"{result.samples_per_second_per_core:.2f} samples/s per core on {cores} cores; "
+            f"{result.bytes_per_sample:.0f} bytes per sample after compression)",
+            file=sys.stderr,
+        )
+    return result

@@ -1,0 +1,276 @@
+"""The paper's 3D ConvNet (``ScoreNet``) and its checkpoint format.
+
+Input: [B, C, D, H, W] = [B, 6, 8, 16, 16] (channels first; D is the vertical axis of the
+camera-aligned grid). ``NetConfig.blocks`` blocks of ``units`` units (Conv3d 3x3x3 pad 1 ->
+BatchNorm3d -> ReLU), each conv adding ``features`` channels, MaxPool3d /2 after each block, then
+FC ``hidden[0]`` -> ReLU -> dropout -> FC ``hidden[1]`` -> ReLU -> dropout -> linear 1. He init.
+
+A checkpoint holds the weights and a ``CheckpointMeta``: network config, target normalisation,
+input layout (scales, grid, voxel size, channel order), dataset manifest hash and code version.
+This module imports only torch, numpy, the standard library and ``l2s_mj.errors``.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from l2s_mj.errors import L2SError
+
+CHECKPOINT_FORMAT = "l2s-scorenet"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Sizes of the ConvNet; the defaults are the paper's best model."""
+
+    in_channels: int = 6
+    grid: tuple[int, int, int] = (8, 16, 16)
+    blocks: int = 2
+    units: int = 4
+    features: int = 8
+    hidden: tuple[int, ...] = (128, 32)
+    dropout: float = 0.5
+
+    def __post_init__(self):
+        object.__setattr__(self, "grid", tuple(int(g) for g in self.grid))
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if len(self.grid) != 3 or min(self.grid) <= 0:
+            raise L2SError(f"net config: grid must be 3 positive sizes (D, H, W), got {self.grid}")
+        if self.in_channels <= 0 or self.blocks < 0 or self.units <= 0 or self.features <= 0:
+            raise L2SError(
+                f"net config: in_channels, units and features must be positive and blocks >= 0, got "
+                f"{self.in_channels}, {self.units}, {self.features}, {self.blocks}"
+            )
+        factor = 2**self.blocks
+        if any(g % factor for g in self.grid):
+            raise L2SError(f"net config: grid {self.grid} is not divisible by 2^{self.blocks}")
+        if any(h <= 0 for h in self.hidden) or not 0.0 <= self.dropout < 1.0:
+            raise L2SError(f"net config: hidden sizes {self.hidden} / dropout {self.dropout} invalid")
+
+    @property
+    def input_shape(self) -> tuple[int, int, int, int]:
+        return (self.in_channels, *self.grid)
+
+    @property
+    def conv_channels(self) -> int:
+        return self.in_channels + self.blocks * self.units * self.features
+
+    @property
+    def flat_size(self) -> int:
+        factor = 2**self.blocks
+        return self.conv_channels * int(np.prod([g // factor for g in self.grid]))
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["grid"] = list(self.grid)
+        data["hidden"] = list(self.hidden)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "NetConfig":
+        try:
+            return cls(**data)
+        except TypeError as error:
+            raise L2SError(f"net config: unexpected fields ({error})") from None
+
+
+class ScoreNet(nn.Module):
+    """Predicts a (normalised) view utility score from the multi-scale input: [B, C, D, H, W] -> [B]."""
+
+    def __init__(self, config: NetConfig = NetConfig()):
+        super().__init__()
+        self.config = config
+        layers: list[nn.Module] = []
+        channels = config.in_channels
+        for _ in range(config.blocks):
+            for _ in range(config.units):
+                out = channels + config.features
+                layers += [
+                    nn.Conv3d(channels, out, kernel_size=3, padding=1, bias=False),
+                    nn.BatchNorm3d(out),
+                    nn.ReLU(inplace=True),
+                ]
+                channels = out
+            layers.append(nn.MaxPool3d(2))
+        self.features = nn.Sequential(*layers)
+        head: list[nn.Module] = []
+        width = config.flat_size
+        for hidden in config.hidden:
+            head += [nn.Linear(width, hidden), nn.ReLU(inplace=True), nn.Dropout(config.dropout)]
+            width = hidden
+        head.append(nn.Linear(width, 1))
+        self.head = nn.Sequential(*head)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """He (Glorot corrected for ReLU) initialisation; zero biases, unit BatchNorm."""
+        for module in self.modules():
+            if isinstance(module, (nn.Conv3d, nn.Linear)):
+                nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+            elif isinstance(module, nn.BatchNorm3d):
+                nn.init.ones_(module.weight)
+                nn.init.zeros_(module.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() != 5 or tuple(x.shape[1:]) != self.config.input_shape:
+            raise L2SError(
+                f"score net: expected input [B, {', '.join(map(str, self.config.input_shape))}], "
+                f"got {list(x.shape)}"
+            )
+        return self.head(torch.flatten(self.features(x), 1)).squeeze(1)
+
+    def parameter_count(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+@dataclass
+class CheckpointMeta:
+    """Everything besides the weights that a checkpoint carries."""
+
+    net: NetConfig = field(default_factory=NetConfig)
+    target_mean: float = 0.0
+    target_std: float = 1.0
+    input_layout: dict = field(default_factory=dict)
+    manifest_hash: str = ""
+    code_version: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def normalise(self, targets):
+        return (targets - self.target_mean) / self.target_std
+
+    def denormalise(self, predictions):
+        """Network outputs -> oracle-score units."""
+        return predictions * self.target_std + self.target_mean
+
+    def to_dict(self) -> dict:
+        return {
+            "net": self.net.to_dict(),
+            "target_mean": float(self.target_mean),
+            "target_std": float(self.target_std),
+            "input_layout": dict(self.input_layout),
+            "manifest_hash": str(self.manifest_hash),
+            "code_version": str(self.code_version),
+            "extra": dict(self.extra),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "CheckpointMeta":
+        return cls(
+            net=NetConfig.from_dict(data["net"]),
+            target_mean=float(data["target_mean"]),
+            target_std=float(data["target_std"]),
+            input_layout=dict(data.get("input_layout", {})),
+            manifest_hash=str(data.get("manifest_hash", "")),
+            code_version=str(data.get("code_version", "")),
+            extra=dict(data.get("extra", {})),
+        )
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_checkpoint(path, model: ScoreNet, meta: CheckpointMeta) -> None:
+    """Write weights and meta to ``path`` atomically (temp file + rename)."""
+    if meta.net != model.config:
+        raise L2SError(f"checkpoint {path}: meta net config {meta.net} differs from the model's")
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    buffer = io.BytesIO()
+    torch.save(
+        {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "meta": meta.to_dict(), "state_dict": state},
+        buffer,
+    )
+    _atomic_write(Path(path), buffer.getvalue())
+
+
+def load_checkpoint(path, device="cpu") -> tuple[ScoreNet, CheckpointMeta]:
+    """Load a checkpoint into a ``ScoreNet`` in eval mode on ``device``.
+
+    A missing, truncated or foreign file, or weights of another architecture -> L2SError.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise L2SError(f"checkpoint {path}: no such file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:
+        raise L2SError(f"checkpoint {path}: unreadable or truncated ({type(error).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise L2SError(f"checkpoint {path}: not an l2s ScoreNet checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise L2SError(f"checkpoint {path}: format version {payload.get('version')}, expected {CHECKPOINT_VERSION}")
+    try:
+        meta = CheckpointMeta.from_dict(payload["meta"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise L2SError(f"checkpoint {path}: malformed meta ({error})") from None
+    model = ScoreNet(meta.net)
+    try:
+        model.load_state_dict(payload["state_dict"], strict=True)
+    except (RuntimeError, KeyError) as error:
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise L2SError(f"checkpoint {path}: weights do not match the ScoreNet architecture ({first})") from None
+    return model.to(device).eval(), meta
+
+
+def channel_names(scales: int) -> list[str]:
+    """The input's channel order: occupancy and uncertainty per scale, finest first."""
+    return [f"{kind}_l{level}" for level in range(1, scales + 1) for kind in ("occupancy", "uncertainty")]
+
+
+def make_input_layout(scales: int, grid, voxel_size: float, channels=None) -> dict:
+    """The input layout dict stored in checkpoints and compared by ``check_input_layout``.
+
+    ``grid`` is the (D, H, W) cells per scale in the network's order (D vertical); ``voxel_size`` the
+    map's voxel size r (m); ``channels`` defaults to ``channel_names(scales)``.
+    """
+    return {
+        "scales": int(scales),
+        "grid": [int(g) for g in grid],
+        "voxel_size": float(voxel_size),
+        "channels": list(channels) if channels is not None else channel_names(int(scales)),
+    }
+
+
+def check_input_layout(meta: CheckpointMeta, expected: dict) -> None:
+    """Raise L2SError naming the first field where the checkpoint's input layout differs from ``expected``.
+
+    Layouts are plain dicts, e.g. ``{"scales": 3, "grid": [8, 16, 16], "voxel_size": 0.4,
+    "channels": [...]}``; numbers compare with a small tolerance, a field missing on either side
+    is a mismatch.
+    """
+    layout = meta.input_layout
+    for key in sorted(set(layout) | set(expected)):
+        if key not in layout or key not in expected:
+            raise L2SError(f"checkpoint input layout: field '{key}' present on one side only")
+        have, want = layout[key], expected[key]
+        if not _layout_equal(have, want):
+            raise L2SError(f"checkpoint input layout: {key} is {have}, the map configuration expects {want}")
+
+
+def _layout_equal(a, b) -> bool:
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_layout_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        return bool(np.isclose(float(a), float(b), rtol=1e-6, atol=1e-9))
+    return a == b

@@ -1,0 +1,287 @@
+"""Training of the ScoreNet on sharded oracle datasets (the paper's section 5.1).
+
+Adam (lr 1e-4, default betas), batch 128, loss = mean squared error on normalised targets +
+lambda * ||theta||^2 over the conv and linear weights (lambda = 1e-4), an 80/20 split by episode,
+early stopping on the validation loss. Streams batches from disk. Outputs beside ``out``
+(``model.pt``): the best checkpoint ``model.pt``, the resumable state ``model.last.pt``, the
+metrics log ``model.metrics.jsonl`` and the loss plot ``model.loss.png``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from l2s_mj.errors import L2SError
+from l2s_mj.io import atomic_write_bytes, atomic_write_text
+from l2s_mj.learning.dataset import ShardedDataset, episode_key
+from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, make_input_layout, save_checkpoint
+
+STATE_FORMAT = "l2s-train-state"
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings; the defaults are the paper's."""
+
+    lr: float = 1e-4
+    batch_size: int = 128
+    weight_reg: float = 1e-4
+    max_epochs: int = 100
+    patience: int = 5
+    validation_fraction: float = 0.2
+    seed: int = 0
+    device: str = "cpu"
+    buffer_samples: int = 8192
+    net: NetConfig = field(default_factory=NetConfig)
+
+    def to_dict(self) -> dict:
+        data = {k: v for k, v in self.__dict__.items() if k != "net"}
+        data["net"] = self.net.to_dict()
+        return data
+
+
+@dataclass
+class TrainResult:
+    checkpoint: Path
+    epochs: int
+    best_epoch: int
+    best_val_loss: float
+    history: list[dict]
+    stopped_early: bool
+
+
+def code_version() -> str:
+    """Package version plus the git commit of the source tree when there is one."""
+    import l2s_mj
+
+    version = l2s_mj.__version__
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return f"{version}+{commit}" if commit else version
+
+
+def weight_penalty(model: ScoreNet) -> torch.Tensor:
+    """||theta||^2 over the conv and linear weights (biases and BatchNorm excluded)."""
+    weights = [m.weight for m in model.modules() if isinstance(m, (torch.nn.Conv3d, torch.nn.Linear))]
+    return sum((w * w).sum() for w in weights)
+
+
+def layout_from_map_config(map_config: dict) -> dict:
+    """The checkpoint input layout recorded by datagen in the dataset's map configuration."""
+    if "input_layout" in map_config:
+        return dict(map_config["input_layout"])
+    try:
+        return make_input_layout(map_config["scales"], map_config["grid"], map_config["voxel_size"])
+    except KeyError as error:
+        raise L2SError(f"dataset: map configuration lacks '{error.args[0]}'") from None
+
+
+def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = True, progress: bool = True) -> TrainResult:
+    """Train a ScoreNet on ``data_dirs``; write the best checkpoint to ``out`` (resuming when possible)."""
+    out = Path(out)
+    paths = _output_paths(out)
+    dataset = ShardedDataset(data_dirs)
+    train_set, val_set = dataset.split(config.validation_fraction, config.seed)
+    if not len(train_set) or not len(val_set):
+        raise L2SError(
+            f"train: need at least 2 episodes for a train/validation split, dataset has {len(dataset.shards)}"
+        )
+    if dataset.input_shape and tuple(dataset.input_shape) != config.net.input_shape:
+        raise L2SError(f"train: dataset inputs are {list(dataset.input_shape)}, network expects {list(config.net.input_shape)}")
+    device = torch.device(config.device)
+    torch.manual_seed(config.seed)
+    model = ScoreNet(config.net).to(device)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
+    targets = train_set.targets()
+    std = float(targets.std())
+    meta = CheckpointMeta(
+        net=config.net,
+        target_mean=float(targets.mean()),
+        target_std=std if std > 1e-12 else 1.0,
+        input_layout=layout_from_map_config(dataset.map_config),
+        manifest_hash=dataset.content_hash(),
+        code_version=code_version(),
+        extra={
+            "dataset_hashes": [m.content_hash() for m in dataset.manifests],
+            "validation_episodes": sorted(episode_key(s, e) for s, e in val_set.episodes()),
+            "train_samples": len(train_set),
+            "validation_samples": len(val_set),
+            "train_config": config.to_dict(),
+            "map_config": dataset.map_config,
+        },
+    )
+    history: list[dict] = []
+    best_val, best_epoch, bad_epochs, start_epoch = math.inf, -1, 0, 0
+    if resume and paths["state"].is_file():
+        state = _load_state(paths["state"], meta, config)
+        model.load_state_dict(state["model"])
+        optimiser.load_state_dict(state["optimiser"])
+        history, best_val, best_epoch = state["history"], state["best_val"], state["best_epoch"]
+        bad_epochs, start_epoch = state["bad_epochs"], state["epoch"] + 1
+        torch.set_rng_state(state["torch_rng"])
+        if progress:
+            print(f"train: resuming from {paths['state']} after epoch {state['epoch']}")
+    stopped_early = bad_epochs >= config.patience
+    epoch = start_epoch - 1
+    for epoch in range(start_epoch, config.max_epochs):
+        if stopped_early:
+            break
+        started = time.perf_counter()
+        train_loss, train_mse = _train_epoch(model, optimiser, train_set, meta, config, epoch, device, progress)
+        val = _validate(model, val_set, meta, config, device)
+        improved = val["loss"] < best_val
+        if improved:
+            best_val, best_epoch, bad_epochs = val["loss"], epoch, 0
+            meta.extra["best_epoch"] = epoch
+            save_checkpoint(out, model, meta)
+        else:
+            bad_epochs += 1
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": train_loss,
+                "train_mse": train_mse,
+                "val_loss": val["loss"],
+                "val_mse": val["mse"],
+                "val_spearman": val["spearman"],
+                "best": improved,
+                "seconds": time.perf_counter() - started,
+            }
+        )
+        _save_state(paths["state"], model, optimiser, meta, config, epoch, history, best_val, best_epoch, bad_epochs)
+        atomic_write_text(paths["metrics"], "".join(json.dumps(row) + "\n" for row in history))
+        _plot(history, paths["plot"])
+        if progress:
+            print(
+                f"epoch {epoch}: train loss {train_loss:.4f}, val loss {val['loss']:.4f}, "
+                f"val rho {val['spearman']:.4f}{' (best)' if improved else ''}"
+            )
+        stopped_early = bad_epochs >= config.patience
+    return TrainResult(out, epoch + 1, best_epoch, best_val, history, stopped_early)
+
+
+def _output_paths(out: Path) -> dict[str, Path]:
+    stem = out.with_suffix("")
+    return {
+        "state": stem.with_name(stem.name + ".last.pt"),
+        "metrics": stem.with_name(stem.name + ".metrics.jsonl"),
+        "plot": stem.with_name(stem.name + ".loss.png"),
+    }
+
+
+def _train_epoch(model, optimiser, train_set, meta, config, epoch, device, progress) -> tuple[float, float]:
+    from tqdm import tqdm
+
+    model.train()
+    total_loss = total_mse = 0.0
+    batches = 0
+    steps = math.ceil(len(train_set) / config.batch_size)
+    stream = train_set.batches(config.batch_size, shuffle=True, seed=config.seed * 100003 + epoch,
+                               buffer_samples=config.buffer_samples)
+    bar = tqdm(stream, total=steps, desc=f"epoch {epoch}", unit="batch", disable=not progress, leave=False)
+    for batch in bar:
+        inputs = torch.from_numpy(batch["inputs"]).to(device)
+        targets = torch.from_numpy(meta.normalise(batch["targets"]).astype(np.float32)).to(device)
+        if len(targets) < 2:
+            continue
+        mse = torch.mean((model(inputs) - targets) ** 2)
+        loss = mse + config.weight_reg * weight_penalty(model)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        total_loss += float(loss.detach())
+        total_mse += float(mse.detach())
+        batches += 1
+        bar.set_postfix(loss=f"{total_loss / batches:.4f}")
+    return total_loss / max(batches, 1), total_mse / max(batches, 1)
+
+
+@torch.no_grad()
+def _validate(model, subset, meta, config, device) -> dict:
+    from scipy.stats import spearmanr
+
+    model.eval()
+    predictions, targets = [], []
+    for batch in subset.batches(max(config.batch_size, 512), shuffle=False, buffer_samples=config.buffer_samples):
+        predictions.append(model(torch.from_numpy(batch["inputs"]).to(device)).float().cpu().numpy())
+        targets.append(meta.normalise(batch["targets"]).astype(np.float32))
+    prediction, target = np.concatenate(predictions), np.concatenate(targets)
+    mse = float(np.mean((prediction - target) ** 2))
+    rho = float(spearmanr(prediction, target).statistic) if len(target) > 1 else float("nan")
+    return {"mse": mse, "loss": mse + config.weight_reg * float(weight_penalty(model)), "spearman": rho}
+
+
+def _save_state(path, model, optimiser, meta, config, epoch, history, best_val, best_epoch, bad_epochs) -> None:
+    buffer = io.BytesIO()
+    torch.save(
+        {
+            "format": STATE_FORMAT,
+            "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "optimiser": optimiser.state_dict(),
+            "meta": meta.to_dict(),
+            "train_config": config.to_dict(),
+            "epoch": epoch,
+            "history": history,
+            "best_val": best_val,
+            "best_epoch": best_epoch,
+            "bad_epochs": bad_epochs,
+            "torch_rng": torch.get_rng_state(),
+        },
+        buffer,
+    )
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def _load_state(path: Path, meta: CheckpointMeta, config: TrainConfig) -> dict:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as error:
+        raise L2SError(f"train: resume state {path} is unreadable ({type(error).__name__}); delete it to start over") from None
+    if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+        raise L2SError(f"train: {path} is not a training state file")
+    saved = state["meta"]
+    if saved["manifest_hash"] != meta.manifest_hash:
+        raise L2SError(f"train: {path} was trained on another dataset (manifest hash differs); use --fresh")
+    if saved["net"] != meta.net.to_dict():
+        raise L2SError(f"train: {path} has another network configuration; use --fresh")
+    meta.target_mean, meta.target_std = saved["target_mean"], saved["target_std"]
+    meta.extra["best_epoch"] = saved["extra"].get("best_epoch", -1)
+    return state
+
+
+def _plot(history: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    epochs = [row["epoch"] for row in history]
+    figure, axis = plt.subplots(figsize=(6, 4))
+    axis.plot(epochs, [row["train_loss"] for row in history], label="train loss")
+    axis.plot(epochs, [row["val_loss"] for row in history], label="validation loss")
+    axis.set_xlabel("epoch")
+    axis.set_ylabel("loss (normalised MSE + L2)")
+    axis.legend()
+    axis.grid(alpha=0.3)
+    figure.tight_layout()
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=100)
+    plt.close(figure)
+    atomic_write_bytes(path, buffer.getvalue())

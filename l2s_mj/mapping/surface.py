@@ -1,0 +1,51 @@
+"""ObsSurf and the oracle's score (the paper's section 4.2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from l2s_mj.errors import L2SError
+from l2s_mj.mapping.voxel_map import VoxelMap
+
+
+def _flat_indices(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
+    surface_flat = np.asarray(surface_flat)
+    if surface_flat.ndim != 1 or not np.issubdtype(surface_flat.dtype, np.integer):
+        raise L2SError(f"obs_surf: surface indices must be a 1-D integer array, got {surface_flat.dtype} {surface_flat.shape}")
+    if len(surface_flat) and (surface_flat.min() < 0 or surface_flat.max() >= voxel_map.grid.size):
+        raise L2SError(f"obs_surf: surface indices must lie in [0, {voxel_map.grid.size})")
+    return surface_flat
+
+
+def surface_mask(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
+    """bool [grid.size]: True at the ground-truth surface voxels (flat indices)."""
+    mask = np.zeros(voxel_map.grid.size, np.bool_)
+    mask[_flat_indices(voxel_map, surface_flat)] = True
+    return mask
+
+
+def obs_surf(voxel_map: VoxelMap, surface_flat) -> float:
+    """ObsSurf(M) = sum over surface voxels of (1 - u(v)), in float64."""
+    counts = voxel_map.obs_count.reshape(-1)[_flat_indices(voxel_map, surface_flat)]
+    return float(np.sum(1.0 - voxel_map._u_table[counts]))
+
+
+def _check_mask(voxel_map: VoxelMap, mask) -> np.ndarray:
+    mask = np.asarray(mask)
+    if mask.dtype != np.bool_ or mask.size != voxel_map.grid.size:
+        raise L2SError(
+            f"oracle: surface mask must be a bool array of {voxel_map.grid.size} voxels, got "
+            f"{mask.dtype} {mask.shape} (use mapping.surface_mask)"
+        )
+    return np.ascontiguousarray(mask.reshape(-1))
+
+
+def oracle_gain(voxel_map: VoxelMap, surface_mask_flat, rays) -> float:
+    """s(M, p) = ObsSurf(M after integrating ``rays``) - ObsSurf(M); the map is not changed."""
+    return voxel_map.observation_gain(rays, _check_mask(voxel_map, surface_mask_flat))
+
+
+def oracle_gains(voxel_map: VoxelMap, surface_mask_flat, rays_list) -> np.ndarray:
+    """Oracle scores [K] of several candidate measurements, each against the current map."""
+    mask = _check_mask(voxel_map, surface_mask_flat)
+    return np.array([voxel_map.observation_gain(rays, mask) for rays in rays_list], np.float64)

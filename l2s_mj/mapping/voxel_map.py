@@ -1,0 +1,257 @@
+"""The occupancy + uncertainty voxel map of the paper's world model (section 4.1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import Rays
+from l2s_mj.mapping import kernels
+from l2s_mj.mapping.grid import Grid
+from l2s_mj.mapping.sensor_model import SensorModel
+
+UNKNOWN, FREE, OCCUPIED = kernels.UNKNOWN, kernels.FREE, kernels.OCCUPIED
+MAX_COUNT = np.iinfo(np.uint16).max
+DEFAULT_MEMORY_BUDGET = 1 << 30
+LEVEL_REDUCTIONS = ("mean", "max")
+
+
+@dataclass
+class IntegrationResult:
+    """What one image did: the voxels it observed (sorted flat indices) and which got a hit."""
+
+    flat: np.ndarray
+    hit: np.ndarray
+    valid_rays: int
+    visits: int
+
+
+def _bytes_per_voxel(n_levels: int) -> float:
+    # logodds f32, count u16, state i8, scratch mark u8, occlusion f32; levels: 2 x f32 per cell.
+    return 4 + 2 + 1 + 1 + 4 + sum(8.0 / 8**level for level in range(1, n_levels + 1))
+
+
+def map_nbytes(grid: Grid, n_levels: int = 3) -> int:
+    """Bytes a ``VoxelMap`` over ``grid`` holds."""
+    return int(grid.size * _bytes_per_voxel(n_levels))
+
+
+def _check_rays(rays) -> Rays:
+    if not isinstance(rays, Rays):
+        raise L2SError(f"rays: expected l2s_mj.geometry.Rays, got {type(rays).__name__}")
+    if rays.directions.ndim != 2 or rays.directions.shape[1] != 3:
+        raise L2SError(f"rays: directions must have shape [N, 3], got {rays.directions.shape}")
+    n = rays.directions.shape[0]
+    if rays.ranges.shape != (n,) or rays.no_return.shape != (n,):
+        raise L2SError(
+            f"rays: ranges {rays.ranges.shape} and no_return {rays.no_return.shape} must have shape ({n},)"
+        )
+    return rays
+
+
+class VoxelMap:
+    """Per voxel: log-odds occupancy, observation count n (u = exp(-eta n)), state, occlusion distance.
+
+    Stable attributes (read by other rooms; arrays of shape ``grid.shape`` unless said):
+    ``grid``, ``sensor_model``, ``logodds`` float32, ``obs_count`` uint16, ``occlusion_distance``
+    float32 (+inf where none was recorded), ``occlusion_extent`` (m), ``n_levels``.
+    """
+
+    def __init__(self, grid: Grid, sensor_model: SensorModel | None = None, *, n_levels: int = 3,
+                 level_reduction: str = "mean", occlusion_extent: float | None = None,
+                 memory_budget: int = DEFAULT_MEMORY_BUDGET):
+        if not isinstance(grid, Grid):
+            raise L2SError(f"voxel map: expected a Grid, got {type(grid).__name__}")
+        self.grid = grid
+        self.sensor_model = sensor_model if sensor_model is not None else SensorModel()
+        if not isinstance(self.sensor_model, SensorModel):
+            raise L2SError(f"voxel map: expected a SensorModel, got {type(sensor_model).__name__}")
+        if n_levels not in (1, 2, 3, 4):
+            raise L2SError(f"voxel map: n_levels must be 1..4, got {n_levels}")
+        if level_reduction not in LEVEL_REDUCTIONS:
+            raise L2SError(f"voxel map: level_reduction must be one of {LEVEL_REDUCTIONS}, got {level_reduction!r}")
+        extent = 2.0 * grid.resolution if occlusion_extent is None else float(occlusion_extent)
+        if not (np.isfinite(extent) and extent > 0):
+            raise L2SError(f"voxel map: occlusion_extent must be positive, got {occlusion_extent}")
+        needed = map_nbytes(grid, n_levels)
+        if needed > memory_budget:
+            raise L2SError(
+                f"voxel map: grid {grid.shape} at {grid.resolution} m needs {needed / 2**20:.0f} MiB,"
+                f" over the memory budget of {memory_budget / 2**20:.0f} MiB"
+            )
+        self.n_levels = n_levels
+        self.level_reduction = level_reduction
+        self.occlusion_extent = extent
+        self.memory_budget = memory_budget
+        shape = grid.shape
+        self.logodds = np.zeros(shape, np.float32)
+        self.obs_count = np.zeros(shape, np.uint16)
+        self._states = np.zeros(shape, np.int8)
+        self.occlusion_distance = np.full(shape, np.inf, np.float32)
+        self._mark = np.zeros(grid.size, np.uint8)
+        self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
+        self._block_shift = n_levels
+        block = 1 << n_levels
+        self._dirty = np.zeros(tuple(-(-n // block) for n in shape), np.uint8)
+        self._levels = []
+        for level in range(1, n_levels + 1):
+            level_shape = tuple(-(-n // (1 << level)) for n in shape)
+            self._levels.append((np.full(level_shape, 0.5, np.float32), np.ones(level_shape, np.float32)))
+
+    # ---------------------------------------------------------------- integration
+    @property
+    def nbytes(self) -> int:
+        arrays = [self.logodds, self.obs_count, self._states, self.occlusion_distance, self._mark]
+        arrays += [a for pair in self._levels for a in pair]
+        return int(sum(a.nbytes for a in arrays))
+
+    def _mark_rays(self, rays: Rays):
+        rays = _check_rays(rays)
+        origin = rays.origin
+        if not np.all(np.isfinite(origin)) or not self.grid.contains(origin):
+            raise L2SError(
+                f"rays: origin {np.round(origin, 3).tolist()} lies outside the map grid "
+                f"{np.round(self.grid.origin_array, 3).tolist()} .. {np.round(self.grid.bounds_max, 3).tolist()}"
+            )
+        end_flat = np.empty(len(rays), np.int64)
+        valid, visits, *box = kernels.mark_rays(
+            origin, np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
+            np.ascontiguousarray(rays.no_return), float(self.sensor_model.max_range),
+            self.grid.origin_array, self.grid.resolution, self.grid.shape_array, self._mark, end_flat,
+        )
+        return rays, end_flat, int(valid), int(visits), np.array(box, np.int64)
+
+    @staticmethod
+    def _box_volume(box) -> int:
+        return int(np.prod(box[3:] - box[:3] + 1))
+
+    def integrate(self, rays: Rays) -> IntegrationResult:
+        """Insert one image's rays: each touched voxel updated once (hit wins) and observed once."""
+        rays, end_flat, valid, visits, box = self._mark_rays(rays)
+        capacity = self._box_volume(box)
+        out_flat = np.empty(capacity, np.int64)
+        out_hit = np.empty(capacity, np.bool_)
+        model = self.sensor_model
+        k = kernels.apply_marks(
+            self._mark, box, self.grid.shape_array, self.logodds.reshape(-1),
+            self.obs_count.reshape(-1), self._states.reshape(-1), model.log_hit, model.log_miss,
+            model.log_min, model.log_max, model.log_free_below, model.log_occupied_above,
+            MAX_COUNT, self._dirty, self._block_shift, out_flat, out_hit,
+        )
+        kernels.record_occlusion(
+            rays.origin, np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
+            np.ascontiguousarray(rays.no_return), float(model.max_range), self.occlusion_extent,
+            self.grid.origin_array, self.grid.resolution, self.grid.shape_array, end_flat,
+            self._states.reshape(-1), self.occlusion_distance.reshape(-1),
+        )
+        self._refresh_levels()
+        return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
+
+    def observed_voxels(self, rays: Rays) -> IntegrationResult:
+        """The voxels ``integrate(rays)`` would observe (and hit), without changing the map."""
+        rays, _, valid, visits, box = self._mark_rays(rays)
+        capacity = self._box_volume(box)
+        out_flat = np.empty(capacity, np.int64)
+        out_hit = np.empty(capacity, np.bool_)
+        k = kernels.collect_marks(self._mark, box, self.grid.shape_array, out_flat, out_hit)
+        return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
+
+    def observation_gain(self, rays: Rays, surface_mask_flat: np.ndarray) -> float:
+        """sum over surface voxels the rays would observe of u(n) - u(n + 1); the map is unchanged."""
+        rays, _, _, _, box = self._mark_rays(rays)
+        return float(kernels.collect_gain(
+            self._mark, box, self.grid.shape_array, self.obs_count.reshape(-1), surface_mask_flat,
+            self._u_table, MAX_COUNT,
+        ))
+
+    # ---------------------------------------------------------------- queries
+    def occupancy(self) -> np.ndarray:
+        """Occupancy probability p = sigmoid(log-odds), float32 [nx, ny, nz] (never observed: 0.5)."""
+        return (1.0 / (1.0 + np.exp(-self.logodds))).astype(np.float32)
+
+    def uncertainty(self) -> np.ndarray:
+        """u = exp(-eta n), float32 [nx, ny, nz] (never observed: 1)."""
+        return self._u_table[self.obs_count].astype(np.float32)
+
+    def states(self) -> np.ndarray:
+        """int8 [nx, ny, nz]: 0 unknown, 1 free (p < free_below), 2 occupied (p > occupied_above); read-only view."""
+        view = self._states.view()
+        view.flags.writeable = False
+        return view
+
+    def level(self, level: int) -> tuple[np.ndarray, np.ndarray]:
+        """Coarse level ``level`` (cells of 2^level voxels): (occupancy, uncertainty), read-only float32."""
+        if not 1 <= level <= self.n_levels:
+            raise L2SError(f"voxel map: level must be 1..{self.n_levels}, got {level}")
+        views = []
+        for array in self._levels[level - 1]:
+            view = array.view()
+            view.flags.writeable = False
+            views.append(view)
+        return views[0], views[1]
+
+    def _box_indices(self, centers: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
+        """Inclusive voxel index ranges of the voxels overlapping open boxes of edge ``size``."""
+        half = 0.5 * size
+        origin = self.grid.origin_array
+        r = self.grid.resolution
+        lo = np.floor((centers - half - origin) / r).astype(np.int64)
+        hi = np.ceil((centers + half - origin) / r).astype(np.int64) - 1
+        return lo, hi
+
+    def collides(self, positions, size: float = 1.0) -> np.ndarray:
+        """bool [K]: the box of edge ``size`` centred at each position touches a non-free voxel or leaves the grid."""
+        positions = np.asarray(positions, dtype=np.float64)
+        if positions.ndim == 1:
+            positions = positions.reshape(1, -1)
+        if positions.ndim != 2 or positions.shape[1] != 3:
+            raise L2SError(f"collides: positions must have shape [K, 3], got {positions.shape}")
+        if not np.all(np.isfinite(positions)):
+            raise L2SError("collides: positions must be finite")
+        if not (np.isfinite(size) and size > 0):
+            raise L2SError(f"collides: size must be positive, got {size}")
+        lo, hi = self._box_indices(positions, size)
+        return kernels.boxes_collide(lo, hi, self._states)
+
+    def clear_box(self, center, size: float) -> int:
+        """Set the voxels overlapping the cube to free (log-odds at the lower clamp); returns how many.
+
+        Clearing is prior knowledge, not a measurement: observation counts (hence uncertainty,
+        ObsSurf and the oracle) are unchanged, as the paper starts with u = 1 everywhere.
+        """
+        center = np.asarray(center, dtype=np.float64).reshape(-1)
+        if center.shape != (3,) or not np.all(np.isfinite(center)):
+            raise L2SError(f"clear_box: center must be 3 finite numbers, got {center.tolist()}")
+        if not (np.isfinite(size) and size > 0):
+            raise L2SError(f"clear_box: size must be positive, got {size}")
+        lo, hi = self._box_indices(center.reshape(1, 3), size)
+        lo = np.maximum(lo[0], 0)
+        hi = np.minimum(hi[0], self.grid.shape_array - 1)
+        if np.any(hi < lo):
+            return 0
+        region = tuple(slice(a, b + 1) for a, b in zip(lo, hi))
+        self.logodds[region] = self.sensor_model.log_min
+        self._states[region] = FREE if self.sensor_model.log_min < self.sensor_model.log_free_below else UNKNOWN
+        shift = self._block_shift
+        self._dirty[tuple(slice(a >> shift, (b >> shift) + 1) for a, b in zip(lo, hi))] = 1
+        self._refresh_levels()
+        return int(np.prod(hi - lo + 1))
+
+    def _refresh_levels(self) -> None:
+        blocks = np.argwhere(self._dirty)
+        if len(blocks) == 0:
+            return
+        self._dirty[tuple(blocks.T)] = 0
+        block_size = 1 << self.n_levels
+        use_max = self.level_reduction == "max"
+        shape = self.grid.shape_array
+        occ, unc = self._levels[0]
+        kernels.refresh_level_one(blocks, block_size, self.logodds.reshape(-1),
+                                  self.obs_count.reshape(-1), shape, self._u_table, use_max, occ, unc)
+        for level in range(2, self.n_levels + 1):
+            child_occ, child_unc = self._levels[level - 2]
+            occ, unc = self._levels[level - 1]
+            kernels.refresh_coarser(blocks, block_size, level, shape, use_max, child_occ, child_unc,
+                                    occ, unc)

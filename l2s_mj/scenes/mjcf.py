@@ -1,0 +1,103 @@
+"""MJCF writer: ground, per-part visual meshes and collision hulls, and the camera rig."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from l2s_mj.geometry import CameraSpec, Pose
+
+NEAR_M = 0.1
+FAR_M = 400.0
+
+
+@dataclass
+class VisualGeom:
+    name: str
+    mesh_file: str
+    material: str
+    group: int = 1
+
+
+def _number(value: float) -> str:
+    text = f"{value:.4f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+def _fmt(values) -> str:
+    return " ".join(_number(float(v)) for v in np.ravel(values))
+
+
+def rig_quaternion(pose: Pose) -> np.ndarray:
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, pose.rotation().reshape(-1))
+    return quat
+
+
+def rig_xml(pose: Pose, camera: CameraSpec) -> str:
+    fovy = f"{camera.vfov_deg:.6f}"
+    return "\n".join([
+        f'    <body name="rig" pos="{_fmt(pose.position)}" quat="{_fmt(rig_quaternion(pose))}">',
+        '      <freejoint name="rig_joint"/>',
+        f'      <camera name="depth_cam" pos="0 0 0" quat="0 1 0 0" fovy="{fovy}"/>',
+        f'      <camera name="left_cam" pos="-0.25 0 0" quat="0 1 0 0" fovy="{fovy}"/>',
+        f'      <camera name="right_cam" pos="0.25 0 0" quat="0 1 0 0" fovy="{fovy}"/>',
+        '      <geom name="rig_box" type="box" size="0.5 0.5 0.5" group="4" contype="2" conaffinity="1" rgba="1 0.5 0 0.4"/>',
+        "    </body>",
+    ])
+
+
+def scene_xml(name: str, materials: list[str], visuals: list[VisualGeom], hulls: list[tuple[str, np.ndarray]],
+              ground: dict, extent: float, centre: np.ndarray, rig_pose: Pose, camera: CameraSpec) -> str:
+    """The whole scene.xml text. ``ground`` is ``{"type": "plane", "z", "half_size": [hx, hy], "centre"}``
+    or ``{"type": "hfield", "file", "nrow", "ncol", "size": [rx, ry, elevation, base], "pos"}``."""
+    offwidth = max(1280, 2 * camera.width)
+    offheight = max(960, 2 * camera.height)
+    lines = [
+        f'<mujoco model="{name}">',
+        '  <compiler angle="radian" meshdir="assets" texturedir="assets" autolimits="true"/>',
+        '  <option gravity="0 0 0" timestep="0.01"/>',
+        f'  <statistic extent="{extent:.3f}" center="{_fmt(centre)}"/>',
+        "  <visual>",
+        f'    <global offwidth="{offwidth}" offheight="{offheight}"/>',
+        f'    <map znear="{NEAR_M / extent:.8f}" zfar="{FAR_M / extent:.6f}"/>',
+        '    <quality shadowsize="0"/>',
+        '    <headlight ambient="0.35 0.35 0.35" diffuse="0.45 0.45 0.45" specular="0 0 0"/>',
+        "  </visual>",
+        "  <default>",
+        '    <mesh inertia="shell"/>',
+        '    <default class="visual"><geom type="mesh" group="1" contype="0" conaffinity="0"/></default>',
+        '    <default class="hull"><geom type="mesh" group="3" contype="1" conaffinity="2" rgba="0.4 0.5 0.9 0.3"/></default>',
+        "  </default>",
+        "  <asset>",
+    ]
+    for material in materials:
+        lines.append(f'    <texture name="{material}" type="2d" file="{material}.png"/>')
+        lines.append(f'    <material name="{material}" texture="{material}" specular="0.1" shininess="0.1"/>')
+    if ground["type"] == "hfield":
+        lines.append(f'    <hfield name="terrain" file="{ground["file"]}" size="{_fmt(ground["size"])}"/>')
+    for visual in visuals:
+        lines.append(f'    <mesh name="{visual.name}" file="{visual.mesh_file}"/>')
+    for hull_name, points in hulls:
+        lines.append(f'    <mesh name="{hull_name}" vertex="{_fmt(points)}"/>')
+    lines += ["  </asset>", "  <worldbody>",
+              '    <light name="sun" directional="true" pos="0 0 100" dir="-0.3 -0.2 -1" diffuse="0.6 0.6 0.6" castshadow="false"/>']
+    if ground["type"] == "plane":
+        hx, hy = ground["half_size"]
+        cx, cy = ground["centre"]
+        lines.append(
+            f'    <geom name="ground" type="plane" pos="{_fmt([cx, cy, ground["z"]])}" size="{_fmt([hx, hy, 1.0])}" '
+            f'material="ground" group="0" contype="1" conaffinity="2"/>')
+    else:
+        lines.append(
+            f'    <geom name="terrain_collision" type="hfield" hfield="terrain" pos="{_fmt(ground["pos"])}" '
+            'group="3" contype="1" conaffinity="2"/>')
+    for visual in visuals:
+        group = "" if visual.group == 1 else f' group="{visual.group}"'
+        lines.append(f'    <geom name="{visual.name}" class="visual" mesh="{visual.name}" material="{visual.material}"{group}/>')
+    for hull_name, _ in hulls:
+        lines.append(f'    <geom name="{hull_name}" class="hull" mesh="{hull_name}"/>')
+    lines += [rig_xml(rig_pose, camera), "  </worldbody>", "</mujoco>", ""]
+    return "\n".join(lines)

@@ -1,0 +1,271 @@
+"""The depth camera of the rig: metric planar depth by MuJoCo's renderer or by ray casting.
+
+Camera frame (binding, see ``l2s_mj.geometry``): RDF, x right, y down, z forward. The rig body's
+frame is this camera frame, so its world quaternion is the one of ``Pose.rotation()``; the
+cameras ``depth_cam`` (rig origin), ``left_cam`` (x = -0.25 m) and ``right_cam`` (x = +0.25 m)
+look along the rig's +z. Pixel (u, v) = (column, row) has its centre at (u + 0.5, v + 0.5); a
+point (X, Y, Z) in the camera frame projects to u = fx X / Z + cx, v = fy Y / Z + cy with the
+``CameraSpec`` intrinsics (cx = W / 2, cy = H / 2, fx = fy).
+
+Planar depth is Z of the surface point seen through each pixel centre. Pixels that hit nothing
+within 99 % of the far clipping plane are ``no_return`` (sky) and NaN, never the far value.
+
+MuJoCo 4's ``Renderer`` draws with a reversed-Z float32 depth buffer and linearises it in
+float64 with the same float32 projection coefficients as the GL frustum, so a wall facing the
+camera reads back exactly and surfaces within 100 m agree with ray casting to well under 1 mm
+(the residual is float32 depth interpolation across large triangles seen at grazing angles;
+``l2s sensor check`` measures it).
+"""
+
+from __future__ import annotations
+
+import atexit
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec, Pose, Rays
+from l2s_mj.sensor.gl import INSTALL_HINT, select_gl_backend
+from l2s_mj.sensor.raycast import SENSED_GEOM_GROUPS, RayCaster
+
+RIG_BODY = "rig"
+RIG_JOINT = "rig_joint"
+DEPTH_CAMERA = "depth_cam"
+LEFT_CAMERA = "left_cam"
+RIGHT_CAMERA = "right_cam"
+STEREO_BASELINE = 0.5
+BACKENDS = ("render", "raycast")
+# Depth at or beyond this fraction of the far plane cannot be told from the background.
+FAR_FRACTION = 0.99
+
+
+@dataclass
+class DepthFrame:
+    """One depth image with its pose.
+
+    planar: [H, W] float32 metres, NaN where invalid. no_return: [H, W] bool, the pixel saw
+    nothing (sky). dropped: [H, W] bool, the pixel was lost (noise dropout, no disparity).
+    A pixel is valid when it is neither no_return nor dropped.
+    """
+
+    planar: np.ndarray
+    no_return: np.ndarray
+    dropped: np.ndarray
+    pose: Pose
+    spec: CameraSpec
+
+    @property
+    def valid(self) -> np.ndarray:
+        return ~(self.no_return | self.dropped)
+
+    def ranges(self) -> np.ndarray:
+        """Distance along each pixel's ray [H, W] float32 (NaN where invalid)."""
+        norms = np.linalg.norm(self.spec.pixel_directions(), axis=-1)
+        return (self.planar * norms).astype(np.float32)
+
+    def points_camera(self) -> np.ndarray:
+        """Surface points in the camera frame [H, W, 3] float64 (NaN where invalid)."""
+        return self.planar[..., None].astype(np.float64) * self.spec.pixel_directions()
+
+    def points_world(self) -> np.ndarray:
+        """Surface points in the world frame [H, W, 3] float64 (NaN where invalid)."""
+        return self.points_camera() @ self.pose.rotation().T + self.pose.position
+
+    def to_rays(self, stride: int = 1) -> Rays:
+        """The strided pixel grid as a ``Rays`` bundle.
+
+        Dropped pixels get range NaN (skipped by the map); no_return pixels get range +inf and
+        ``no_return`` True (free space up to the map's maximum range).
+        """
+        if int(stride) < 1:
+            raise L2SError(f"to_rays: stride must be a positive integer, got {stride}")
+        stride = int(stride)
+        rows = slice(stride // 2, None, stride)
+        camera_dirs = self.spec.pixel_directions(stride).reshape(-1, 3)
+        norms = np.linalg.norm(camera_dirs, axis=1)
+        ranges = self.planar[rows, rows].reshape(-1).astype(np.float64) * norms
+        no_return = self.no_return[rows, rows].reshape(-1) & ~self.dropped[rows, rows].reshape(-1)
+        ranges[no_return] = np.inf
+        directions = (camera_dirs / norms[:, None]) @ self.pose.rotation().T
+        return Rays(self.pose.position, directions, ranges, no_return)
+
+
+def rig_quaternion(pose: Pose) -> np.ndarray:
+    """World quaternion (w, x, y, z) of the rig body for ``pose``."""
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, pose.rotation().reshape(-1))
+    return quat
+
+
+def _name_id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
+    index = mujoco.mj_name2id(model, kind, name)
+    if index < 0:
+        raise L2SError(f"scene model: no {kind.name[6:].lower()} named {name!r} (the rig contract "
+                       "of docs/ARCHITECTURE.md needs body rig, freejoint rig_joint, cameras "
+                       "depth_cam/left_cam/right_cam)")
+    return index
+
+
+def far_plane(model: mujoco.MjModel) -> float:
+    """The far clipping distance (m) MuJoCo renders with."""
+    return float(model.vis.map.zfar * model.stat.extent)
+
+
+def configure_cameras(model: mujoco.MjModel, spec: CameraSpec) -> list[int]:
+    """Set the rig cameras' ``cam_fovy`` from ``spec`` and check the pixels come out square."""
+    ids = [_name_id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+           for name in (DEPTH_CAMERA, LEFT_CAMERA, RIGHT_CAMERA)]
+    if hasattr(model, "cam_sensorsize") and np.any(model.cam_sensorsize[ids] != 0):
+        raise L2SError("scene model: rig cameras must not set sensorsize/focal (the FOV comes "
+                       "from the CameraSpec)")
+    if hasattr(model, "cam_projection") and np.any(model.cam_projection[ids] != 0):
+        raise L2SError("scene model: rig cameras must use a perspective projection")
+    model.cam_fovy[ids] = spec.vfov_deg
+    focal_from_fovy = 0.5 * spec.height / np.tan(np.radians(model.cam_fovy[ids[0]]) / 2.0)
+    assert abs(spec.fx - spec.fy) < 1e-9 and abs(focal_from_fovy - spec.fx) < 1e-6 * spec.fx
+    return ids
+
+
+class _RendererPool:
+    """One ``mujoco.Renderer`` per (model, resolution) in the process, shared and reused."""
+
+    def __init__(self):
+        self._entries: dict[tuple[int, int, int], list] = {}
+        self._atexit = False
+
+    def acquire(self, model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
+        key = (id(model), width, height)
+        entry = self._entries.get(key)
+        if entry is not None and entry[0] is model:
+            entry[2] += 1
+            return entry[1]
+        buffer = (model.vis.global_.offwidth, model.vis.global_.offheight)
+        if width > buffer[0] or height > buffer[1]:
+            raise L2SError(f"camera: {width}x{height} exceeds the model's offscreen buffer "
+                           f"offwidth/offheight = {buffer[0]}x{buffer[1]} (<visual><global>)")
+        backend = select_gl_backend()
+        try:
+            renderer = mujoco.Renderer(model, height=height, width=width)
+        except Exception as error:  # GL context creation fails in many library-specific ways
+            message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise L2SError(f"cannot create a MuJoCo renderer with MUJOCO_GL={backend} ({message}); "
+                           f"{INSTALL_HINT}") from error
+        flags = renderer.scene.flags
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
+                     mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG,
+                     mujoco.mjtRndFlag.mjRND_HAZE):
+            flags[flag] = False
+        self._entries[key] = [model, renderer, 1]
+        if not self._atexit:
+            atexit.register(self.close_all)
+            self._atexit = True
+        return renderer
+
+    def release(self, renderer: mujoco.Renderer) -> None:
+        for key, entry in list(self._entries.items()):
+            if entry[1] is renderer:
+                entry[2] -= 1
+                if entry[2] <= 0:
+                    del self._entries[key]
+                    renderer.close()
+                return
+
+    def close_all(self) -> None:
+        for entry in self._entries.values():
+            entry[1].close()
+        self._entries.clear()
+
+
+RENDERERS = _RendererPool()
+
+
+class DepthCamera:
+    """The rig's depth camera bound to a scene model.
+
+    backend "render": MuJoCo's off-screen renderer (one shared ``mujoco.Renderer`` per model
+    and resolution, reused across frames); "raycast": ``mj_multiRay``, no GL needed. Both see
+    geom groups 0 and 1 only. The camera sets ``model.cam_fovy`` of the rig cameras from
+    ``spec``.
+    """
+
+    def __init__(self, model: mujoco.MjModel, spec: CameraSpec = CameraSpec(), backend: str = "render"):
+        if backend not in BACKENDS:
+            raise L2SError(f"camera: unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+        self.model = model
+        self.spec = spec
+        self.backend = backend
+        self._data = mujoco.MjData(model)
+        joint = _name_id(model, mujoco.mjtObj.mjOBJ_JOINT, RIG_JOINT)
+        if model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_FREE:
+            raise L2SError(f"scene model: joint {RIG_JOINT!r} must be a free joint")
+        self._qpos = int(model.jnt_qposadr[joint])
+        self.rig_body = _name_id(model, mujoco.mjtObj.mjOBJ_BODY, RIG_BODY)
+        self.camera_ids = configure_cameras(model, spec)
+        self.far = far_plane(model)
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[:] = SENSED_GEOM_GROUPS
+        self._renderer = None
+        self._raycaster = None
+        if backend == "render":
+            self._renderer = RENDERERS.acquire(model, spec.width, spec.height)
+        else:
+            self._raycaster = RayCaster(model, self.rig_body, cutoff=self.far)
+        directions = spec.pixel_directions().reshape(-1, 3)
+        self._ray_norms = np.linalg.norm(directions, axis=1)
+        self._unit_directions = directions / self._ray_norms[:, None]
+
+    @property
+    def renderer(self) -> mujoco.Renderer | None:
+        return self._renderer
+
+    @property
+    def data(self) -> mujoco.MjData:
+        return self._data
+
+    def set_pose(self, pose: Pose) -> None:
+        """Move the rig to ``pose`` and update kinematics and camera poses."""
+        self.model.cam_fovy[self.camera_ids] = self.spec.vfov_deg
+        self._data.qpos[self._qpos:self._qpos + 3] = pose.position
+        self._data.qpos[self._qpos + 3:self._qpos + 7] = rig_quaternion(pose)
+        mujoco.mj_kinematics(self.model, self._data)
+        mujoco.mj_camlight(self.model, self._data)
+
+    def render(self, pose: Pose) -> DepthFrame:
+        """A noise-free metric depth frame from ``pose``."""
+        self.set_pose(pose)
+        if self._renderer is not None:
+            self._renderer.enable_depth_rendering()
+            self._renderer.update_scene(self._data, self.camera_ids[0], self._option)
+            planar = self._renderer.render()
+        else:
+            rotation = pose.rotation()
+            distances, _ = self._raycaster.cast(pose.position, self._unit_directions @ rotation.T)
+            planar = (distances / self._ray_norms).astype(np.float32).reshape(self.spec.height, self.spec.width)
+        no_return = ~(planar < FAR_FRACTION * self.far)
+        planar[no_return] = np.nan
+        return DepthFrame(planar, no_return, np.zeros_like(no_return), pose, self.spec)
+
+    def render_stereo(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right RGB images [H, W, 3] uint8 of the rig at ``pose`` (textures on, no shadows)."""
+        if self._renderer is None:
+            raise L2SError("camera: stereo images need the render backend")
+        self.set_pose(pose)
+        self._renderer.disable_depth_rendering()
+        images = []
+        for camera in self.camera_ids[1:]:
+            self._renderer.update_scene(self._data, camera, self._option)
+            images.append(self._renderer.render())
+        return images[0], images[1]
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            RENDERERS.release(self._renderer)
+            self._renderer = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

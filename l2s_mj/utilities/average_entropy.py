@@ -1,0 +1,45 @@
+"""AverageEntropy utility (Kriegel et al. 2015; as implemented by Isler et al., ICRA 2016 and
+Delmerico et al., Autonomous Robots 2017).
+
+gain(p) = (sum of H(x) over every voxel x traversed by the rays from p that end on an
+occupied voxel, that voxel included) / (number of those voxels); 0 when no ray ends on an
+occupied voxel. H is the binary entropy of p_occ in nats.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from l2s_mj.utilities.base import RayUtility
+from l2s_mj.utilities.raycast import cast, chunk_count, chunk_rays, entropy, per_pose_sum, ray_count
+
+
+@njit(cache=True, parallel=True)
+def _ray_sums(args, steps):
+    """Per ray: (entropy sum, voxel count) of rays ending on an occupied voxel, else (0, 0)."""
+    occupancy = args[6]
+    sums = np.zeros((ray_count(args), 2))
+    for chunk in prange(chunk_count(args)):
+        voxels = np.empty(steps, np.int64)
+        start, stop = chunk_rays(args, chunk)
+        for ray in range(start, stop):
+            count, ended_on_occupied = cast(args, ray, voxels)
+            if not ended_on_occupied:
+                continue
+            total = 0.0
+            for i in range(count):
+                total += entropy(occupancy[voxels[i]])
+            sums[ray, 0] = total
+            sums[ray, 1] = count
+    return sums
+
+
+class AverageEntropyUtility(RayUtility):
+    """Mean entropy of the voxels on rays that end on an occupied voxel."""
+
+    name = "average_entropy"
+
+    def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
+        sums = per_pose_sum(_ray_sums(*self._kernel_inputs(arrays, rays, max_range)), rays)
+        return np.divide(sums[:, 0], sums[:, 1], out=np.zeros(len(sums)), where=sums[:, 1] > 0)

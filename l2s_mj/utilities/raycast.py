@@ -1,0 +1,309 @@
+"""The one batched map ray caster that every ray-based utility reduces over.
+
+Rays start at each candidate pose and pass through a strided grid of the camera's pixels
+(``CameraSpec.pixel_directions(stride)`` rotated by the pose). Each ray is traversed voxel by
+voxel with an exact 3D DDA (Amanatides & Woo 1987) up to the maximum range; the traversal stops
+at the first occupied voxel, which is included, or where the ray leaves the grid.
+
+Voxel classes for the information-gain metrics follow REFERENCE.md "Baseline utilities" (Isler
+et al. 2016 / Delmerico et al. 2017): occupied p > 0.8, free p < 0.2, unknown in between or
+never measured (p = 0.5). These deliberately differ from the map's own state thresholds
+(0.25 / 0.75); both thresholds are configurable through the utility context.
+
+A utility kernel (numba, ``prange`` over chunks of poses x rays) calls ``trace_ray`` for each
+ray into a per-chunk scratch buffer and reduces the traversed flat voxel indices; results are
+written per ray and summed per pose in a fixed order, so scores are deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec, camera_rotations
+
+FREE_BELOW = 0.2
+OCCUPIED_ABOVE = 0.8
+UNKNOWN, FREE, OCCUPIED = 0, 1, 2
+RAYS_PER_CHUNK = 128
+TARGET_RAYS_ACROSS = 80
+
+
+def default_stride(spec: CameraSpec) -> int:
+    """Stride giving about 80 rays across the image (8 at 640 x 480: 80 x 60 rays)."""
+    return max(1, spec.width // TARGET_RAYS_ACROSS)
+
+
+@dataclass(frozen=True)
+class MapArrays:
+    """What the caster reads from a map: grid geometry and flat (C-order) occupancy."""
+
+    origin: np.ndarray
+    shape: np.ndarray
+    resolution: float
+    occupancy: np.ndarray
+    max_range: float
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+
+def map_arrays(voxel_map) -> MapArrays:
+    """Grid geometry, flat occupancy and the sensor model's maximum range of a ``VoxelMap``."""
+    grid = voxel_map.grid
+    shape = np.asarray(grid.shape, dtype=np.int64).reshape(3)
+    occupancy = np.ascontiguousarray(voxel_map.occupancy(), dtype=np.float32).reshape(-1)
+    if occupancy.size != int(np.prod(shape)):
+        raise L2SError(f"map: occupancy has {occupancy.size} voxels, grid shape {shape.tolist()} expects {int(np.prod(shape))}")
+    return MapArrays(
+        origin=np.asarray(grid.origin, dtype=np.float64).reshape(3),
+        shape=shape,
+        resolution=float(grid.resolution),
+        occupancy=occupancy,
+        max_range=float(voxel_map.sensor_model.max_range),
+    )
+
+
+@dataclass(frozen=True)
+class CandidateRays:
+    """Rays of K candidate poses: origins [K, 3], rotations [K, 3, 3], camera-frame unit directions [R, 3]."""
+
+    origins: np.ndarray
+    rotations: np.ndarray
+    directions: np.ndarray
+
+    @property
+    def poses(self) -> int:
+        return len(self.origins)
+
+    @property
+    def per_pose(self) -> int:
+        return len(self.directions)
+
+
+def check_poses(poses) -> np.ndarray:
+    """Poses as float64 [K, 6] (x, y, z, yaw, pitch, roll in degrees); anything else -> L2SError."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 6:
+        raise L2SError(f"utility: poses must have shape [K, 6] (x, y, z, yaw, pitch, roll), got {list(poses.shape)}")
+    if not np.all(np.isfinite(poses)):
+        raise L2SError("utility: poses contain NaN or inf")
+    return poses
+
+
+def candidate_rays(poses: np.ndarray, spec: CameraSpec, stride: int) -> CandidateRays:
+    """The strided pixel rays of every pose (directions stay in the camera frame)."""
+    directions = spec.pixel_directions(stride).reshape(-1, 3)
+    directions = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    rotations = camera_rotations(poses[:, 3], poses[:, 4], poses[:, 5]).reshape(-1, 3, 3)
+    return CandidateRays(np.ascontiguousarray(poses[:, :3]), np.ascontiguousarray(rotations), np.ascontiguousarray(directions))
+
+
+def max_steps(arrays: MapArrays, max_range: float) -> int:
+    """Upper bound on the voxels one ray traverses (scratch buffer length)."""
+    along = 3 * (int(math.ceil(max_range / arrays.resolution)) + 2)
+    return int(max(1, min(along, int(arrays.shape.sum()))))
+
+
+@njit(cache=True, inline="always")
+def voxel_class(p, free_below, occupied_above):
+    """UNKNOWN, FREE or OCCUPIED by the IG-metric thresholds."""
+    if p > occupied_above:
+        return OCCUPIED
+    if p < free_below:
+        return FREE
+    return UNKNOWN
+
+
+@njit(cache=True, inline="always")
+def entropy(p):
+    """Binary entropy in nats, 0 at p in {0, 1}."""
+    if p <= 0.0 or p >= 1.0:
+        return 0.0
+    return -p * math.log(p) - (1.0 - p) * math.log(1.0 - p)
+
+
+@njit(cache=True, inline="always")
+def ray_world(origins, rotations, directions, ray):
+    """Origin and world direction of flat ray index ``ray`` (pose-major)."""
+    per_pose = directions.shape[0]
+    k = ray // per_pose
+    j = ray - k * per_pose
+    dx = rotations[k, 0, 0] * directions[j, 0] + rotations[k, 0, 1] * directions[j, 1] + rotations[k, 0, 2] * directions[j, 2]
+    dy = rotations[k, 1, 0] * directions[j, 0] + rotations[k, 1, 1] * directions[j, 1] + rotations[k, 1, 2] * directions[j, 2]
+    dz = rotations[k, 2, 0] * directions[j, 0] + rotations[k, 2, 1] * directions[j, 1] + rotations[k, 2, 2] * directions[j, 2]
+    return origins[k, 0], origins[k, 1], origins[k, 2], dx, dy, dz
+
+
+@njit(cache=True, inline="always")
+def _axis_start(o, d, t0, lo, resolution, n):
+    """DDA set-up along one axis: (index, step, t of the next boundary, t between boundaries)."""
+    i = int(math.floor((o + d * t0 - lo) / resolution))
+    i = min(max(i, 0), n - 1)
+    if d > 0.0:
+        return i, 1, (lo + (i + 1) * resolution - o) / d, resolution / d
+    if d < 0.0:
+        return i, -1, (lo + i * resolution - o) / d, -resolution / d
+    return i, 0, np.inf, np.inf
+
+
+@njit(cache=True, inline="always")
+def _clip(o, d, lo, hi, t0, t1):
+    """Clip the parameter interval [t0, t1] of a ray to the slab [lo, hi) of one axis."""
+    if d == 0.0:
+        if o < lo or o >= hi:
+            return t0, -1.0
+        return t0, t1
+    ta = (lo - o) / d
+    tb = (hi - o) / d
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t0, ta), min(t1, tb)
+
+
+@njit(cache=True)
+def trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, occupancy, occupied_above, voxels):
+    """Write the flat indices of the voxels the ray traverses into ``voxels``.
+
+    Returns (count, ended_on_occupied). The ray is clipped to the grid and to ``max_range``; a
+    voxel belongs to it if the ray enters it before the range ends; it stops after the first
+    voxel with occupancy > ``occupied_above``.
+    """
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    gx, gy, gz = grid_origin[0], grid_origin[1], grid_origin[2]
+    t0, t1 = _clip(ox, dx, gx, gx + nx * resolution, 0.0, max_range)
+    t0, t1 = _clip(oy, dy, gy, gy + ny * resolution, t0, t1)
+    t0, t1 = _clip(oz, dz, gz, gz + nz * resolution, t0, t1)
+    if t0 >= t1:
+        return 0, False
+    ix, sx, tx, ddx = _axis_start(ox, dx, t0, gx, resolution, nx)
+    iy, sy, ty, ddy = _axis_start(oy, dy, t0, gy, resolution, ny)
+    iz, sz, tz, ddz = _axis_start(oz, dz, t0, gz, resolution, nz)
+    count = 0
+    capacity = voxels.shape[0]
+    while count < capacity:
+        flat = (ix * ny + iy) * nz + iz
+        voxels[count] = flat
+        count += 1
+        if occupancy[flat] > occupied_above:
+            return count, True
+        if tx <= ty and tx <= tz:
+            if tx >= t1:
+                break
+            ix += sx
+            tx += ddx
+            if ix < 0 or ix >= nx:
+                break
+        elif ty <= tz:
+            if ty >= t1:
+                break
+            iy += sy
+            ty += ddy
+            if iy < 0 or iy >= ny:
+                break
+        else:
+            if tz >= t1:
+                break
+            iz += sz
+            tz += ddz
+            if iz < 0 or iz >= nz:
+                break
+    return count, False
+
+
+@njit(cache=True, parallel=True)
+def _count_class(origins, rotations, directions, max_range, grid_origin, resolution, shape, occupancy,
+                 free_below, occupied_above, wanted_class, box_lo, box_shape, box_offset, marks, steps):
+    """Per pose, count the distinct traversed voxels of ``wanted_class``.
+
+    Each pose's rays run on one thread and mark voxels in the pose's own box of ``marks``
+    (test-and-set, no races); poses run in parallel.
+    """
+    poses = origins.shape[0]
+    per_pose = directions.shape[0]
+    ny = shape[1]
+    nz = shape[2]
+    counts = np.zeros(poses, np.int64)
+    for k in prange(poses):
+        voxels = np.empty(steps, np.int64)
+        lx, ly, lz = box_lo[k, 0], box_lo[k, 1], box_lo[k, 2]
+        by, bz = box_shape[k, 1], box_shape[k, 2]
+        base = box_offset[k]
+        total = 0
+        for ray in range(k * per_pose, (k + 1) * per_pose):
+            ox, oy, oz, dx, dy, dz = ray_world(origins, rotations, directions, ray)
+            count, _ = trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, occupancy,
+                                 occupied_above, voxels)
+            for i in range(count):
+                flat = voxels[i]
+                if voxel_class(occupancy[flat], free_below, occupied_above) != wanted_class:
+                    continue
+                x = flat // (ny * nz)
+                y = (flat // nz) % ny
+                z = flat % nz
+                local = base + ((x - lx) * by + (y - ly)) * bz + (z - lz)
+                if marks[local] == 0:
+                    marks[local] = 1
+                    total += 1
+        counts[k] = total
+    return counts
+
+
+def count_distinct(arrays: MapArrays, rays: CandidateRays, max_range: float, free_below: float,
+                   occupied_above: float, wanted_class: int) -> np.ndarray:
+    """Per pose, the number of distinct traversed voxels of ``wanted_class`` (int64 [K]).
+
+    Each pose marks its voxels in its own box around the origin (the bounding box of the range
+    ball, clipped to the grid), so counting is exact and needs no pass over the boxes.
+    """
+    reach = int(math.ceil(max_range / arrays.resolution)) + 1
+    centre = np.floor((rays.origins - arrays.origin) / arrays.resolution).astype(np.int64)
+    box_lo = np.clip(centre - reach, 0, arrays.shape - 1)
+    box_hi = np.clip(centre + reach + 1, 1, arrays.shape)
+    box_shape = np.maximum(box_hi - box_lo, 1)
+    box_offset = np.concatenate([[0], np.cumsum(np.prod(box_shape, axis=1))]).astype(np.int64)
+    marks = np.zeros(int(box_offset[-1]), dtype=np.uint8)
+    return _count_class(rays.origins, rays.rotations, rays.directions, float(max_range), arrays.origin,
+                        arrays.resolution, arrays.shape, arrays.occupancy, float(free_below), float(occupied_above),
+                        int(wanted_class), box_lo, box_shape, box_offset, marks, max_steps(arrays, max_range))
+
+
+def kernel_args(arrays: MapArrays, rays: CandidateRays, max_range: float, occupied_above: float) -> tuple:
+    """The tuple that a utility kernel passes to ``cast``: rays, grid, occupancy, range, threshold."""
+    return (rays.origins, rays.rotations, rays.directions, arrays.origin, arrays.resolution, arrays.shape,
+            arrays.occupancy, float(max_range), float(occupied_above))
+
+
+@njit(cache=True, inline="always")
+def ray_count(args):
+    return args[0].shape[0] * args[2].shape[0]
+
+
+@njit(cache=True, inline="always")
+def chunk_count(args):
+    return (ray_count(args) + RAYS_PER_CHUNK - 1) // RAYS_PER_CHUNK
+
+
+@njit(cache=True, inline="always")
+def chunk_rays(args, chunk):
+    """The flat ray indices [start, stop) of one chunk."""
+    return chunk * RAYS_PER_CHUNK, min(ray_count(args), (chunk + 1) * RAYS_PER_CHUNK)
+
+
+@njit(cache=True, inline="always")
+def cast(args, ray, voxels):
+    """Traverse flat ray ``ray`` of ``kernel_args``; returns (count, ended_on_occupied)."""
+    origins, rotations, directions, grid_origin, resolution, shape, occupancy, max_range, occupied_above = args
+    ox, oy, oz, dx, dy, dz = ray_world(origins, rotations, directions, ray)
+    return trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, occupancy,
+                     occupied_above, voxels)
+
+
+def per_pose_sum(per_ray: np.ndarray, rays: CandidateRays) -> np.ndarray:
+    """Sum per-ray values [K * R, ...] over each pose's rays -> [K, ...] (fixed order)."""
+    return per_ray.reshape(rays.poses, rays.per_pose, *per_ray.shape[1:]).sum(axis=1)

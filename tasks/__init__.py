@@ -1,0 +1,23 @@
+"""dm_control-suite-style exploration tasks: a registry and ``load(scene, ...)``.
+
+    env = tasks.load("default", noise="none", steps=200, seed=0)   # dm_control.rl.control.Environment
+"""
+
+from __future__ import annotations
+
+from l2s_mj.errors import L2SError
+
+TASKS = {
+    "explore": "tasks.explore:make",
+}
+
+
+def load(scene: str, task: str = "explore", noise: str = "none", steps: int = 200, seed: int = 0, **kwargs):
+    """Build task ``task`` on ``scene``; kwargs go to the task's ``make`` (utility, camera, ...)."""
+    import importlib
+
+    if task not in TASKS:
+        raise L2SError(f"task: unknown name {task!r} (known: {', '.join(TASKS)})")
+    module_name, function = TASKS[task].split(":")
+    make = getattr(importlib.import_module(module_name), function)
+    return make(scene, noise=noise, steps=steps, seed=seed, **kwargs)

@@ -1,0 +1,60 @@
+"""Aggregation of episode results into the paper's tables (synthetic results, no episodes run)."""
+
+import pytest
+
+from l2s_mj.benchmark import aggregate
+from l2s_mj.benchmark.config import parse_config
+from l2s_mj.errors import L2SError
+
+
+def _result(utility, start, efficiency, noise="none", replay=None, scene="s"):
+    result = {"scene": scene, "utility": utility, "noise": noise, "start_index": start, "efficiency": efficiency,
+              "obs_surf": [0.0, efficiency / 2, efficiency], "collisions": 0, "lazy_savings": 0,
+              "phase_times": {"render": 0.01, "integrate": 0.02, "score": 0.03, "select": 0.001}}
+    if replay is not None:
+        result["replay_efficiency"] = replay
+    return result
+
+
+def test_efficiency_is_normalised_by_the_oracle_mean():
+    results = [_result("oracle", 0, 100.0), _result("oracle", 1, 300.0),
+               _result("frontier", 0, 50.0), _result("frontier", 1, 150.0)]
+    table = aggregate.efficiency_table(results)
+    assert table["s"]["oracle"]["normalised"] == pytest.approx(1.0)
+    assert table["s"]["frontier"]["mean"] == pytest.approx(100.0)
+    assert table["s"]["frontier"]["normalised"] == pytest.approx(0.5)
+    assert table["s"]["frontier"]["normalised_std"] == pytest.approx(50.0 / 200.0)
+
+
+def test_noise_ratio_compares_replay_with_the_clean_run_from_the_same_start():
+    results = [_result("oracle", 0, 10.0), _result("learned", 0, 80.0), _result("learned", 1, 40.0),
+               _result("learned", 0, 70.0, noise="high", replay=72.0),
+               _result("learned", 1, 30.0, noise="high", replay=44.0)]
+    table = aggregate.noise_table(results)
+    assert table["high"]["learned"]["ratio_mean"] == pytest.approx((72 / 80 + 44 / 40) / 2)
+    assert table["high"]["learned"]["episodes"] == 2
+
+
+def test_timing_sums_the_phases():
+    table = aggregate.timing_table([_result("frontier", 0, 1.0)])
+    assert table["frontier"]["step"] == pytest.approx(0.061)
+
+
+def test_obs_surf_curves_average_over_episodes():
+    curves = aggregate.obs_surf_curves([_result("oracle", 0, 2.0), _result("oracle", 1, 4.0)])
+    assert curves["s"]["oracle"]["mean"] == pytest.approx([0.0, 1.5, 3.0])
+
+
+@pytest.mark.parametrize(
+    "raw, message",
+    [
+        ({"name": "x", "scenes": ["default"], "utilities": ["oracle"], "episods": 2}, "unknown key 'episods'"),
+        ({"name": "x", "scenes": ["nowhere"], "utilities": ["oracle"]}, "unknown scene 'nowhere'"),
+        ({"name": "x", "scenes": ["default"], "utilities": ["oracle", "magic"]}, "unknown utility 'magic'"),
+        ({"name": "x", "scenes": ["default"], "utilities": ["frontier"]}, "must include 'oracle'"),
+        ({"name": "x", "scenes": ["default"], "utilities": ["oracle"], "noise_levels": ["loud"]}, "unknown noise"),
+    ],
+)
+def test_bad_configs_name_the_problem(raw, message):
+    with pytest.raises(L2SError, match=message):
+        parse_config(raw)

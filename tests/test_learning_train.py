@@ -1,0 +1,140 @@
+"""Sharded dataset storage, the split by episode, training and evaluation on synthetic samples."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from l2s_mj.errors import L2SError
+from l2s_mj.learning.dataset import DatasetManifest, EpisodeSamples, ShardedDataset, write_shard
+from l2s_mj.learning.evaluate import evaluate_checkpoint, markdown_table
+from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, make_input_layout, save_checkpoint
+from l2s_mj.learning.train import TrainConfig, train
+
+GRID = (4, 8, 8)
+SMALL_NET = NetConfig(grid=GRID, blocks=1, units=2, features=4, hidden=(32, 16), dropout=0.1)
+MAP_CONFIG = {"voxel_size": 0.4, "input_layout": make_input_layout(3, GRID, 0.4)}
+
+
+def synthetic_episode(scene, episode, count=48, seed=0):
+    rng = np.random.default_rng(seed * 1000 + episode)
+    inputs = rng.random((count, 6, *GRID)).astype(np.float16)
+    targets = inputs[:, 1, :, 2:6, 2:6].astype(np.float32).mean(axis=(1, 2, 3)) * 10.0
+    return EpisodeSamples(
+        scene=scene,
+        episode=episode,
+        inputs=inputs,
+        targets=targets.astype(np.float32),
+        step=np.repeat(np.arange(count // 8), 8).astype(np.int32)[:count],
+        pose=rng.normal(size=(count, 6)).astype(np.float32),
+        obs_surf=np.linspace(0, 5, count).astype(np.float32),
+    )
+
+
+def make_dataset(root, scene="train_city", episodes=6, count=48, map_config=MAP_CONFIG):
+    manifest = DatasetManifest.open_or_create(root, map_config)
+    for episode in range(episodes):
+        manifest.add(write_shard(root, synthetic_episode(scene, episode, count)), input_shape=(6, *GRID))
+    return manifest
+
+
+def test_shards_manifest_and_split_by_episode(tmp_path):
+    manifest = make_dataset(tmp_path / "data", episodes=10)
+    assert manifest.samples == 480 and manifest.bytes_per_sample() > 0
+    dataset = ShardedDataset(tmp_path / "data")
+    train_set, val_set = dataset.split(0.2, seed=3)
+    assert len(val_set.indices) == 2 and len(train_set.indices) == 8
+    assert not train_set.episodes() & val_set.episodes()
+    seen = {"train": set(), "val": set()}
+    for name, subset in (("train", train_set), ("val", val_set)):
+        count = 0
+        for batch in subset.batches(batch_size=32, shuffle=True, seed=1, buffer_samples=100):
+            assert batch["inputs"].dtype == np.float32 and batch["inputs"].shape[1:] == (6, *GRID)
+            seen[name] |= set(batch["episode"].tolist())
+            count += len(batch["targets"])
+        assert count == len(subset)
+    assert not seen["train"] & seen["val"]
+    assert seen["val"] == {e for _, e in val_set.episodes()}
+    ordered = np.concatenate([b["targets"] for b in dataset.all().batches(64, shuffle=False)])
+    np.testing.assert_array_equal(ordered, dataset.all().targets())
+
+
+def test_bad_dataset_folders(tmp_path):
+    with pytest.raises(L2SError, match="empty"):
+        (tmp_path / "empty").mkdir()
+        ShardedDataset(tmp_path / "empty")
+    make_dataset(tmp_path / "a", episodes=3)
+    other = {"voxel_size": 0.2, "input_layout": make_input_layout(3, GRID, 0.2)}
+    make_dataset(tmp_path / "b", episodes=2, map_config=other)
+    with pytest.raises(L2SError, match="map configuration differs"):
+        ShardedDataset([tmp_path / "a", tmp_path / "b"])
+    with pytest.raises(L2SError, match="map configuration differs"):
+        DatasetManifest.open_or_create(tmp_path / "a", other)
+    shard = tmp_path / "a" / "shards" / "train_city-000001.h5"
+    shard.write_bytes(shard.read_bytes()[:200])
+    with pytest.warns(UserWarning, match="train_city-000001.h5"):
+        dataset = ShardedDataset(tmp_path / "a")
+    assert {s.episode for s in dataset.shards} == {0, 2}
+
+
+def test_training_lowers_loss_resumes_and_evaluates(tmp_path):
+    torch.set_num_threads(1)
+    make_dataset(tmp_path / "train", episodes=6, count=64)
+    make_dataset(tmp_path / "other", scene="other_city", episodes=2, count=64)
+    config = TrainConfig(lr=3e-3, batch_size=32, max_epochs=3, patience=10, net=SMALL_NET)
+    out = tmp_path / "ckpt" / "model.pt"
+    first = train([tmp_path / "train"], out, config, progress=False)
+    assert first.epochs == 3 and out.is_file()
+    assert (tmp_path / "ckpt" / "model.loss.png").stat().st_size > 0
+    resumed = train([tmp_path / "train"], out, TrainConfig(**{**config.__dict__, "max_epochs": 6}), progress=False)
+    history = resumed.history
+    assert [row["epoch"] for row in history] == list(range(6))
+    lines = (tmp_path / "ckpt" / "model.metrics.jsonl").read_text().splitlines()
+    assert [json.loads(line)["epoch"] for line in lines] == list(range(6))
+    assert history[-1]["train_mse"] < history[0]["train_mse"]
+    assert min(row["val_loss"] for row in history) < history[0]["val_loss"]
+    result = evaluate_checkpoint(out, [tmp_path / "train", tmp_path / "other"])
+    names = [row["name"] for row in result["rows"]]
+    assert names == ["train_city train", "train_city test", "other_city"]
+    assert [row["samples"] for row in result["rows"]] == [320, 64, 128]
+    assert "Spearman's rho" in markdown_table(result)
+
+
+def test_eval_model_where_prediction_is_target(tmp_path):
+    torch.manual_seed(0)
+    model = ScoreNet(SMALL_NET).eval()
+    meta = CheckpointMeta(net=SMALL_NET, target_mean=2.0, target_std=3.0, input_layout=MAP_CONFIG["input_layout"])
+    save_checkpoint(tmp_path / "model.pt", model, meta)
+    manifest = DatasetManifest.open_or_create(tmp_path / "data", MAP_CONFIG)
+    for episode in range(2):
+        samples = synthetic_episode("city", episode)
+        with torch.no_grad():
+            output = model(torch.from_numpy(samples.inputs.astype(np.float32))).numpy()
+        samples.targets = meta.denormalise(output).astype(np.float32)
+        manifest.add(write_shard(tmp_path / "data", samples))
+    result = evaluate_checkpoint(tmp_path / "model.pt", [tmp_path / "data"])
+    (row,) = result["rows"]
+    assert row["spearman"] == pytest.approx(1.0, abs=1e-9)
+    assert row["mse"] < 1e-8
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ShardedDataset(tmp_path / "data")
+
+
+def test_open_adopts_renamed_shards_and_drops_partial_ones(tmp_path):
+    root = tmp_path / "data"
+    make_dataset(root, episodes=2)
+    write_shard(root, synthetic_episode("train_city", 2))  # killed after the rename, before the manifest
+    partial = root / "shards" / ".train_city-000003.h5.abc.tmp"
+    partial.write_bytes(b"half a shard")
+    broken = root / "shards" / "train_city-000004.h5"
+    broken.write_bytes(b"not hdf5")
+    manifest = DatasetManifest.open_or_create(root, MAP_CONFIG)
+    assert manifest.finished_episodes("train_city") == {0, 1, 2}
+    assert not partial.exists() and not broken.exists()
+    assert DatasetManifest.load(root).samples == 3 * 48
+    with pytest.raises(L2SError, match="other settings"):
+        DatasetManifest.open_or_create(tmp_path / "gen", MAP_CONFIG, {"steps": 5}).save()
+        DatasetManifest.open_or_create(tmp_path / "gen", MAP_CONFIG, {"steps": 6})

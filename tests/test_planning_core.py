@@ -1,0 +1,127 @@
+"""Pose lattice keys, the candidate set and lazy vs exact greedy selection (no scene needed)."""
+
+import numpy as np
+import pytest
+
+from l2s_mj.errors import L2SError
+from l2s_mj.planning import CandidateSet, GreedySelector, PoseLattice, within_bounds
+
+RIGHT, LEFT, DOWN, UP, FORWARD, BACKWARD, YAW_LEFT, YAW_RIGHT, TURN = range(9)
+
+
+def walk(lattice, key, moves):
+    key = np.asarray(key)[None]
+    for move in moves:
+        key = lattice.neighbours(key)[:, move]
+    return key[0]
+
+
+def test_two_paths_to_a_pose_give_one_key():
+    lattice = PoseLattice()
+    start = lattice.keys([1.234, -5.6, 10.0, 35.0, 0.0, 0.0])[0]
+    a = walk(lattice, start, [FORWARD, YAW_LEFT, RIGHT, YAW_RIGHT, FORWARD])
+    b = walk(lattice, start, [FORWARD, FORWARD, YAW_LEFT, RIGHT, YAW_RIGHT])
+    c = walk(lattice, start, [TURN, BACKWARD, BACKWARD, TURN, YAW_LEFT, RIGHT, YAW_RIGHT])
+    assert tuple(a) == tuple(b) == tuple(c)
+
+
+def test_long_random_walk_and_its_reverse_return_exactly():
+    lattice = PoseLattice()
+    start = lattice.keys([0.0, 0.0, 20.0, 0.0, 0.0, 0.0])[0]
+    inverse = {RIGHT: LEFT, LEFT: RIGHT, DOWN: UP, UP: DOWN, FORWARD: BACKWARD, BACKWARD: FORWARD,
+               YAW_LEFT: YAW_RIGHT, YAW_RIGHT: YAW_LEFT, TURN: TURN}
+    moves = list(np.random.default_rng(3).integers(0, 9, size=500))
+    end = walk(lattice, start, moves)
+    back = walk(lattice, end, [inverse[m] for m in reversed(moves)])
+    assert tuple(back) == tuple(start)
+
+
+def test_neighbours_follow_the_camera_axes_and_yaw_stays_on_5_degrees():
+    lattice = PoseLattice()
+    key = lattice.keys([10.0, 20.0, 30.0, 90.0, 0.0, 0.0])
+    poses = lattice.poses(lattice.neighbours(key)[0])
+    assert poses.shape == (9, 6)
+    np.testing.assert_allclose(poses[FORWARD, :3], [10.0, 22.5, 30.0], atol=1e-9)
+    np.testing.assert_allclose(poses[RIGHT, :3], [12.5, 20.0, 30.0], atol=1e-9)
+    np.testing.assert_allclose(poses[DOWN, :3], [10.0, 20.0, 27.5], atol=1e-9)
+    np.testing.assert_allclose(poses[YAW_LEFT:, 3], [115.0, 65.0, 270.0])
+    steps = np.random.default_rng(0).integers(0, 9, size=200)
+    key = lattice.keys([0, 0, 0, 0, 0, 0])
+    for move in steps:
+        key = lattice.neighbours(key)[:, move]
+        assert lattice.poses(key)[0, 3] % 5 == 0
+
+
+def test_snap_and_bad_poses():
+    lattice = PoseLattice(tolerance=0.01)
+    np.testing.assert_allclose(lattice.snap([1.004, 2.0, 3.0, 362.0, 7.0, 1.0])[0],
+                               [1.0, 2.0, 3.0, 0.0, 0.0, 0.0])
+    with pytest.raises(L2SError):
+        lattice.keys([np.nan, 0, 0, 0, 0, 0])
+    with pytest.raises(L2SError):
+        PoseLattice(yaw_turn_deg=7)
+
+
+def test_candidate_set_bounds_visits_and_collisions():
+    lattice = PoseLattice()
+    candidates = CandidateSet(lattice, [-3.0, -3.0, -3.0], [3.0, 3.0, 3.0])
+    start = lattice.keys([0, 0, 0, 0, 0, 0])
+    assert list(candidates.add(start)) == [0]
+    assert len(candidates.add(start)) == 0
+    assert len(candidates.add(lattice.keys([5.0, 0, 0, 0, 0, 0]))) == 0
+    free = candidates.expand(0, lambda positions: positions[:, 2] < -1.0)
+    assert len(free) == 8 and len(candidates) == 9
+    assert within_bounds(lattice.poses(free), [-3] * 3, [3] * 3).all()
+    candidates.visit(0)
+    assert candidates.is_active[0]
+    candidates.visit(0)
+    assert not candidates.is_active[0]
+    assert len(candidates.add(start)) == 0 and len(candidates) == 8
+
+
+def coverage_problem(seed=0, poses=40, items=300):
+    """A weighted coverage function: submodular, so lazy greedy must equal exact greedy."""
+    rng = np.random.default_rng(seed)
+    sees = rng.random((poses, items)) < 0.08
+    weights = rng.random(items)
+    return sees, weights
+
+
+def run_greedy(lazy, steps=15):
+    sees, weights = coverage_problem()
+    lattice = PoseLattice()
+    candidates = CandidateSet(lattice, [-1e3] * 3, [1e3] * 3, max_visits=2)
+    candidates.add(lattice.keys(np.c_[np.arange(len(sees)) * 3.0, np.zeros((len(sees), 5))]))
+    covered = np.zeros(sees.shape[1], dtype=bool)
+
+    def score(poses):
+        rows = np.rint(poses[:, 0] / 3.0).astype(int)
+        return (sees[rows] & ~covered).astype(float) @ weights
+
+    selector = GreedySelector(score, lazy=lazy)
+    chosen = []
+    for step in range(steps):
+        index = selector.select(candidates, step)
+        chosen.append(index)
+        covered |= sees[index]
+        candidates.visit(index)
+    return chosen, selector.stats
+
+
+def test_lazy_greedy_equals_exact_on_a_submodular_function_and_saves_scores():
+    lazy_choice, lazy_stats = run_greedy(True)
+    exact_choice, exact_stats = run_greedy(False)
+    assert lazy_choice == exact_choice
+    assert exact_stats.saved == 0
+    assert lazy_stats.exhaustive == exact_stats.exhaustive
+    assert 0 < lazy_stats.saved < lazy_stats.exhaustive
+
+
+def test_no_candidates_left_is_an_error():
+    lattice = PoseLattice()
+    candidates = CandidateSet(lattice, [-1] * 3, [1] * 3, max_visits=1)
+    candidates.add(lattice.keys([0, 0, 0, 0, 0, 0]))
+    selector = GreedySelector(lambda poses: np.zeros(len(poses)))
+    candidates.visit(selector.select(candidates, 0))
+    with pytest.raises(L2SError, match="no candidate"):
+        selector.select(candidates, 1)
