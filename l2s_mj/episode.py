@@ -41,7 +41,7 @@ class EpisodeConfig:
     noise: str = "none"
     camera: CameraSpec = field(default_factory=CameraSpec)
     utility_stride: int = 8
-    ray_bin_deg: float | None = None
+    ray_bin_deg: float | None = None  # None: the mapping room's DEFAULT_RAY_BIN_DEG
     lazy: bool = True
     rerun_path: str | None = None
     rerun_every: int = 10
@@ -67,10 +67,10 @@ class EpisodeConfig:
             raise L2SError(f"episode: start_index must be >= 0, got {self.start_index}")
         if self.utility_stride < 1 or self.rerun_every < 1:
             raise L2SError("episode: utility_stride and rerun_every must be >= 1")
-        from l2s_mj.sensor import NOISE_LEVELS
+        from l2s_mj.sensor import SENSOR_NOISES
 
-        if self.noise not in NOISE_LEVELS:
-            raise L2SError(f"noise level {self.noise!r}: unknown (choose from {', '.join(NOISE_LEVELS)})")
+        if self.noise not in SENSOR_NOISES:
+            raise L2SError(f"noise level {self.noise!r}: unknown (choose from {', '.join(SENSOR_NOISES)})")
 
     def to_dict(self) -> dict:
         values = asdict(self)
@@ -96,6 +96,7 @@ class StepState:
     scores: np.ndarray | None = None
     chosen: int = 0
     collided: bool = False
+    stereo_pair: tuple | None = None
 
 
 class Observer(Protocol):
@@ -206,23 +207,29 @@ def _random_poses(rng, scene, count: int) -> np.ndarray:
     return poses
 
 
-def _box_collides_truth(scene, positions: np.ndarray, size: float) -> np.ndarray:
-    """bool [K]: a cube of edge ``size`` centred at each position overlaps an occupied voxel."""
-    occupied = np.asarray(scene.occupied, dtype=np.int64)
-    table = np.zeros(np.add(occupied.shape, 1), dtype=np.int64)
-    table[1:, 1:, 1:] = occupied.cumsum(0).cumsum(1).cumsum(2)
-    origin = np.asarray(scene.grid_origin, dtype=np.float64)
-    shape = np.asarray(occupied.shape)
-    rel = (positions - origin) / scene.voxel_size
-    half = 0.5 * size / scene.voxel_size
-    lo = np.clip(np.floor(rel - half).astype(np.int64), 0, shape)
-    hi = np.clip(np.floor(rel + half).astype(np.int64) + 1, 0, shape)
-    x0, y0, z0 = lo.T
-    x1, y1, z1 = hi.T
-    total = (table[x1, y1, z1] - table[x0, y1, z1] - table[x1, y0, z1] - table[x1, y1, z0]
-             + table[x0, y0, z1] + table[x0, y1, z0] + table[x1, y0, z0] - table[x0, y0, z0])
-    outside = np.any((rel - half < 0) | (rel + half > shape), axis=1)
-    return (total > 0) | outside
+class GroundTruthOccupancy:
+    """Box queries against a scene's solid ground-truth occupancy (a 3D summed-volume table)."""
+
+    def __init__(self, scene):
+        occupied = np.asarray(scene.occupied, dtype=np.int32)
+        self.shape = np.asarray(occupied.shape)
+        self.table = np.zeros(self.shape + 1, dtype=np.int64)
+        self.table[1:, 1:, 1:] = occupied.cumsum(0, dtype=np.int64).cumsum(1).cumsum(2)
+        self.origin = np.asarray(scene.grid_origin, dtype=np.float64)
+        self.voxel_size = float(scene.voxel_size)
+
+    def collides(self, positions, size: float = 1.0) -> np.ndarray:
+        """bool [K]: a cube of edge ``size`` centred at each position overlaps an occupied voxel
+        (or leaves the grid)."""
+        rel = (np.atleast_2d(positions) - self.origin) / self.voxel_size
+        half = 0.5 * size / self.voxel_size
+        lo = np.clip(np.floor(rel - half).astype(np.int64), 0, self.shape)
+        hi = np.clip(np.ceil(rel + half).astype(np.int64), 0, self.shape)
+        (x0, y0, z0), (x1, y1, z1), t = lo.T, hi.T, self.table
+        total = (t[x1, y1, z1] - t[x0, y1, z1] - t[x1, y0, z1] - t[x1, y1, z0]
+                 + t[x0, y0, z1] + t[x0, y1, z0] + t[x1, y0, z0] - t[x0, y0, z0])
+        outside = np.any((rel - half < 0) | (rel + half > self.shape), axis=1)
+        return (total > 0) | outside
 
 
 def start_poses(scene, count: int, seed: int, lattice: PoseLattice | None = None,
@@ -233,6 +240,7 @@ def start_poses(scene, count: int, seed: int, lattice: PoseLattice | None = None
     every utility starts from the same poses.
     """
     lattice = lattice or PoseLattice()
+    truth = GroundTruthOccupancy(scene)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5747]))
     found: list[np.ndarray] = []
     drawn = 0
@@ -243,7 +251,7 @@ def start_poses(scene, count: int, seed: int, lattice: PoseLattice | None = None
         everything = np.concatenate([keys[:, None, :], lattice.neighbours(keys)], axis=1)
         all_poses = lattice.poses(everything.reshape(-1, 4))
         ok = within_bounds(all_poses, scene.bounds_min, scene.bounds_max)
-        ok &= ~_box_collides_truth(scene, all_poses[:, :3], collision_box_m)
+        ok &= ~truth.collides(all_poses[:, :3], collision_box_m)
         good = ok.reshape(len(poses), 10).all(axis=1)
         found.extend(poses[good])
     if len(found) < count:
@@ -297,38 +305,56 @@ class World:
     def __init__(self, config: EpisodeConfig, model=None):
         import mujoco
 
-        from l2s_mj.mapping import VoxelMap, grid_for_scene
+        from l2s_mj.mapping import Grid, VoxelMap
         from l2s_mj.scenes import load_scene
-        from l2s_mj.sensor import DepthCamera
+        from l2s_mj.sensor import DepthCamera, StereoDepth
 
         self.config = config
         self.scene = load_scene(config.scene)
         self.model = model if model is not None else mujoco.MjModel.from_xml_path(str(self.scene.xml_path))
-        self.camera = DepthCamera(self.model, config.camera, backend=config.render_backend)
+        backend = "render" if config.noise == "stereo" else config.render_backend
+        self.camera = DepthCamera(self.model, config.camera, backend=backend)
+        self.stereo = StereoDepth(self.camera) if config.noise == "stereo" else None
+        self.stereo_pair = None
         self.rig = RigCollision(self.model)
-        self.grid = grid_for_scene(self.scene)
-        self._new_map = lambda: VoxelMap(self.grid)
+        self.grid = Grid.from_scene(self.scene)
         self.surface_flat = np.ravel_multi_index(
             np.asarray(self.scene.surface_voxels, dtype=np.int64).T, tuple(self.scene.grid_shape))
-        self.map = self._new_map()
+        self.map = VoxelMap(self.grid)
 
     def reset_map(self, start_pose) -> None:
-        self.map = self._new_map()
+        from l2s_mj.mapping import VoxelMap
+
+        self.map = VoxelMap(self.grid)
         self.map.clear_box(np.asarray(start_pose[:3], float), self.config.clear_box_m)
 
     def measure(self, pose, step: int, noise: str | None = None):
         """Render depth at ``pose`` (with noise), reduce it to rays; returns (frame, rays, seconds)."""
-        from l2s_mj.mapping import reduce_rays
         from l2s_mj.sensor import apply_noise
 
         noise = self.config.noise if noise is None else noise
         start = time.perf_counter()
-        frame = self.camera.render(Pose.from_array(pose))
-        if noise != "none":
-            seed = np.random.SeedSequence([self.config.seed, self.config.start_index, step]).generate_state(1)[0]
-            frame = apply_noise(frame, noise, seed=int(seed))
-        rays = reduce_rays(frame.to_rays(), self.config.ray_bin_deg)
+        self.stereo_pair = None
+        if noise == "stereo":
+            self.stereo_pair = self.camera.render_stereo(Pose.from_array(pose))
+            frame = self.stereo.depth_from_pair(*self.stereo_pair, Pose.from_array(pose))
+        else:
+            frame = self.camera.render(Pose.from_array(pose))
+        if noise not in ("none", "stereo"):
+            rng = np.random.default_rng([self.config.seed, self.config.start_index, step])
+            frame = apply_noise(frame, noise, seed=rng)
+        rays = self.reduce(frame)
         return frame, rays, time.perf_counter() - start
+
+    def reduce(self, frame):
+        """The rays a depth frame inserts into the map (the configured ray reduction)."""
+        from l2s_mj.mapping import reduce_rays
+
+        return reduce_rays(frame.to_rays(), self.config.ray_bin_deg)
+
+    def ground_truth_rays(self, pose):
+        """Noise-free rays measured at ``pose`` (a Pose or [6]; the oracle's and datagen's ray source)."""
+        return self.reduce(self.camera.render(pose if isinstance(pose, Pose) else Pose.from_array(pose)))
 
     def integrate(self, rays) -> float:
         start = time.perf_counter()
@@ -357,27 +383,30 @@ class Explorer:
 
     def __init__(self, config: EpisodeConfig, model=None, observer: Observer | None = None):
         from l2s_mj.utilities import make_utility
+        from l2s_mj.utilities.registry import utility_class
 
+        utility_class(config.utility)
         self.config = config
         self.world = World(config, model=model)
-        self.scene = self.world.scene
-        self.lattice = PoseLattice()
-        self.start_pose = start_poses(self.scene, config.start_index + 1, config.seed, self.lattice,
-                                      config.collision_box_m)[config.start_index]
-        self.context = self._utility_context()
-        self.utility = make_utility(config.utility, **self.context)
+        try:
+            self.scene = self.world.scene
+            self.lattice = PoseLattice()
+            self.start_pose = start_poses(self.scene, config.start_index + 1, config.seed, self.lattice,
+                                          config.collision_box_m)[config.start_index]
+            self.context = self._utility_context()
+            self.utility = make_utility(config.utility, **self.context)
+        except BaseException:
+            self.world.close()
+            raise
         self.observer = observer
         self.recorder = None
         self.t = 0
 
     def _utility_context(self) -> dict:
-        from l2s_mj.sensor import ground_truth_ray_source
-
         return {
             "camera_spec": self.config.camera,
             "surface_flat": self.world.surface_flat,
-            "ray_source": ground_truth_ray_source(self.world.model, self.config.camera,
-                                                  self.config.ray_bin_deg, self.config.render_backend),
+            "ray_source": self.world.ground_truth_rays,
             "stride": self.config.utility_stride,
             "device": self.config.device,
             "seed": self.config.seed,
@@ -428,7 +457,7 @@ class Explorer:
         scored_before = self.selector.stats.score_seconds
         while True:
             entry = self.selector.select(self.candidate_set, self.t)
-            if not self.world.map_collides(self.candidate_set.poses([entry]))[0]:
+            if not self.world.map_collides(self.candidate_set.poses([entry])[:, :3])[0]:
                 break
             self.candidate_set.drop(entry)
         scoring = self.selector.stats.score_seconds - scored_before
@@ -469,7 +498,8 @@ class Explorer:
             t=self.t, map=self.world.map, pose=pose, neighbours=self.lattice.poses(neighbour_keys)
             if len(neighbour_keys) else np.zeros((0, 6)), obs_surf=obs_surf, scene=self.scene,
             episode_seed=self.config.seed, start_index=self.config.start_index, context=self.context,
-            frame=frame, candidates=candidate_poses, scores=scores, chosen=int(index), collided=collided)
+            frame=frame, candidates=candidate_poses, scores=scores, chosen=int(index), collided=collided,
+            stereo_pair=self.world.stereo_pair)
         if self.observer is not None:
             self.observer.on_step(state)
         if self.recorder is not None:
@@ -533,7 +563,10 @@ def replay(trace: Trace, scene: str | None = None) -> np.ndarray:
     config_values.update(noise="none", rerun_path=None)
     if scene is not None:
         config_values["scene"] = scene
-    config = EpisodeConfig(**config_values)
+    try:
+        config = EpisodeConfig(**config_values)
+    except TypeError as error:
+        raise L2SError(f"trace: its config does not fit this version ({error})") from None
     world = World(config)
     try:
         if world.scene.name != trace.scene or scene_fingerprint(world.scene) != trace.scene_fingerprint:

@@ -4,7 +4,7 @@ Timeline ``step``. Entities: ``world/camera`` (Transform3D + Pinhole, RDF), its 
 (and ``rgb`` when logged), ``world/map`` (occupied voxels coloured by uncertainty, every k steps,
 through the mapping room's ``log_map``), ``world/candidates`` (coloured by score) and
 ``world/chosen``, ``world/trajectory``, the scalar ``obs_surf``; static ``world/scene`` (the
-ground-truth visual mesh, optional).
+ground-truth visual mesh: optional, and left out above ``MESH_FACE_LIMIT`` faces).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 from l2s_mj.errors import L2SError
 
 DEPTH_LOG_WIDTH = 160
+MESH_FACE_LIMIT = 2_000_000
 CAMERA_ENTITY = "world/camera"
 ENTITIES = ("world/camera", "world/camera/depth", "world/map", "world/candidates", "world/chosen",
             "world/trajectory", "obs_surf")
@@ -90,7 +91,7 @@ class RunRecorder:
                                                   camera_xyz=rr.ViewCoordinates.RDF), static=True)
         if mesh:
             vertices, faces = scene_mesh(self.world.model)
-            if len(faces):
+            if 0 < len(faces) <= MESH_FACE_LIMIT:
                 self.stream.log("world/scene", rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces,
                                                          albedo_factor=[200, 200, 200, 255]), static=True)
 
@@ -109,6 +110,9 @@ class RunRecorder:
             depth = depth[: self.world.config.camera.height // self.factor, : self.world.config.camera.width // self.factor]
             stream.log(f"{CAMERA_ENTITY}/depth",
                        rr.DepthImage(np.clip(depth * 1000.0, 0, 65535).astype(np.uint16), meter=1000.0))
+        if state.stereo_pair is not None:
+            for side, image in zip(("left", "right"), state.stereo_pair):
+                stream.log(f"{CAMERA_ENTITY}/{side}_rgb", rr.Image(image[::self.factor, ::self.factor]))
         if state.candidates is not None and len(state.candidates):
             stream.log("world/candidates", rr.Points3D(state.candidates[:, :3], colors=score_colours(state.scores),
                                                        radii=0.3))

@@ -68,17 +68,16 @@ def episode_seed(base_seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([int(base_seed), int(episode), 0x4C32]).generate_state(1)[0] >> 1)
 
 
-def map_configuration(camera: CameraSpec | None = None) -> dict:
+def map_configuration(voxel_size: float) -> dict:
     """The map configuration that datagen records in the manifest (and training in checkpoints)."""
-    from l2s_mj.learning.model import make_input_layout
-    from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, MultiscaleConfig, SensorModel
+    from l2s_mj.learning.model import multiscale_layout
+    from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, MultiScaleConfig, SensorModel
 
-    multiscale = MultiscaleConfig()
-    sensor = SensorModel()
+    multiscale = MultiScaleConfig()
     return {
-        "input_layout": make_input_layout(multiscale.levels, multiscale.network_grid, multiscale.voxel_size),
-        "multiscale": _plain(asdict(multiscale)),
-        "sensor_model": _plain(asdict(sensor)),
+        "voxel_size": float(voxel_size),
+        "input_layout": multiscale_layout(multiscale, voxel_size),
+        "sensor_model": _plain(asdict(SensorModel())),
         "ray_bin_deg": DEFAULT_RAY_BIN_DEG,
     }
 
@@ -97,24 +96,27 @@ class SampleRecorder:
     """Episode observer: x(M_t, p) and s(M_t, p) for every collision-free neighbour p at every step."""
 
     def __init__(self):
-        from l2s_mj.mapping import MultiscaleConfig
+        from l2s_mj.mapping import MultiScaleConfig
 
-        self.multiscale = MultiscaleConfig()
+        self.multiscale = MultiScaleConfig()
         self.inputs: list[np.ndarray] = []
         self.targets: list[np.ndarray] = []
         self.steps: list[np.ndarray] = []
         self.poses: list[np.ndarray] = []
         self.obs_surf: list[np.ndarray] = []
+        self.mask = None
 
     def on_step(self, state) -> None:
-        from l2s_mj.mapping import multiscale_input, oracle_gains
+        from l2s_mj.mapping import multiscale_input, oracle_gains, surface_mask
 
         poses = np.asarray(state.neighbours, dtype=np.float64).reshape(-1, 6)
         if not len(poses):
             return
+        if self.mask is None:
+            self.mask = surface_mask(state.map, state.context["surface_flat"])
         ray_source = state.context["ray_source"]
         inputs = multiscale_input(state.map, poses, self.multiscale)
-        gains = oracle_gains(state.map, state.context["surface_flat"], [ray_source(pose) for pose in poses])
+        gains = oracle_gains(state.map, self.mask, [ray_source(pose) for pose in poses])
         count = len(poses)
         self.inputs.append(inputs.numpy().astype(np.float16))
         self.targets.append(np.asarray(gains, dtype=np.float32))
@@ -124,9 +126,8 @@ class SampleRecorder:
 
     def samples(self, scene: str, episode: int, seconds: float) -> EpisodeSamples:
         if not self.targets:
-            from l2s_mj.mapping import MultiscaleConfig
-
-            shape = (0, 2 * self.multiscale.levels, *MultiscaleConfig().network_grid)
+            forward, left, up = self.multiscale.size
+            shape = (0, self.multiscale.channels, up, left, forward)
             return EpisodeSamples(scene, episode, np.zeros(shape, np.float16), np.zeros(0, np.float32),
                                   np.zeros(0, np.int32), np.zeros((0, 6), np.float32), np.zeros(0, np.float32),
                                   seconds)
@@ -211,9 +212,13 @@ class _PoolRunner:
             self.pool.shutdown(wait=True, cancel_futures=True)
 
 
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+
+
 def _worker_setup() -> None:
+    """One thread per worker process (the pool already uses every core)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ.update(WORKER_ENV)
 
 
 class _RayRunner:
@@ -224,7 +229,7 @@ class _RayRunner:
 
         self.ray = ray
         if not ray.is_initialized():
-            env = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+            env = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **WORKER_ENV}
             try:
                 if address == "local":
                     ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": env},
@@ -281,8 +286,9 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
     from l2s_mj.scenes import load_scene
 
     out = Path(out)
-    scene_name = load_scene(config.scene).name
-    manifest = DatasetManifest.open_or_create(out, map_configuration(config.camera),
+    scene = load_scene(config.scene)
+    scene_name = scene.name
+    manifest = DatasetManifest.open_or_create(out, map_configuration(scene.voxel_size),
                                               config.generator_settings(scene_name))
     finished = manifest.finished_episodes(scene_name)
     runner = _RayRunner(config, ray_address) if ray_address else _PoolRunner(config, max(1, workers or os.cpu_count() or 1))

@@ -238,31 +238,57 @@ def channel_names(scales: int) -> list[str]:
     return [f"{kind}_l{level}" for level in range(1, scales + 1) for kind in ("occupancy", "uncertainty")]
 
 
-def make_input_layout(scales: int, grid, voxel_size: float, channels=None) -> dict:
+def make_input_layout(scales: int, grid, voxel_size: float, channels=None, **extra) -> dict:
     """The input layout dict stored in checkpoints and compared by ``check_input_layout``.
 
     ``grid`` is the (D, H, W) cells per scale in the network's order (D vertical); ``voxel_size`` the
-    map's voxel size r (m); ``channels`` defaults to ``channel_names(scales)``.
+    map's voxel size r (m); ``channels`` defaults to ``channel_names(scales)``; ``extra`` adds
+    further fields that must match (plain numbers, strings or lists).
     """
     return {
         "scales": int(scales),
         "grid": [int(g) for g in grid],
         "voxel_size": float(voxel_size),
         "channels": list(channels) if channels is not None else channel_names(int(scales)),
+        **extra,
     }
+
+
+def multiscale_layout(multiscale, voxel_size: float) -> dict:
+    """The input layout of ``l2s_mj.mapping.MultiScaleConfig`` ``multiscale`` on a map of ``voxel_size``.
+
+    The mapping room's size is (forward, left, up); the network sees (D, H, W) = (up, left, forward).
+    Datagen records this layout and the ``learned`` utility checks a checkpoint against it.
+    """
+    forward, left, up = (int(n) for n in multiscale.size)
+    return make_input_layout(
+        len(multiscale.levels),
+        (up, left, forward),
+        voxel_size,
+        levels=[int(level) for level in multiscale.levels],
+        forward_shift=float(multiscale.forward_shift),
+        outside_occupancy=float(multiscale.outside_occupancy),
+        outside_uncertainty=float(multiscale.outside_uncertainty),
+    )
+
+
+CORE_LAYOUT_FIELDS = ("scales", "grid", "voxel_size", "channels")
 
 
 def check_input_layout(meta: CheckpointMeta, expected: dict) -> None:
     """Raise L2SError naming the first field where the checkpoint's input layout differs from ``expected``.
 
-    Layouts are plain dicts, e.g. ``{"scales": 3, "grid": [8, 16, 16], "voxel_size": 0.4,
-    "channels": [...]}``; numbers compare with a small tolerance, a field missing on either side
-    is a mismatch.
+    Layouts are dicts from ``make_input_layout`` / ``multiscale_layout``. The core fields (scales,
+    grid, voxel_size, channels) must be present on both sides and equal; any further field is
+    compared where both sides have it. Numbers compare with a small tolerance.
     """
     layout = meta.input_layout
-    for key in sorted(set(layout) | set(expected)):
-        if key not in layout or key not in expected:
-            raise L2SError(f"checkpoint input layout: field '{key}' present on one side only")
+    for key in CORE_LAYOUT_FIELDS:
+        if key not in layout:
+            raise L2SError(f"checkpoint input layout: field '{key}' missing from the checkpoint")
+        if key not in expected:
+            raise L2SError(f"checkpoint input layout: field '{key}' missing from the expected layout")
+    for key in [*CORE_LAYOUT_FIELDS, *sorted((set(layout) & set(expected)) - set(CORE_LAYOUT_FIELDS))]:
         have, want = layout[key], expected[key]
         if not _layout_equal(have, want):
             raise L2SError(f"checkpoint input layout: {key} is {have}, the map configuration expects {want}")

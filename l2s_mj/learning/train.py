@@ -23,7 +23,7 @@ import torch
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
 from l2s_mj.learning.dataset import ShardedDataset, episode_key
-from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, make_input_layout, save_checkpoint
+from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, save_checkpoint
 
 STATE_FORMAT = "l2s-train-state"
 
@@ -84,13 +84,10 @@ def weight_penalty(model: ScoreNet) -> torch.Tensor:
 
 
 def layout_from_map_config(map_config: dict) -> dict:
-    """The checkpoint input layout recorded by datagen in the dataset's map configuration."""
-    if "input_layout" in map_config:
-        return dict(map_config["input_layout"])
-    try:
-        return make_input_layout(map_config["scales"], map_config["grid"], map_config["voxel_size"])
-    except KeyError as error:
-        raise L2SError(f"dataset: map configuration lacks '{error.args[0]}'") from None
+    """The checkpoint input layout that datagen recorded in the dataset's map configuration."""
+    if "input_layout" not in map_config:
+        raise L2SError("dataset: map configuration lacks 'input_layout'")
+    return dict(map_config["input_layout"])
 
 
 def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = True, progress: bool = True) -> TrainResult:

@@ -69,10 +69,26 @@ def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolutio
                 ox, oy, oz, dx, dy, dz, gx, gy, gz, resolution
             )
             flat = (ix * ny + iy) * nz + iz
+            # Fast path: one axis strictly first; ties (edges, corners) go to dda_next_axes.
             while True:
                 count += 1
-                last_x, last_y, last_z = ix, iy, iz
-                axes, t = dda_next_axes(tx, ty, tz, sx, sy, sz, length)
+                if tx < ty and tx < tz:
+                    if tx > length or (sx < 0 and tx == length):
+                        axes = 0
+                    else:
+                        axes = 1
+                elif ty < tx and ty < tz:
+                    if ty > length or (sy < 0 and ty == length):
+                        axes = 0
+                    else:
+                        axes = 2
+                elif tz < tx and tz < ty:
+                    if tz > length or (sz < 0 and tz == length):
+                        axes = 0
+                    else:
+                        axes = 4
+                else:
+                    axes, t = dda_next_axes(tx, ty, tz, sx, sy, sz, length)
                 if axes == 0:
                     if hit:
                         end_flat[i] = flat
@@ -94,6 +110,7 @@ def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolutio
                     flat += sz
                 if ix < 0 or iy < 0 or iz < 0 or ix >= nx or iy >= ny or iz >= nz:
                     break
+                last_x, last_y, last_z = ix, iy, iz
         visits += count
         lo_x = min(lo_x, last_x)
         lo_y = min(lo_y, last_y)
@@ -109,10 +126,16 @@ def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolutio
 
 @njit(cache=True)
 def apply_marks(mark, box, shape, logodds, counts, states, log_hit, log_miss, log_min, log_max,
-                log_free, log_occupied, max_count, dirty, block_shift, out_flat, out_hit):
-    """Update every marked voxel of the box once (hit or miss, count + 1), clear marks, list them."""
+                log_free, log_occupied, max_count, cell_flags, out_flat, out_hit, out_cells):
+    """Update every marked voxel of the box once (hit or miss, count + 1), clear marks, list them.
+
+    Also lists (once each, flagged in ``cell_flags``) the level-1 cells holding updated voxels.
+    Returns (voxels, cells).
+    """
     ny, nz = shape[1], shape[2]
+    cy_size, cz_size = cell_flags.shape[1], cell_flags.shape[2]
     k = 0
+    n_cells = 0
     for ix in range(box[0], box[3] + 1):
         for iy in range(box[1], box[4] + 1):
             row = (ix * ny + iy) * nz
@@ -136,11 +159,14 @@ def apply_marks(mark, box, shape, logodds, counts, states, log_hit, log_miss, lo
                     states[v] = OCCUPIED
                 else:
                     states[v] = UNKNOWN
-                dirty[ix >> block_shift, iy >> block_shift, iz >> block_shift] = 1
+                if cell_flags[ix >> 1, iy >> 1, iz >> 1] == 0:
+                    cell_flags[ix >> 1, iy >> 1, iz >> 1] = 1
+                    out_cells[n_cells] = ((ix >> 1) * cy_size + (iy >> 1)) * cz_size + (iz >> 1)
+                    n_cells += 1
                 out_flat[k] = v
                 out_hit[k] = m == 2
                 k += 1
-    return k
+    return k, n_cells
 
 
 @njit(cache=True)
@@ -209,83 +235,125 @@ def _voxel_weight(c, size, n):
 
 
 @njit(parallel=True, cache=True)
-def refresh_level_one(blocks, block_size, logodds, counts, shape, u_table, use_max, occ, unc):
-    """Recompute level-1 cells (2^3 voxels) inside the given coarse blocks."""
-    nx, ny, nz = shape[0], shape[1], shape[2]
-    cells = block_size // 2
-    mx, my, mz = occ.shape[0], occ.shape[1], occ.shape[2]
-    for b in prange(blocks.shape[0]):
-        for cx in range(blocks[b, 0] * cells, min((blocks[b, 0] + 1) * cells, mx)):
-            for cy in range(blocks[b, 1] * cells, min((blocks[b, 1] + 1) * cells, my)):
-                for cz in range(blocks[b, 2] * cells, min((blocks[b, 2] + 1) * cells, mz)):
-                    occ_acc = 0.0
-                    unc_acc = 0.0
-                    n = 0
-                    for ix in range(2 * cx, min(2 * cx + 2, nx)):
-                        for iy in range(2 * cy, min(2 * cy + 2, ny)):
-                            for iz in range(2 * cz, min(2 * cz + 2, nz)):
-                                v = (ix * ny + iy) * nz + iz
-                                p = 1.0 / (1.0 + math.exp(-np.float64(logodds[v])))
-                                occ_acc = max(occ_acc, p) if use_max else occ_acc + p
-                                unc_acc += u_table[counts[v]]
-                                n += 1
-                    occ[cx, cy, cz] = occ_acc if use_max else occ_acc / n
-                    unc[cx, cy, cz] = unc_acc / n
-
-
-@njit(parallel=True, cache=True)
-def refresh_coarser(blocks, block_size, level, shape, use_max, child_occ, child_unc, occ, unc):
-    """Recompute level ``level`` cells inside the coarse blocks from level ``level - 1``."""
-    child_size = 1 << (level - 1)
-    cells = block_size >> level
-    mx, my, mz = occ.shape[0], occ.shape[1], occ.shape[2]
-    kx, ky, kz = child_occ.shape[0], child_occ.shape[1], child_occ.shape[2]
-    for b in prange(blocks.shape[0]):
-        for cx in range(blocks[b, 0] * cells, min((blocks[b, 0] + 1) * cells, mx)):
-            for cy in range(blocks[b, 1] * cells, min((blocks[b, 1] + 1) * cells, my)):
-                for cz in range(blocks[b, 2] * cells, min((blocks[b, 2] + 1) * cells, mz)):
-                    occ_acc = 0.0
-                    unc_acc = 0.0
-                    total = 0.0
-                    for jx in range(2 * cx, min(2 * cx + 2, kx)):
-                        wx = _voxel_weight(jx, child_size, shape[0])
-                        for jy in range(2 * cy, min(2 * cy + 2, ky)):
-                            wy = _voxel_weight(jy, child_size, shape[1])
-                            for jz in range(2 * cz, min(2 * cz + 2, kz)):
-                                w = np.float64(wx * wy * _voxel_weight(jz, child_size, shape[2]))
-                                p = np.float64(child_occ[jx, jy, jz])
-                                occ_acc = max(occ_acc, p) if use_max else occ_acc + w * p
-                                unc_acc += w * child_unc[jx, jy, jz]
-                                total += w
-                    occ[cx, cy, cz] = occ_acc if use_max else occ_acc / total
-                    unc[cx, cy, cz] = unc_acc / total
+def refresh_level_one(cells, logodds, counts, shape, u_table, use_max, occ, unc, flags):
+    """Recompute the listed level-1 cells (2^3 voxels each) and clear their flags."""
+    ny, nz = shape[1], shape[2]
+    my, mz = occ.shape[1], occ.shape[2]
+    occ_flat = occ.reshape(-1)
+    unc_flat = unc.reshape(-1)
+    flags_flat = flags.reshape(-1)
+    for j in prange(cells.shape[0]):
+        c = cells[j]
+        cx = c // (my * mz)
+        cy = (c // mz) % my
+        cz = c % mz
+        occ_acc = 0.0
+        unc_acc = 0.0
+        n = 0
+        for ix in range(2 * cx, min(2 * cx + 2, shape[0])):
+            for iy in range(2 * cy, min(2 * cy + 2, ny)):
+                for iz in range(2 * cz, min(2 * cz + 2, nz)):
+                    v = (ix * ny + iy) * nz + iz
+                    p = 1.0 / (1.0 + math.exp(-np.float64(logodds[v])))
+                    occ_acc = max(occ_acc, p) if use_max else occ_acc + p
+                    unc_acc += u_table[counts[v]]
+                    n += 1
+        occ_flat[c] = occ_acc if use_max else occ_acc / n
+        unc_flat[c] = unc_acc / n
+        flags_flat[c] = 0
 
 
 @njit(cache=True)
-def _trilinear(volume, outside, fx, fy, fz):
-    nx, ny, nz = volume.shape[0], volume.shape[1], volume.shape[2]
+def parent_cells(cells, child_shape, parent_flags, out):
+    """List (once each) the parent cells of the listed child cells; returns their count."""
+    ky, kz = child_shape[1], child_shape[2]
+    py, pz = parent_flags.shape[1], parent_flags.shape[2]
+    flags_flat = parent_flags.reshape(-1)
+    n = 0
+    for j in range(cells.shape[0]):
+        c = cells[j]
+        parent = (((c // (ky * kz)) >> 1) * py + (((c // kz) % ky) >> 1)) * pz + ((c % kz) >> 1)
+        if flags_flat[parent] == 0:
+            flags_flat[parent] = 1
+            out[n] = parent
+            n += 1
+    return n
+
+
+@njit(parallel=True, cache=True)
+def refresh_coarser(cells, level, shape, use_max, child_occ, child_unc, occ, unc, flags):
+    """Recompute the listed cells of ``level`` from ``level - 1`` (voxel-count weighted), clear flags."""
+    child_size = 1 << (level - 1)
+    my, mz = occ.shape[1], occ.shape[2]
+    kx, ky, kz = child_occ.shape[0], child_occ.shape[1], child_occ.shape[2]
+    occ_flat = occ.reshape(-1)
+    unc_flat = unc.reshape(-1)
+    flags_flat = flags.reshape(-1)
+    for j in prange(cells.shape[0]):
+        c = cells[j]
+        cx = c // (my * mz)
+        cy = (c // mz) % my
+        cz = c % mz
+        occ_acc = 0.0
+        unc_acc = 0.0
+        total = 0.0
+        for jx in range(2 * cx, min(2 * cx + 2, kx)):
+            wx = _voxel_weight(jx, child_size, shape[0])
+            for jy in range(2 * cy, min(2 * cy + 2, ky)):
+                wy = _voxel_weight(jy, child_size, shape[1])
+                for jz in range(2 * cz, min(2 * cz + 2, kz)):
+                    w = np.float64(wx * wy * _voxel_weight(jz, child_size, shape[2]))
+                    p = np.float64(child_occ[jx, jy, jz])
+                    occ_acc = max(occ_acc, p) if use_max else occ_acc + w * p
+                    unc_acc += w * child_unc[jx, jy, jz]
+                    total += w
+        occ_flat[c] = occ_acc if use_max else occ_acc / total
+        unc_flat[c] = unc_acc / total
+        flags_flat[c] = 0
+
+
+@njit(cache=True)
+def _corner(occ, unc, x, y, z, outside_occ, outside_unc):
+    if 0 <= x < occ.shape[0] and 0 <= y < occ.shape[1] and 0 <= z < occ.shape[2]:
+        return np.float64(occ[x, y, z]), np.float64(unc[x, y, z])
+    return outside_occ, outside_unc
+
+
+@njit(cache=True)
+def _trilinear_pair(occ, unc, fx, fy, fz, outside_occ, outside_unc):
+    """Trilinear occupancy and uncertainty at continuous cell coordinates (cell centres at integers)."""
     x0 = int(math.floor(fx))
     y0 = int(math.floor(fy))
     z0 = int(math.floor(fz))
     ax = fx - x0
     ay = fy - y0
     az = fz - z0
-    total = 0.0
+    bx = 1.0 - ax
+    by = 1.0 - ay
+    bz = 1.0 - az
+    if 0 <= x0 and x0 + 1 < occ.shape[0] and 0 <= y0 and y0 + 1 < occ.shape[1] and 0 <= z0 \
+            and z0 + 1 < occ.shape[2]:
+        o = (bx * (by * (bz * occ[x0, y0, z0] + az * occ[x0, y0, z0 + 1])
+                   + ay * (bz * occ[x0, y0 + 1, z0] + az * occ[x0, y0 + 1, z0 + 1]))
+             + ax * (by * (bz * occ[x0 + 1, y0, z0] + az * occ[x0 + 1, y0, z0 + 1])
+                     + ay * (bz * occ[x0 + 1, y0 + 1, z0] + az * occ[x0 + 1, y0 + 1, z0 + 1])))
+        u = (bx * (by * (bz * unc[x0, y0, z0] + az * unc[x0, y0, z0 + 1])
+                   + ay * (bz * unc[x0, y0 + 1, z0] + az * unc[x0, y0 + 1, z0 + 1]))
+             + ax * (by * (bz * unc[x0 + 1, y0, z0] + az * unc[x0 + 1, y0, z0 + 1])
+                     + ay * (bz * unc[x0 + 1, y0 + 1, z0] + az * unc[x0 + 1, y0 + 1, z0 + 1])))
+        return o, u
+    o = 0.0
+    u = 0.0
     for cx in range(2):
-        wx = ax if cx else 1.0 - ax
-        x = x0 + cx
+        wx = ax if cx else bx
         for cy in range(2):
-            wy = ay if cy else 1.0 - ay
-            y = y0 + cy
+            wy = ay if cy else by
             for cz in range(2):
-                wz = az if cz else 1.0 - az
-                z = z0 + cz
-                if 0 <= x < nx and 0 <= y < ny and 0 <= z < nz:
-                    value = np.float64(volume[x, y, z])
-                else:
-                    value = outside
-                total += wx * wy * wz * value
-    return total
+                w = wx * wy * (az if cz else bz)
+                co, cu = _corner(occ, unc, x0 + cx, y0 + cy, z0 + cz, outside_occ, outside_unc)
+                o += w * co
+                u += w * cu
+    return o, u
 
 
 @njit(parallel=True, cache=True)
@@ -297,20 +365,15 @@ def sample_level(occ, unc, grid_origin, cell, centers, axes, offsets, outside_oc
     for job in prange(n_poses * n_samples):
         k = job // n_samples
         s = job % n_samples
-        fx = -0.5
-        fy = -0.5
-        fz = -0.5
-        px = centers[k, 0] + axes[k, 0, 0] * offsets[s, 0] + axes[k, 0, 1] * offsets[s, 1] \
-            + axes[k, 0, 2] * offsets[s, 2]
-        py = centers[k, 1] + axes[k, 1, 0] * offsets[s, 0] + axes[k, 1, 1] * offsets[s, 1] \
-            + axes[k, 1, 2] * offsets[s, 2]
-        pz = centers[k, 2] + axes[k, 2, 0] * offsets[s, 0] + axes[k, 2, 1] * offsets[s, 1] \
-            + axes[k, 2, 2] * offsets[s, 2]
-        fx += (px - grid_origin[0]) / cell
-        fy += (py - grid_origin[1]) / cell
-        fz += (pz - grid_origin[2]) / cell
-        out[k, channel, s] = _trilinear(occ, outside_occ, fx, fy, fz)
-        out[k, channel + 1, s] = _trilinear(unc, outside_unc, fx, fy, fz)
+        wx, wy, wz = offsets[s, 0], offsets[s, 1], offsets[s, 2]
+        px = centers[k, 0] + axes[k, 0, 0] * wx + axes[k, 0, 1] * wy + axes[k, 0, 2] * wz
+        py = centers[k, 1] + axes[k, 1, 0] * wx + axes[k, 1, 1] * wy + axes[k, 1, 2] * wz
+        pz = centers[k, 2] + axes[k, 2, 0] * wx + axes[k, 2, 1] * wy + axes[k, 2, 2] * wz
+        o, u = _trilinear_pair(occ, unc, (px - grid_origin[0]) / cell - 0.5,
+                               (py - grid_origin[1]) / cell - 0.5, (pz - grid_origin[2]) / cell - 0.5,
+                               outside_occ, outside_unc)
+        out[k, channel, s] = o
+        out[k, channel + 1, s] = u
 
 
 @njit(parallel=True, cache=True)

@@ -29,8 +29,8 @@ class IntegrationResult:
 
 
 def _bytes_per_voxel(n_levels: int) -> float:
-    # logodds f32, count u16, state i8, scratch mark u8, occlusion f32; levels: 2 x f32 per cell.
-    return 4 + 2 + 1 + 1 + 4 + sum(8.0 / 8**level for level in range(1, n_levels + 1))
+    # logodds f32, count u16, state i8, scratch mark u8, occlusion f32; levels: 2 x f32 + u8 flag per cell.
+    return 4 + 2 + 1 + 1 + 4 + sum(9.0 / 8**level for level in range(1, n_levels + 1))
 
 
 def map_nbytes(grid: Grid, n_levels: int = 3) -> int:
@@ -92,19 +92,18 @@ class VoxelMap:
         self.occlusion_distance = np.full(shape, np.inf, np.float32)
         self._mark = np.zeros(grid.size, np.uint8)
         self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
-        self._block_shift = n_levels
-        block = 1 << n_levels
-        self._dirty = np.zeros(tuple(-(-n // block) for n in shape), np.uint8)
         self._levels = []
+        self._level_flags = []
         for level in range(1, n_levels + 1):
             level_shape = tuple(-(-n // (1 << level)) for n in shape)
             self._levels.append((np.full(level_shape, 0.5, np.float32), np.ones(level_shape, np.float32)))
+            self._level_flags.append(np.zeros(level_shape, np.uint8))
 
     # ---------------------------------------------------------------- integration
     @property
     def nbytes(self) -> int:
         arrays = [self.logodds, self.obs_count, self._states, self.occlusion_distance, self._mark]
-        arrays += [a for pair in self._levels for a in pair]
+        arrays += [a for pair in self._levels for a in pair] + self._level_flags
         return int(sum(a.nbytes for a in arrays))
 
     def _mark_rays(self, rays: Rays):
@@ -133,12 +132,13 @@ class VoxelMap:
         capacity = self._box_volume(box)
         out_flat = np.empty(capacity, np.int64)
         out_hit = np.empty(capacity, np.bool_)
+        out_cells = np.empty(capacity, np.int64)
         model = self.sensor_model
-        k = kernels.apply_marks(
+        k, n_cells = kernels.apply_marks(
             self._mark, box, self.grid.shape_array, self.logodds.reshape(-1),
             self.obs_count.reshape(-1), self._states.reshape(-1), model.log_hit, model.log_miss,
             model.log_min, model.log_max, model.log_free_below, model.log_occupied_above,
-            MAX_COUNT, self._dirty, self._block_shift, out_flat, out_hit,
+            MAX_COUNT, self._level_flags[0], out_flat, out_hit, out_cells,
         )
         kernels.record_occlusion(
             rays.origin, np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
@@ -146,7 +146,7 @@ class VoxelMap:
             self.grid.origin_array, self.grid.resolution, self.grid.shape_array, end_flat,
             self._states.reshape(-1), self.occlusion_distance.reshape(-1),
         )
-        self._refresh_levels()
+        self._refresh_levels(out_cells[:n_cells])
         return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
 
     def observed_voxels(self, rays: Rays) -> IntegrationResult:
@@ -234,24 +234,30 @@ class VoxelMap:
         region = tuple(slice(a, b + 1) for a, b in zip(lo, hi))
         self.logodds[region] = self.sensor_model.log_min
         self._states[region] = FREE if self.sensor_model.log_min < self.sensor_model.log_free_below else UNKNOWN
-        shift = self._block_shift
-        self._dirty[tuple(slice(a >> shift, (b >> shift) + 1) for a, b in zip(lo, hi))] = 1
-        self._refresh_levels()
+        cells = np.meshgrid(*[np.arange(a >> 1, (b >> 1) + 1) for a, b in zip(lo, hi)], indexing="ij")
+        self._refresh_levels(np.ravel_multi_index(tuple(cells), self._levels[0][0].shape).reshape(-1))
         return int(np.prod(hi - lo + 1))
 
-    def _refresh_levels(self) -> None:
-        blocks = np.argwhere(self._dirty)
-        if len(blocks) == 0:
-            return
-        self._dirty[tuple(blocks.T)] = 0
-        block_size = 1 << self.n_levels
+    def refresh(self) -> None:
+        """Recompute states and coarse levels from ``logodds``/``obs_count`` after editing them directly."""
+        model = self.sensor_model
+        self._states[:] = UNKNOWN
+        self._states[self.logodds < model.log_free_below] = FREE
+        self._states[self.logodds > model.log_occupied_above] = OCCUPIED
+        self._refresh_levels(np.arange(self._levels[0][0].size, dtype=np.int64))
+
+    def _refresh_levels(self, cells: np.ndarray) -> None:
+        """Recompute the listed level-1 cells (flat indices) and their ancestors."""
         use_max = self.level_reduction == "max"
         shape = self.grid.shape_array
         occ, unc = self._levels[0]
-        kernels.refresh_level_one(blocks, block_size, self.logodds.reshape(-1),
-                                  self.obs_count.reshape(-1), shape, self._u_table, use_max, occ, unc)
+        kernels.refresh_level_one(cells, self.logodds.reshape(-1), self.obs_count.reshape(-1), shape,
+                                  self._u_table, use_max, occ, unc, self._level_flags[0])
         for level in range(2, self.n_levels + 1):
             child_occ, child_unc = self._levels[level - 2]
             occ, unc = self._levels[level - 1]
-            kernels.refresh_coarser(blocks, block_size, level, shape, use_max, child_occ, child_unc,
-                                    occ, unc)
+            parents = np.empty(len(cells), np.int64)
+            n = kernels.parent_cells(cells, np.array(child_occ.shape, np.int64), self._level_flags[level - 1], parents)
+            cells = parents[:n]
+            kernels.refresh_coarser(cells, level, shape, use_max, child_occ, child_unc, occ, unc,
+                                    self._level_flags[level - 1])

@@ -16,8 +16,8 @@ from scipy.spatial import ConvexHull, QhullError
 from l2s_mj.io import atomic_write_bytes
 from l2s_mj.scenes.mesh import Part
 
-COACD_PARAMS = dict(threshold=0.08, max_convex_hull=24, preprocess_resolution=40, resolution=1000,
-                    mcts_nodes=15, mcts_iterations=60, mcts_max_depth=2, max_ch_vertex=64, seed=0)
+COACD_PARAMS = dict(threshold=0.2, max_convex_hull=-1, preprocess_resolution=20, resolution=500, mcts_nodes=10,
+                    mcts_iterations=20, mcts_max_depth=1, merge=False, max_ch_vertex=64, seed=0)
 CONVEX_TOLERANCE = 1e-3
 
 
@@ -44,7 +44,8 @@ def hull_vertices(points: np.ndarray) -> np.ndarray | None:
 
 
 def is_convex(vertices: np.ndarray, faces: np.ndarray) -> bool:
-    """True when the part's surface lies on its convex hull (every face on a hull facet plane)."""
+    """True when the part's surface lies on its convex hull (every face on a hull facet plane);
+    an open part (no bottom face) counts as convex too, its hull closing it."""
     try:
         hull = ConvexHull(vertices)
     except QhullError:
@@ -56,8 +57,7 @@ def is_convex(vertices: np.ndarray, faces: np.ndarray) -> bool:
     centroids = tris.mean(axis=1)
     distance = centroids @ hull.equations[:, :3].T + hull.equations[:, 3]
     on_surface = np.abs(distance).min(axis=1) <= CONVEX_TOLERANCE * scale
-    area = np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1).sum() / 2
-    return bool(on_surface.all()) and area >= (1.0 - 1e-3) * hull.area
+    return bool(on_surface.all())
 
 
 def _content_key(vertices: np.ndarray, faces: np.ndarray) -> str:

@@ -42,7 +42,7 @@ def _smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray
 def _noisy(rng: np.random.Generator, base, fine: float, coarse: float, size: int = TEXTURE_SIZE) -> np.ndarray:
     base = np.asarray(base, dtype=np.float32)
     shade = coarse * (_smooth_noise(rng, size, 8) + 0.5 * _smooth_noise(rng, size, 32))
-    grain = fine * rng.standard_normal((size, size, 3)).astype(np.float32)
+    grain = fine * (rng.standard_normal((size, size, 1)) + 0.3 * rng.standard_normal((size, size, 3))).astype(np.float32)
     return base[None, None, :] * (1.0 + shade[..., None] / 255.0 * 3.0) + grain + shade[..., None]
 
 
@@ -65,7 +65,7 @@ def facade_texture(variant: int, seed: int) -> np.ndarray:
             image[y0 + win_h // 2 - 1 : y0 + win_h // 2 + 2, x0 : x0 + win_w] = 230.0
             image[y0 - 3 : y0, x0 - 3 : x0 + win_w + 3] = 60.0
             image[y0 + win_h : y0 + win_h + 4, x0 - 4 : x0 + win_w + 4] = 235.0
-    return np.clip(image, 0, 255).astype(np.uint8)
+    return np.clip(image[::-1], 0, 255).astype(np.uint8)
 
 
 def texture_image(material: str, seed: int) -> np.ndarray:

@@ -20,6 +20,7 @@ camera reads back exactly and surfaces within 100 m agree with ray casting to we
 from __future__ import annotations
 
 import atexit
+import importlib
 from dataclasses import dataclass
 
 import mujoco
@@ -128,6 +129,22 @@ def configure_cameras(model: mujoco.MjModel, spec: CameraSpec) -> list[int]:
     return ids
 
 
+def _bind_gl_context(backend: str) -> None:
+    """Make ``mujoco.Renderer`` use ``backend`` even if mujoco was imported before it was chosen.
+
+    MuJoCo picks its GL context class when it is first imported; imported with ``MUJOCO_GL``
+    unset it takes GLFW, which needs a display. ``Renderer`` looks the class up in
+    ``mujoco.rendering.classic.gl_context`` at construction, so pointing that name at the chosen
+    headless backend's class fixes the order of imports.
+    """
+    if backend not in ("egl", "osmesa"):
+        return
+    from mujoco.rendering.classic import gl_context
+
+    if getattr(gl_context, "GLContext", None) is None or gl_context.GLContext.__module__ != f"mujoco.{backend}":
+        gl_context.GLContext = importlib.import_module(f"mujoco.{backend}").GLContext
+
+
 class _RendererPool:
     """One ``mujoco.Renderer`` per (model, resolution) in the process, shared and reused."""
 
@@ -146,6 +163,7 @@ class _RendererPool:
             raise L2SError(f"camera: {width}x{height} exceeds the model's offscreen buffer "
                            f"offwidth/offheight = {buffer[0]}x{buffer[1]} (<visual><global>)")
         backend = select_gl_backend()
+        _bind_gl_context(backend)
         try:
             renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as error:  # GL context creation fails in many library-specific ways
@@ -253,11 +271,37 @@ class DepthCamera:
             raise L2SError("camera: stereo images need the render backend")
         self.set_pose(pose)
         self._renderer.disable_depth_rendering()
+        self._renderer.disable_segmentation_rendering()
         images = []
         for camera in self.camera_ids[1:]:
             self._renderer.update_scene(self._data, camera, self._option)
             images.append(self._renderer.render())
         return images[0], images[1]
+
+    def planar_at(self, pose: Pose, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Ray-cast planar depth at image coordinates (u, v) (pixel centres at +0.5; NaN: nothing)."""
+        if self._raycaster is None:
+            raise L2SError("camera: depth at arbitrary image points needs the raycast backend")
+        spec = self.spec
+        directions = np.stack([(np.asarray(u, float) - spec.cx) / spec.fx,
+                               (np.asarray(v, float) - spec.cy) / spec.fy, np.ones(np.shape(u))], axis=-1)
+        norms = np.linalg.norm(directions, axis=-1)
+        distances, _ = self._raycaster.cast(pose.position, (directions / norms[..., None]).reshape(-1, 3)
+                                            @ pose.rotation().T)
+        return distances.reshape(np.shape(u)) / norms
+
+    def render_geom_ids(self, pose: Pose) -> np.ndarray:
+        """The geom seen through each pixel [H, W] int32 (-1: nothing), rendered or ray-cast."""
+        self.set_pose(pose)
+        if self._renderer is None:
+            _, geom_ids = self._raycaster.cast(pose.position, self._unit_directions @ pose.rotation().T)
+            return geom_ids.reshape(self.spec.height, self.spec.width)
+        self._renderer.enable_segmentation_rendering()
+        self._renderer.update_scene(self._data, self.camera_ids[0], self._option)
+        segments = self._renderer.render()
+        self._renderer.disable_segmentation_rendering()
+        is_geom = segments[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+        return np.where(is_geom, segments[..., 0], -1).astype(np.int32)
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -64,6 +64,6 @@ def apply_noise(frame: DepthFrame, level: str | None = None, *, dropout: float |
     shape = frame.planar.shape
     lost = rng.random(shape) < model.dropout
     planar = frame.planar + (rng.standard_normal(shape) * model.sigma).astype(np.float32)
-    dropped = frame.dropped | lost | (planar <= 0.0) & ~frame.no_return
+    dropped = frame.dropped | lost | ((planar <= 0.0) & ~frame.no_return)
     planar[dropped | frame.no_return] = np.nan
     return replace(frame, planar=planar, no_return=frame.no_return & ~lost, dropped=dropped)

@@ -12,13 +12,21 @@ import numpy as np
 from numba import njit, prange
 
 from l2s_mj.utilities.base import RayUtility
-from l2s_mj.utilities.raycast import cast, chunk_count, chunk_rays, entropy, per_pose_sum, ray_count
+from l2s_mj.utilities.raycast import (
+    cast,
+    chunk_count,
+    chunk_rays,
+    entropy,
+    per_pose_sum,
+    probability,
+    ray_count,
+)
 
 
 @njit(cache=True, parallel=True)
 def _ray_sums(args, steps):
     """Per ray: (entropy sum, voxel count) of rays ending on an occupied voxel, else (0, 0)."""
-    occupancy = args[6]
+    logodds = args[6]
     sums = np.zeros((ray_count(args), 2))
     for chunk in prange(chunk_count(args)):
         voxels = np.empty(steps, np.int64)
@@ -29,7 +37,7 @@ def _ray_sums(args, steps):
                 continue
             total = 0.0
             for i in range(count):
-                total += entropy(occupancy[voxels[i]])
+                total += entropy(probability(logodds[voxels[i]]))
             sums[ray, 0] = total
             sums[ray, 1] = count
     return sums

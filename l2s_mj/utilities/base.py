@@ -77,7 +77,8 @@ class RayUtility(Utility):
 
     def _kernel_inputs(self, arrays: MapArrays, rays: CandidateRays, max_range: float) -> tuple[tuple, int]:
         """The ``cast`` argument tuple and the scratch length for a utility kernel."""
-        return kernel_args(arrays, rays, max_range, self.occupied_above), max_steps(arrays, max_range)
+        args = kernel_args(arrays, rays, max_range, self.free_below, self.occupied_above)
+        return args, max_steps(arrays, max_range)
 
     @abstractmethod
     def _reduce(self, voxel_map, arrays: MapArrays, rays: CandidateRays, max_range: float) -> np.ndarray:

@@ -13,12 +13,20 @@ import numpy as np
 from numba import njit, prange
 
 from l2s_mj.utilities.base import RayUtility
-from l2s_mj.utilities.raycast import cast, chunk_count, chunk_rays, entropy, per_pose_sum, ray_count
+from l2s_mj.utilities.raycast import (
+    cast,
+    chunk_count,
+    chunk_rays,
+    entropy,
+    per_pose_sum,
+    probability,
+    ray_count,
+)
 
 
 @njit(cache=True, parallel=True)
 def _ray_gains(args, steps):
-    occupancy = args[6]
+    logodds = args[6]
     gains = np.zeros(ray_count(args))
     for chunk in prange(chunk_count(args)):
         voxels = np.empty(steps, np.int64)
@@ -28,7 +36,7 @@ def _ray_gains(args, steps):
             visibility = 1.0
             gain = 0.0
             for i in range(count):
-                p = occupancy[voxels[i]]
+                p = probability(logodds[voxels[i]])
                 gain += visibility * entropy(p)
                 visibility *= 1.0 - p
             gains[ray] = gain

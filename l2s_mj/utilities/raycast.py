@@ -2,13 +2,19 @@
 
 Rays start at each candidate pose and pass through a strided grid of the camera's pixels
 (``CameraSpec.pixel_directions(stride)`` rotated by the pose). Each ray is traversed voxel by
-voxel with an exact 3D DDA (Amanatides & Woo 1987) up to the maximum range; the traversal stops
-at the first occupied voxel, which is included, or where the ray leaves the grid.
+voxel with an exact 3D DDA (Amanatides & Woo 1987) up to the maximum range, visiting the voxels
+that ``l2s_mj.mapping.traversal.walk`` visits (the integration's traversal; the tests compare
+them); the traversal stops at the first occupied voxel, which is included, or where the ray
+leaves the grid. A pose outside the grid casts no rays. This kernel is a separate, leaner loop
+than ``walk`` (no tie bookkeeping, no entry distances), about twice as fast, which the frontier
+step time needs.
 
 Voxel classes for the information-gain metrics follow REFERENCE.md "Baseline utilities" (Isler
 et al. 2016 / Delmerico et al. 2017): occupied p > 0.8, free p < 0.2, unknown in between or
 never measured (p = 0.5). These deliberately differ from the map's own state thresholds
-(0.25 / 0.75); both thresholds are configurable through the utility context.
+(0.25 / 0.75); both are configurable through the utility context. Kernels read the map's
+log-odds directly (thresholds converted to log-odds; p = sigmoid(L) only for visited voxels), so
+no whole-grid array is computed per call.
 
 A utility kernel (numba, ``prange`` over chunks of poses x rays) calls ``trace_ray`` for each
 ray into a per-chunk scratch buffer and reduces the traversed flat voxel indices; results are
@@ -25,6 +31,7 @@ from numba import njit, prange
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, camera_rotations
+from l2s_mj.mapping.traversal import max_voxels_per_ray
 
 FREE_BELOW = 0.2
 OCCUPIED_ABOVE = 0.8
@@ -38,14 +45,18 @@ def default_stride(spec: CameraSpec) -> int:
     return max(1, spec.width // TARGET_RAYS_ACROSS)
 
 
+def logit(p: float) -> float:
+    return float(np.log(p / (1.0 - p)))
+
+
 @dataclass(frozen=True)
 class MapArrays:
-    """What the caster reads from a map: grid geometry and flat (C-order) occupancy."""
+    """What the caster reads from a map: grid geometry and flat (C-order) log-odds occupancy."""
 
     origin: np.ndarray
     shape: np.ndarray
     resolution: float
-    occupancy: np.ndarray
+    logodds: np.ndarray
     max_range: float
 
     @property
@@ -54,19 +65,27 @@ class MapArrays:
 
 
 def map_arrays(voxel_map) -> MapArrays:
-    """Grid geometry, flat occupancy and the sensor model's maximum range of a ``VoxelMap``."""
+    """Grid geometry, flat log-odds (a view) and the sensor model's maximum range of a ``VoxelMap``."""
     grid = voxel_map.grid
     shape = np.asarray(grid.shape, dtype=np.int64).reshape(3)
-    occupancy = np.ascontiguousarray(voxel_map.occupancy(), dtype=np.float32).reshape(-1)
-    if occupancy.size != int(np.prod(shape)):
-        raise L2SError(f"map: occupancy has {occupancy.size} voxels, grid shape {shape.tolist()} expects {int(np.prod(shape))}")
+    logodds = np.ascontiguousarray(voxel_map.logodds, dtype=np.float32).reshape(-1)
+    if logodds.size != int(np.prod(shape)):
+        raise L2SError(f"map: log-odds has {logodds.size} voxels, grid shape {shape.tolist()} expects {int(np.prod(shape))}")
     return MapArrays(
         origin=np.asarray(grid.origin, dtype=np.float64).reshape(3),
         shape=shape,
         resolution=float(grid.resolution),
-        occupancy=occupancy,
+        logodds=logodds,
         max_range=float(voxel_map.sensor_model.max_range),
     )
+
+
+def occlusion_distances(voxel_map, arrays: MapArrays) -> np.ndarray:
+    """The map's flat ``occlusion_distance`` (m behind a hit, +inf where none), float32 view."""
+    distance = np.ascontiguousarray(voxel_map.occlusion_distance, dtype=np.float32).reshape(-1)
+    if distance.size != arrays.size:
+        raise L2SError(f"map: occlusion_distance has {distance.size} voxels, the grid {arrays.size}")
+    return distance
 
 
 @dataclass(frozen=True)
@@ -106,18 +125,23 @@ def candidate_rays(poses: np.ndarray, spec: CameraSpec, stride: int) -> Candidat
 
 def max_steps(arrays: MapArrays, max_range: float) -> int:
     """Upper bound on the voxels one ray traverses (scratch buffer length)."""
-    along = 3 * (int(math.ceil(max_range / arrays.resolution)) + 2)
-    return int(max(1, min(along, int(arrays.shape.sum()))))
+    return int(min(max_voxels_per_ray(max_range, arrays.resolution), int(arrays.shape.sum()) + 1))
 
 
 @njit(cache=True, inline="always")
-def voxel_class(p, free_below, occupied_above):
-    """UNKNOWN, FREE or OCCUPIED by the IG-metric thresholds."""
-    if p > occupied_above:
+def voxel_class(logodds, free_below, occupied_above):
+    """UNKNOWN, FREE or OCCUPIED by the IG-metric thresholds (given in log-odds)."""
+    if logodds > occupied_above:
         return OCCUPIED
-    if p < free_below:
+    if logodds < free_below:
         return FREE
     return UNKNOWN
+
+
+@njit(cache=True, inline="always")
+def probability(logodds):
+    """Occupancy probability of a log-odds value."""
+    return 1.0 / (1.0 + math.exp(-logodds))
 
 
 @njit(cache=True, inline="always")
@@ -141,10 +165,9 @@ def ray_world(origins, rotations, directions, ray):
 
 
 @njit(cache=True, inline="always")
-def _axis_start(o, d, t0, lo, resolution, n):
-    """DDA set-up along one axis: (index, step, t of the next boundary, t between boundaries)."""
-    i = int(math.floor((o + d * t0 - lo) / resolution))
-    i = min(max(i, 0), n - 1)
+def _axis_start(o, d, lo, resolution):
+    """DDA set-up along one axis: (voxel index, step, distance to the next boundary, distance per voxel)."""
+    i = int(math.floor((o - lo) / resolution))
     if d > 0.0:
         return i, 1, (lo + (i + 1) * resolution - o) / d, resolution / d
     if d < 0.0:
@@ -152,62 +175,46 @@ def _axis_start(o, d, t0, lo, resolution, n):
     return i, 0, np.inf, np.inf
 
 
-@njit(cache=True, inline="always")
-def _clip(o, d, lo, hi, t0, t1):
-    """Clip the parameter interval [t0, t1] of a ray to the slab [lo, hi) of one axis."""
-    if d == 0.0:
-        if o < lo or o >= hi:
-            return t0, -1.0
-        return t0, t1
-    ta = (lo - o) / d
-    tb = (hi - o) / d
-    if ta > tb:
-        ta, tb = tb, ta
-    return max(t0, ta), min(t1, tb)
-
-
 @njit(cache=True)
-def trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, occupancy, occupied_above, voxels):
+def trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, logodds, occupied_above, voxels):
     """Write the flat indices of the voxels the ray traverses into ``voxels``.
 
-    Returns (count, ended_on_occupied). The ray is clipped to the grid and to ``max_range``; a
-    voxel belongs to it if the ray enters it before the range ends; it stops after the first
-    voxel with occupancy > ``occupied_above``.
+    Returns (count, ended_on_occupied). A voxel belongs to the ray if the ray enters it within
+    ``max_range`` (the rule of ``mapping.traversal.walk``); the traversal stops after the first
+    voxel with log-odds > ``occupied_above`` or where the ray leaves the grid; an origin outside
+    the grid gives no voxels. At an exact tie (a ray through a voxel edge or corner) it steps one
+    axis at a time, x before y before z.
     """
     nx, ny, nz = shape[0], shape[1], shape[2]
-    gx, gy, gz = grid_origin[0], grid_origin[1], grid_origin[2]
-    t0, t1 = _clip(ox, dx, gx, gx + nx * resolution, 0.0, max_range)
-    t0, t1 = _clip(oy, dy, gy, gy + ny * resolution, t0, t1)
-    t0, t1 = _clip(oz, dz, gz, gz + nz * resolution, t0, t1)
-    if t0 >= t1:
+    ix, sx, tx, ddx = _axis_start(ox, dx, grid_origin[0], resolution)
+    iy, sy, ty, ddy = _axis_start(oy, dy, grid_origin[1], resolution)
+    iz, sz, tz, ddz = _axis_start(oz, dz, grid_origin[2], resolution)
+    if ix < 0 or iy < 0 or iz < 0 or ix >= nx or iy >= ny or iz >= nz:
         return 0, False
-    ix, sx, tx, ddx = _axis_start(ox, dx, t0, gx, resolution, nx)
-    iy, sy, ty, ddy = _axis_start(oy, dy, t0, gy, resolution, ny)
-    iz, sz, tz, ddz = _axis_start(oz, dz, t0, gz, resolution, nz)
     count = 0
     capacity = voxels.shape[0]
     while count < capacity:
         flat = (ix * ny + iy) * nz + iz
         voxels[count] = flat
         count += 1
-        if occupancy[flat] > occupied_above:
+        if logodds[flat] > occupied_above:
             return count, True
         if tx <= ty and tx <= tz:
-            if tx >= t1:
+            if tx > max_range:
                 break
             ix += sx
             tx += ddx
             if ix < 0 or ix >= nx:
                 break
         elif ty <= tz:
-            if ty >= t1:
+            if ty > max_range:
                 break
             iy += sy
             ty += ddy
             if iy < 0 or iy >= ny:
                 break
         else:
-            if tz >= t1:
+            if tz > max_range:
                 break
             iz += sz
             tz += ddz
@@ -217,7 +224,7 @@ def trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape,
 
 
 @njit(cache=True, parallel=True)
-def _count_class(origins, rotations, directions, max_range, grid_origin, resolution, shape, occupancy,
+def _count_class(origins, rotations, directions, max_range, grid_origin, resolution, shape, logodds,
                  free_below, occupied_above, wanted_class, box_lo, box_shape, box_offset, marks, steps):
     """Per pose, count the distinct traversed voxels of ``wanted_class``.
 
@@ -237,11 +244,11 @@ def _count_class(origins, rotations, directions, max_range, grid_origin, resolut
         total = 0
         for ray in range(k * per_pose, (k + 1) * per_pose):
             ox, oy, oz, dx, dy, dz = ray_world(origins, rotations, directions, ray)
-            count, _ = trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, occupancy,
+            count, _ = trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, logodds,
                                  occupied_above, voxels)
             for i in range(count):
                 flat = voxels[i]
-                if voxel_class(occupancy[flat], free_below, occupied_above) != wanted_class:
+                if voxel_class(logodds[flat], free_below, occupied_above) != wanted_class:
                     continue
                 x = flat // (ny * nz)
                 y = (flat // nz) % ny
@@ -269,14 +276,22 @@ def count_distinct(arrays: MapArrays, rays: CandidateRays, max_range: float, fre
     box_offset = np.concatenate([[0], np.cumsum(np.prod(box_shape, axis=1))]).astype(np.int64)
     marks = np.zeros(int(box_offset[-1]), dtype=np.uint8)
     return _count_class(rays.origins, rays.rotations, rays.directions, float(max_range), arrays.origin,
-                        arrays.resolution, arrays.shape, arrays.occupancy, float(free_below), float(occupied_above),
+                        arrays.resolution, arrays.shape, arrays.logodds, logit(free_below), logit(occupied_above),
                         int(wanted_class), box_lo, box_shape, box_offset, marks, max_steps(arrays, max_range))
 
 
-def kernel_args(arrays: MapArrays, rays: CandidateRays, max_range: float, occupied_above: float) -> tuple:
-    """The tuple that a utility kernel passes to ``cast``: rays, grid, occupancy, range, threshold."""
+def kernel_args(arrays: MapArrays, rays: CandidateRays, max_range: float, free_below: float,
+                occupied_above: float) -> tuple:
+    """The tuple a utility kernel reads: rays (0-2), grid (3-5), log-odds (6), range (7) and the
+    free / occupied thresholds in log-odds (8, 9)."""
     return (rays.origins, rays.rotations, rays.directions, arrays.origin, arrays.resolution, arrays.shape,
-            arrays.occupancy, float(max_range), float(occupied_above))
+            arrays.logodds, float(max_range), logit(free_below), logit(occupied_above))
+
+
+@njit(cache=True, inline="always")
+def classify(args, flat):
+    """UNKNOWN, FREE or OCCUPIED of voxel ``flat`` by the thresholds in ``args``."""
+    return voxel_class(args[6][flat], args[8], args[9])
 
 
 @njit(cache=True, inline="always")
@@ -298,9 +313,9 @@ def chunk_rays(args, chunk):
 @njit(cache=True, inline="always")
 def cast(args, ray, voxels):
     """Traverse flat ray ``ray`` of ``kernel_args``; returns (count, ended_on_occupied)."""
-    origins, rotations, directions, grid_origin, resolution, shape, occupancy, max_range, occupied_above = args
+    origins, rotations, directions, grid_origin, resolution, shape, logodds, max_range, _, occupied_above = args
     ox, oy, oz, dx, dy, dz = ray_world(origins, rotations, directions, ray)
-    return trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, occupancy,
+    return trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, logodds,
                      occupied_above, voxels)
 
 

@@ -11,12 +11,20 @@ import numpy as np
 from numba import njit, prange
 
 from l2s_mj.utilities.base import RayUtility
-from l2s_mj.utilities.raycast import UNKNOWN, cast, chunk_count, chunk_rays, per_pose_sum, ray_count, voxel_class
+from l2s_mj.utilities.raycast import (
+    UNKNOWN,
+    cast,
+    chunk_count,
+    chunk_rays,
+    classify,
+    per_pose_sum,
+    ray_count,
+)
 
 
 @njit(cache=True, parallel=True)
-def _ray_gains(args, steps, free_below, occupied_above):
-    occupancy = args[6]
+def _ray_gains(args, steps):
+    logodds = args[6]
     gains = np.zeros(ray_count(args))
     for chunk in prange(chunk_count(args)):
         voxels = np.empty(steps, np.int64)
@@ -24,7 +32,7 @@ def _ray_gains(args, steps, free_below, occupied_above):
         for ray in range(start, stop):
             count, ended_on_occupied = cast(args, ray, voxels)
             if ended_on_occupied and count >= 2:
-                if voxel_class(occupancy[voxels[count - 2]], free_below, occupied_above) == UNKNOWN:
+                if classify(args, voxels[count - 2]) == UNKNOWN:
                     gains[ray] = 1.0
     return gains
 
@@ -36,4 +44,4 @@ class RearSideVoxelUtility(RayUtility):
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         args, steps = self._kernel_inputs(arrays, rays, max_range)
-        return per_pose_sum(_ray_gains(args, steps, self.free_below, self.occupied_above), rays)
+        return per_pose_sum(_ray_gains(args, steps), rays)

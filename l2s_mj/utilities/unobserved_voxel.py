@@ -17,16 +17,17 @@ from l2s_mj.utilities.raycast import (
     cast,
     chunk_count,
     chunk_rays,
+    classify,
     entropy,
     per_pose_sum,
+    probability,
     ray_count,
-    voxel_class,
 )
 
 
 @njit(cache=True, parallel=True)
-def _ray_gains(args, steps, free_below, occupied_above):
-    occupancy = args[6]
+def _ray_gains(args, steps):
+    logodds = args[6]
     gains = np.zeros(ray_count(args))
     for chunk in prange(chunk_count(args)):
         voxels = np.empty(steps, np.int64)
@@ -36,8 +37,8 @@ def _ray_gains(args, steps, free_below, occupied_above):
             visibility = 1.0
             gain = 0.0
             for i in range(count):
-                p = occupancy[voxels[i]]
-                if voxel_class(p, free_below, occupied_above) == UNKNOWN:
+                p = probability(logodds[voxels[i]])
+                if classify(args, voxels[i]) == UNKNOWN:
                     gain += visibility * entropy(p)
                 visibility *= 1.0 - p
             gains[ray] = gain
@@ -51,4 +52,4 @@ class UnobservedVoxelUtility(RayUtility):
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         args, steps = self._kernel_inputs(arrays, rays, max_range)
-        return per_pose_sum(_ray_gains(args, steps, self.free_below, self.occupied_above), rays)
+        return per_pose_sum(_ray_gains(args, steps), rays)

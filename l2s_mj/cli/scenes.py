@@ -1,0 +1,90 @@
+"""``l2s scenes build|import|list``: build scene folders under scenes_mjcf/."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def _add_build_options(parser) -> None:
+    parser.add_argument("--voxel-size", type=float, default=0.4, help="ground-truth voxel size in metres (0.4)")
+    parser.add_argument("--voxel-budget", type=int, default=150_000_000, help="largest grid allowed (voxels)")
+    parser.add_argument("--top-margin", type=float, default=10.0, help="grid height above the tallest part (m)")
+    parser.add_argument("--max-height", type=float, default=None, help="cap the grid height above the ground (m)")
+    parser.add_argument("--include-ground", action="store_true", help="count the ground/terrain as surface voxels")
+    parser.add_argument("--coacd-time-limit", type=float, default=10.0, help="seconds of coacd per part")
+    parser.add_argument("--hfov", type=float, default=90.0, help="camera horizontal field of view (deg)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default scenes_mjcf/NAME)")
+
+
+def _options(args):
+    from l2s_mj.geometry import CameraSpec
+    from l2s_mj.scenes.build import BuildOptions
+
+    return BuildOptions(voxel_size=args.voxel_size, voxel_budget=args.voxel_budget, top_margin=args.top_margin,
+                        max_height=args.max_height, include_ground=args.include_ground,
+                        camera=CameraSpec(hfov_deg=args.hfov), coacd_time_limit=args.coacd_time_limit)
+
+
+def _summary(path: Path) -> str:
+    meta = json.loads((path / "scene.json").read_text())
+    counts = meta["counts"]
+    return (f"{meta['name']}: {path} ({counts['parts']} parts, {counts['hulls']} hulls, "
+            f"{counts['surface_voxels']} surface voxels, {meta['build_time_s']:.1f} s)")
+
+
+def build_command(args) -> int:
+    from l2s_mj.errors import L2SError
+    from l2s_mj.scenes.scene import SCENE_NAMES, build_scene
+
+    if args.all == bool(args.name):
+        raise L2SError("scenes build: give one scene NAME or --all")
+    names = SCENE_NAMES if args.all else [args.name]
+    if args.all and args.out is not None:
+        raise L2SError("scenes build: --out needs a single scene NAME")
+    for name in names:
+        print(_summary(build_scene(name, args.out, seed=args.seed, size=args.size, options=_options(args))), flush=True)
+    return 0
+
+
+def import_command(args) -> int:
+    from l2s_mj.scenes.importer import import_scene
+
+    crop = tuple(args.crop) if args.crop else None
+    path = import_scene(args.path, args.name, up=args.up, scale=args.scale, crop=crop, out_dir=args.out,
+                        options=_options(args))
+    print(_summary(path))
+    return 0
+
+
+def list_command(args) -> int:
+    from l2s_mj.scenes.scene import SCENE_NAMES, SCENES_ROOT
+
+    built = {p.parent.name for p in SCENES_ROOT.glob("*/scene.json")}
+    for name in sorted(set(SCENE_NAMES) | built, key=lambda n: (n not in SCENE_NAMES, n)):
+        state = _summary(SCENES_ROOT / name) if name in built else f"{name}: not built"
+        print(state)
+    return 0
+
+
+def register(subparsers) -> None:
+    scenes = subparsers.add_parser("scenes", help="build, import and list benchmark scenes")
+    sub = scenes.add_subparsers(dest="scenes_command", metavar="SUBCOMMAND", required=True)
+    build = sub.add_parser("build", help="build a catalogue scene (procedural or OpenStreetMap)")
+    build.add_argument("name", nargs="?", help="scene name (see `l2s scenes list`)")
+    build.add_argument("--all", action="store_true", help="build every catalogue scene")
+    build.add_argument("--seed", type=int, default=None, help="generator seed (procedural scenes)")
+    build.add_argument("--size", type=float, default=None, help="side of the square area in metres")
+    _add_build_options(build)
+    build.set_defaults(func=build_command)
+    imp = sub.add_parser("import", help="import a mesh file or a folder of parts as a scene")
+    imp.add_argument("path", type=Path, help="OBJ, PLY, STL, OFF, GLB/GLTF or DAE file, or a folder of them")
+    imp.add_argument("--name", required=True, help="scene name (folder under scenes_mjcf/)")
+    imp.add_argument("--up", choices=("z", "y"), default="z", help="up axis of the input (default z)")
+    imp.add_argument("--scale", type=float, default=1.0, help="multiply coordinates by S to get metres")
+    imp.add_argument("--crop", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"),
+                     help="keep parts whose centre lies in this rectangle (metres, after --up/--scale)")
+    _add_build_options(imp)
+    imp.set_defaults(func=import_command)
+    lst = sub.add_parser("list", help="list catalogue and imported scenes")
+    lst.set_defaults(func=list_command)

@@ -1,0 +1,104 @@
+"""Ray bundles from depth images and the optional ray reductions (striding, yaw/pitch binning)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec, Pose, Rays
+
+# The paper protocol inserts full-resolution images: eval/bench_map.py measures a 640x480 image
+# (307,200 rays) within the 100 ms target, so no reduction is needed; 1 or 2 deg binning is an option.
+DEFAULT_RAY_BIN_DEG = None
+
+
+def rays_from_depth(depth, pose: Pose, spec: CameraSpec, no_return=None) -> Rays:
+    """Rays of a planar depth image [H, W] (metres along the camera z axis) seen from ``pose``.
+
+    Non-finite or non-positive depths become dropped rays (NaN range); ``no_return`` [H, W] bool
+    marks pixels that saw nothing (free-space rays up to the map's maximum range).
+    """
+    depth = np.asarray(depth)
+    if depth.shape != (spec.height, spec.width):
+        raise L2SError(f"depth: expected shape ({spec.height}, {spec.width}), got {depth.shape}")
+    if not np.issubdtype(depth.dtype, np.floating):
+        raise L2SError(f"depth: expected a float array in metres, got dtype {depth.dtype}")
+    if no_return is None:
+        no_return = np.zeros(depth.shape, bool)
+    no_return = np.asarray(no_return)
+    if no_return.shape != depth.shape or no_return.dtype != np.bool_:
+        raise L2SError(f"depth: no_return must be a bool array of shape {depth.shape}, got {no_return.dtype} {no_return.shape}")
+    camera = spec.pixel_directions().reshape(-1, 3)
+    scale = np.linalg.norm(camera, axis=1)
+    directions = (camera / scale[:, None]) @ pose.rotation().T
+    planar = depth.reshape(-1).astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(planar) & (planar > 0)
+    ranges = np.where(valid, planar * scale, np.nan)
+    return Rays(pose.position, directions, ranges, no_return.reshape(-1))
+
+
+def subset_rays(rays: Rays, index) -> Rays:
+    return Rays(rays.origin, rays.directions[index], rays.ranges[index], rays.no_return[index])
+
+
+def stride_rays(rays: Rays, image_shape, stride: int) -> Rays:
+    """Keep every ``stride``-th pixel of a row-major [H, W] image's rays (CameraSpec.pixel_grid order)."""
+    height, width = (int(v) for v in image_shape)
+    if height * width != len(rays):
+        raise L2SError(f"stride_rays: {len(rays)} rays do not form a {height}x{width} image")
+    if int(stride) != stride or stride < 1:
+        raise L2SError(f"stride_rays: stride must be a positive integer, got {stride}")
+    rows = np.arange(stride // 2, height, stride)
+    cols = np.arange(stride // 2, width, stride)
+    return subset_rays(rays, (rows[:, None] * width + cols[None, :]).reshape(-1))
+
+
+@njit(cache=True)
+def _bin_minimum(directions, ranges, no_return, bin_deg):
+    n_yaw = int(math.ceil(360.0 / bin_deg))
+    n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
+    best = np.full(n_yaw * n_pitch, -1, np.int64)
+    best_key = np.full(n_yaw * n_pitch, np.inf)
+    for i in range(directions.shape[0]):
+        dx = np.float64(directions[i, 0])
+        dy = np.float64(directions[i, 1])
+        dz = np.float64(directions[i, 2])
+        norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if not (norm > 0.0 and math.isfinite(norm)):
+            continue
+        if no_return[i]:
+            key = np.inf
+        else:
+            r = np.float64(ranges[i])
+            if not (math.isfinite(r) and r > 0.0):
+                continue
+            key = r
+        yaw = math.degrees(math.atan2(dy, dx)) + 180.0
+        pitch = math.degrees(math.asin(max(-1.0, min(1.0, dz / norm)))) + 90.0
+        b = min(int(pitch / bin_deg), n_pitch - 1) * n_yaw + min(int(yaw / bin_deg), n_yaw - 1)
+        if best[b] < 0 or key < best_key[b]:
+            best[b] = i
+            best_key[b] = key
+    chosen = best[best >= 0]
+    chosen.sort()
+    return chosen
+
+
+def reduce_rays(rays: Rays, bin_deg: float | None) -> Rays:
+    """One ray per world yaw/pitch bin of ``bin_deg`` degrees: the one with the minimum range.
+
+    The kept ray is a real pixel (its own direction and range), so every hit stays on a measured
+    surface point; a bin of only no-return rays keeps its first one; dropped rays are ignored.
+    ``bin_deg=None`` keeps every ray (full resolution).
+    """
+    if bin_deg is None:
+        return rays
+    if not (np.isfinite(bin_deg) and 0 < bin_deg <= 90):
+        raise L2SError(f"reduce_rays: bin_deg must be in (0, 90], got {bin_deg}")
+    chosen = _bin_minimum(np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
+                          np.ascontiguousarray(rays.no_return), float(bin_deg))
+    return subset_rays(rays, chosen)

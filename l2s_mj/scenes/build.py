@@ -1,0 +1,288 @@
+"""Scene building: parts -> scene folder (scene.xml, assets/, surface_voxels.npz, scene.json, README.md).
+
+Everything is written into a temporary folder that replaces the target only when complete.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec, Pose
+from l2s_mj.io import atomic_dir
+from l2s_mj.scenes import mjcf, voxels
+from l2s_mj.scenes.hulls import collision_hulls
+from l2s_mj.scenes.mesh import Part, box_projection_uv, obj_text, validate_mesh
+from l2s_mj.scenes.textures import png_bytes, texture_image, tile_metres
+
+VOXEL_SIZE = 0.4
+VOXEL_BUDGET = 150_000_000
+TOP_MARGIN = 10.0
+XY_MARGIN = 2.0
+GROUND_LAYERS = 2
+RIG_CLEARANCE = 1.0
+HFIELD_CELL = 1.0
+
+
+@dataclass
+class SceneRecipe:
+    """What a generator or importer produces: parts plus ground and provenance."""
+
+    name: str
+    parts: list[Part]
+    area_min: np.ndarray
+    area_max: np.ndarray
+    ground_z: float = 0.0
+    terrain: Part | None = None
+    seed: int = 0
+    source: str = ""
+    licence: str = ""
+    description: str = ""
+    options: dict = field(default_factory=dict)
+
+
+@dataclass
+class BuildOptions:
+    voxel_size: float = VOXEL_SIZE
+    voxel_budget: int = VOXEL_BUDGET
+    top_margin: float = TOP_MARGIN
+    max_height: float | None = None
+    include_ground: bool = False
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    coacd_time_limit: float = 10.0
+    workers: int = 2
+
+
+def npz_bytes(arrays: dict) -> bytes:
+    """An .npz archive with fixed timestamps, so equal arrays give equal bytes."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for name, array in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            payload = io.BytesIO()
+            np.lib.format.write_array(payload, np.asarray(array), allow_pickle=False)
+            archive.writestr(info, payload.getvalue())
+    return buffer.getvalue()
+
+
+def _safe_names(parts: list[Part]) -> list[str]:
+    names, seen = [], set()
+    for part in parts:
+        base = re.sub(r"[^A-Za-z0-9_]+", "_", part.name).strip("_") or "part"
+        name, k = base, 1
+        while name in seen:
+            name, k = f"{base}_{k}", k + 1
+        seen.add(name)
+        names.append(name)
+    return names
+
+
+@dataclass
+class GridLayout:
+    origin: np.ndarray
+    shape: np.ndarray
+    bounds_min: np.ndarray
+    bounds_max: np.ndarray
+    truncated: bool
+
+
+def grid_layout(recipe: SceneRecipe, options: BuildOptions, ground_low: float, ground_high: float) -> GridLayout:
+    r = options.voxel_size
+    if not np.isfinite(r) or r <= 0:
+        raise L2SError(f"scene {recipe.name}: voxel size must be positive, got {r}")
+    tops = [p.vertices[:, 2].max() for p in recipe.parts]
+    top = max(tops + [ground_high]) + options.top_margin
+    truncated = options.max_height is not None and top > ground_low + options.max_height
+    if truncated:
+        top = ground_low + options.max_height
+    low_xy = np.floor((np.asarray(recipe.area_min, float) - XY_MARGIN) / r) * r
+    high_xy = np.ceil((np.asarray(recipe.area_max, float) + XY_MARGIN) / r) * r
+    z0 = np.floor(ground_low / r) * r - GROUND_LAYERS * r
+    origin = np.array([low_xy[0], low_xy[1], z0])
+    shape = np.array([round((high_xy[0] - low_xy[0]) / r), round((high_xy[1] - low_xy[1]) / r),
+                      int(np.ceil((top - z0) / r))], dtype=np.int64)
+    total = int(np.prod(shape))
+    if total > options.voxel_budget:
+        raise L2SError(
+            f"scene {recipe.name}: grid {shape[0]} x {shape[1]} x {shape[2]} = {total:,} voxels exceeds the voxel "
+            f"budget {options.voxel_budget:,} (use a smaller area, --max-height or a larger --voxel-budget)")
+    grid_top = z0 + shape[2] * r
+    bounds_min = np.array([recipe.area_min[0], recipe.area_min[1], ground_low + RIG_CLEARANCE + 0.5])
+    bounds_max = np.array([recipe.area_max[0], recipe.area_max[1], grid_top - RIG_CLEARANCE])
+    if bounds_max[2] <= bounds_min[2]:
+        raise L2SError(f"scene {recipe.name}: grid too low for the camera (top {grid_top:.1f} m)")
+    return GridLayout(origin, shape, bounds_min, bounds_max, bool(truncated))
+
+
+def _voxelise(recipe: SceneRecipe, layout: GridLayout, r: float):
+    """(part surface grid, ground surface grid, occupied grid, ground heights per column)."""
+    origin, shape = layout.origin, layout.shape
+    if recipe.terrain is not None:
+        heights = voxels.height_map(recipe.terrain.triangles, origin, shape[0], shape[1], r)
+        ground_surface = voxels.surface_grid(recipe.terrain.triangles, origin, shape, r)
+    else:
+        heights = np.full((shape[0], shape[1]), recipe.ground_z)
+        ground_surface = np.zeros(tuple(shape), dtype=bool)
+        layer = int(np.floor((recipe.ground_z + voxels.NUDGE - origin[2]) / r))
+        ground_surface[:, :, layer] = True
+    below = voxels.below_ground(heights, origin, shape[2], r)
+    solid = np.zeros(tuple(shape), dtype=bool)
+    surface = np.zeros(tuple(shape), dtype=bool)
+    for part in recipe.parts:
+        lo = np.floor((part.vertices.min(axis=0) - origin) / r).astype(int) - 1
+        hi = np.floor((part.vertices.max(axis=0) - origin) / r).astype(int) + 2
+        lo = np.maximum(lo, 0)
+        lo[2] = 0
+        hi = np.minimum(hi, shape)
+        if np.any(hi <= lo):
+            continue
+        window = tuple(slice(a, b) for a, b in zip(lo, hi))
+        local = voxels.surface_grid(part.triangles, origin + lo * r, hi - lo, r)
+        surface[window] |= local
+        solid[window] |= voxels.solid_fill(local, below[window] | ground_surface[window])
+    return surface, ground_surface & ~(solid & ~surface), below | ground_surface | solid, heights
+
+
+def _hfield(recipe: SceneRecipe, layout: GridLayout):
+    """Terrain height field (collision): binary file bytes and the ground dict for the MJCF."""
+    lo, hi = np.asarray(recipe.area_min, float) - XY_MARGIN, np.asarray(recipe.area_max, float) + XY_MARGIN
+    ncol = int(np.ceil((hi[0] - lo[0]) / HFIELD_CELL)) + 1
+    nrow = int(np.ceil((hi[1] - lo[1]) / HFIELD_CELL)) + 1
+    cell_x, cell_y = (hi[0] - lo[0]) / (ncol - 1), (hi[1] - lo[1]) / (nrow - 1)
+    heights = voxels.height_map(recipe.terrain.triangles, [lo[0] - cell_x / 2, lo[1] - cell_y / 2, 0.0], ncol, nrow, cell_x)
+    base, top = float(heights.min()), float(heights.max())
+    elevation = max(top - base, 1e-3)
+    normalised = ((heights.T - base) / elevation).astype(np.float32)
+    data = np.array([nrow, ncol], dtype=np.int32).tobytes() + normalised.tobytes()
+    ground = {"type": "hfield", "file": "terrain.hfield", "size": [(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, elevation, 1.0],
+              "pos": [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, base]}
+    return data, ground
+
+
+def _readme(recipe: SceneRecipe, counts: dict, layout: GridLayout, options: BuildOptions) -> str:
+    size = np.asarray(recipe.area_max) - np.asarray(recipe.area_min)
+    ground = "terrain mesh (height field for collision)" if recipe.terrain is not None else f"plane at z = {recipe.ground_z:g} m"
+    return f"""# {recipe.name}
+
+{recipe.description}
+
+## Overview
+| | |
+| --- | --- |
+| area | {size[0]:.0f} m x {size[1]:.0f} m |
+| parts | {counts["parts"]} |
+| collision hulls | {counts["hulls"]} |
+| surface voxels ({options.voxel_size:g} m) | {counts["surface_voxels"]:,} |
+| grid | {layout.shape[0]} x {layout.shape[1]} x {layout.shape[2]} |
+| ground | {ground} |
+| seed | {recipe.seed} |
+
+## Source
+{recipe.source}
+
+## Files
+- `scene.xml`: MJCF (MuJoCo): ground (group 0), visual meshes (group 1, the original triangles),
+  collision hulls (group 3), and the free-floating camera rig `rig` (depth camera and 0.5 m stereo pair).
+- `assets/`: visual meshes (OBJ with texture coordinates) and procedural textures (PNG).
+- `surface_voxels.npz`: ground-truth surface voxels and the solid occupancy grid.
+- `scene.json`: grid, explorable bounds, counts, provenance, build time.
+
+Built by `l2s scenes build` (or `l2s scenes import`); these files are generated, not committed.
+
+## License
+{recipe.licence}
+"""
+
+
+def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = None, cache_dir=None) -> Path:
+    """Write the scene folder for ``recipe`` at ``out_dir`` (atomically) and return it."""
+    options = options or BuildOptions()
+    started = time.perf_counter()
+    out_dir = Path(out_dir)
+    cache_dir = Path(cache_dir) if cache_dir is not None else out_dir.parent / ".cache" / "hulls"
+    if not recipe.parts:
+        raise L2SError(f"scene {recipe.name}: no parts to build")
+    dropped = 0
+    for part in recipe.parts + ([recipe.terrain] if recipe.terrain is not None else []):
+        part.vertices, part.faces, n = validate_mesh(f"scene {recipe.name}: part {part.name}", part.vertices, part.faces)
+        dropped += n
+    r = options.voxel_size
+    if recipe.terrain is not None:
+        ground_low, ground_high = recipe.terrain.vertices[:, 2].min(), recipe.terrain.vertices[:, 2].max()
+    else:
+        ground_low = ground_high = recipe.ground_z
+    layout = grid_layout(recipe, options, float(ground_low), float(ground_high))
+    report = collision_hulls(recipe.parts, cache_dir, options.coacd_time_limit, options.workers)
+    surface, ground_surface, occupied, _ = _voxelise(recipe, layout, r)
+    surface_all = surface | ground_surface if options.include_ground else surface
+    surface_voxels = np.argwhere(surface_all).astype(np.int32)
+    ground_voxels = np.argwhere(ground_surface).astype(np.int32)
+    names = _safe_names(recipe.parts)
+    materials = sorted({p.material for p in recipe.parts} | {"ground"})
+    visuals, hull_entries, part_rows = [], [], []
+    with atomic_dir(out_dir) as tmp:
+        assets = tmp / "assets"
+        assets.mkdir()
+        for material in materials:
+            (assets / f"{material}.png").write_bytes(png_bytes(texture_image(material, recipe.seed)))
+        for name, part, hulls in zip(names, recipe.parts, report.hulls):
+            if part.uv is not None:
+                vertices, faces, uv = part.vertices, part.faces, part.uv
+            else:
+                vertices, faces, uv = box_projection_uv(part.vertices, part.faces, tile_metres(part.material))
+            (assets / f"{name}.obj").write_text(obj_text(vertices, faces, uv))
+            visuals.append(mjcf.VisualGeom(name, f"{name}.obj", part.material))
+            hull_entries += [(f"{name}_hull{k}", h) for k, h in enumerate(hulls)]
+            part_rows.append({"name": name, "kind": part.kind, "mesh": f"assets/{name}.obj", "hulls": len(hulls),
+                              "triangles": len(part.faces)})
+        if recipe.terrain is not None:
+            vertices, faces, uv = box_projection_uv(recipe.terrain.vertices, recipe.terrain.faces, tile_metres("ground"))
+            (assets / "terrain.obj").write_text(obj_text(vertices, faces, uv))
+            visuals.append(mjcf.VisualGeom("terrain", "terrain.obj", "ground", group=0))
+            hfield_bytes, ground = _hfield(recipe, layout)
+            (assets / "terrain.hfield").write_bytes(hfield_bytes)
+        else:
+            centre = (layout.origin[:2] + (layout.origin[:2] + layout.shape[:2] * r)) / 2
+            ground = {"type": "plane", "z": recipe.ground_z, "centre": centre,
+                      "half_size": layout.shape[:2] * r / 2 + 50.0}
+        grid_size = layout.shape * r
+        extent = float(np.linalg.norm(grid_size))
+        centre = layout.origin + grid_size / 2
+        rig_pose = Pose(*((layout.bounds_min[:2] + layout.bounds_max[:2]) / 2), float(layout.bounds_max[2]))
+        xml = mjcf.scene_xml(recipe.name, materials, visuals, hull_entries, ground, extent, centre, rig_pose, options.camera)
+        (tmp / "scene.xml").write_text(xml)
+        (tmp / "surface_voxels.npz").write_bytes(npz_bytes({
+            "surface_voxels": surface_voxels, "ground_voxels": ground_voxels,
+            "occupied_bits": np.packbits(occupied.reshape(-1)), "grid_shape": layout.shape.astype(np.int64),
+            "grid_origin": layout.origin, "voxel_size": np.float64(r),
+        }))
+        counts = {"parts": len(recipe.parts), "hulls": len(hull_entries),
+                  "triangles": int(sum(len(p.faces) for p in recipe.parts)),
+                  "surface_voxels": int(len(surface_voxels)), "ground_voxels": int(len(ground_voxels)),
+                  "occupied_voxels": int(occupied.sum()), "coacd_parts": report.coacd_parts,
+                  "cached_hull_parts": report.cached_parts, "coacd_timeouts": report.timed_out_parts,
+                  "dropped_degenerate_faces": dropped}
+        meta = {
+            "name": recipe.name, "seed": recipe.seed, "source": recipe.source, "licence": recipe.licence,
+            "voxel_size": r, "grid_origin": layout.origin.tolist(), "grid_shape": layout.shape.tolist(),
+            "bounds_min": layout.bounds_min.tolist(), "bounds_max": layout.bounds_max.tolist(),
+            "area_min": list(map(float, recipe.area_min)), "area_max": list(map(float, recipe.area_max)),
+            "ground": "terrain" if recipe.terrain is not None else "plane", "ground_z": float(recipe.ground_z),
+            "surface_includes_ground": options.include_ground, "grid_truncated": layout.truncated,
+            "camera": {"width": options.camera.width, "height": options.camera.height, "hfov_deg": options.camera.hfov_deg},
+            "counts": counts, "options": recipe.options, "parts": part_rows,
+            "build_time_s": round(time.perf_counter() - started, 3),
+        }
+        (tmp / "scene.json").write_text(json.dumps(meta, indent=1) + "\n")
+        (tmp / "README.md").write_text(_readme(recipe, counts, layout, options))
+        (tmp / "recipe.json").write_text(json.dumps({"name": recipe.name, "seed": recipe.seed, **recipe.options}, indent=1, sort_keys=True) + "\n")
+    return out_dir

@@ -1,0 +1,126 @@
+"""The scene contract: ``Scene``, ``load_scene``, ``build_scene`` and the scene catalogue."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from l2s_mj.errors import L2SError
+
+SCENES_ROOT = Path(__file__).resolve().parents[2] / "scenes_mjcf"
+PROCEDURAL_NAMES = ("default", "washington2", "washington1", "paris", "sanfrancisco", "neighborhood")
+OSM_NAMES = ("osm_munich", "osm_paris", "osm_sanfrancisco")
+SCENE_NAMES = PROCEDURAL_NAMES + OSM_NAMES
+
+
+@dataclass
+class Scene:
+    """A built scene folder: MJCF path, the ground-truth voxel grid and scene.json."""
+
+    name: str
+    dir: Path
+    xml_path: Path
+    voxel_size: float
+    grid_origin: np.ndarray
+    grid_shape: np.ndarray
+    bounds_min: np.ndarray
+    bounds_max: np.ndarray
+    surface_voxels: np.ndarray
+    occupied: np.ndarray
+    meta: dict
+
+    @property
+    def surface_flat(self) -> np.ndarray:
+        """Flat (C-order) indices of the surface voxels into the grid."""
+        return np.ravel_multi_index(tuple(self.surface_voxels.T), tuple(self.grid_shape)).astype(np.int64)
+
+    @property
+    def ground_voxels(self) -> np.ndarray:
+        """Voxels of the ground or terrain surface (not part of ``surface_voxels`` by default)."""
+        with np.load(self.dir / "surface_voxels.npz") as data:
+            return data["ground_voxels"]
+
+    def voxel_centres(self, indices: np.ndarray) -> np.ndarray:
+        return self.grid_origin + (np.asarray(indices, dtype=np.float64) + 0.5) * self.voxel_size
+
+    def surface_voxels_at(self, voxel_size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Surface voxels at another resolution over the same region: (indices, origin, shape)."""
+        from l2s_mj.scenes import voxels
+        from l2s_mj.scenes.importer import read_obj_triangles
+
+        if not np.isfinite(voxel_size) or voxel_size <= 0:
+            raise L2SError(f"scene {self.name}: voxel size must be positive, got {voxel_size}")
+        extent = self.grid_shape * self.voxel_size
+        shape = np.ceil(extent / voxel_size - 1e-9).astype(np.int64)
+        tris = [read_obj_triangles(self.dir / row["mesh"]) for row in self.meta["parts"]]
+        grid = voxels.surface_grid(np.concatenate(tris), self.grid_origin, shape, voxel_size)
+        if self.meta.get("surface_includes_ground"):
+            if self.meta["ground"] == "terrain":
+                grid |= voxels.surface_grid(read_obj_triangles(self.dir / "assets" / "terrain.obj"), self.grid_origin, shape, voxel_size)
+            else:
+                grid[:, :, int(np.floor((self.meta["ground_z"] + voxels.NUDGE - self.grid_origin[2]) / voxel_size))] = True
+        return np.argwhere(grid).astype(np.int32), self.grid_origin.copy(), shape
+
+
+def read_scene(directory) -> Scene:
+    """Load a built scene folder."""
+    directory = Path(directory)
+    meta_path, npz_path, xml_path = directory / "scene.json", directory / "surface_voxels.npz", directory / "scene.xml"
+    for path in (meta_path, npz_path, xml_path):
+        if not path.is_file():
+            raise L2SError(f"scene folder {directory}: missing {path.name} (build it with `l2s scenes build`)")
+    meta = json.loads(meta_path.read_text())
+    with np.load(npz_path) as data:
+        shape = data["grid_shape"].astype(np.int64)
+        occupied = np.unpackbits(data["occupied_bits"], count=int(np.prod(shape))).astype(bool).reshape(tuple(shape))
+        surface = data["surface_voxels"].astype(np.int32)
+        origin = data["grid_origin"].astype(np.float64)
+        voxel_size = float(data["voxel_size"])
+    return Scene(meta["name"], directory, xml_path, voxel_size, origin, shape,
+                 np.asarray(meta["bounds_min"], float), np.asarray(meta["bounds_max"], float), surface, occupied, meta)
+
+
+def build_scene(name: str, out_dir=None, seed: int | None = None, size: float | None = None, options=None,
+                cache_dir=None) -> Path:
+    """Build a catalogue scene (procedural or OSM) into ``out_dir`` (default scenes_mjcf/NAME)."""
+    from l2s_mj.scenes.build import build_recipe
+
+    recipe = scene_recipe(name, seed=seed, size=size)
+    out_dir = Path(out_dir) if out_dir is not None else SCENES_ROOT / name
+    cache = cache_dir if cache_dir is not None else SCENES_ROOT / ".cache" / "hulls"
+    return build_recipe(recipe, out_dir, options, cache)
+
+
+def scene_recipe(name: str, seed: int | None = None, size: float | None = None):
+    """The recipe of a catalogue scene (its generator's defaults unless seed/size are given)."""
+    if name in PROCEDURAL_NAMES:
+        from l2s_mj.scenes.procedural import GENERATORS
+
+        kwargs = {k: v for k, v in (("seed", seed), ("size", size)) if v is not None}
+        if size is not None and not (np.isfinite(size) and size >= 20.0):
+            raise L2SError(f"scene {name}: size must be at least 20 m, got {size}")
+        return GENERATORS[name](**kwargs)
+    if name in OSM_NAMES:
+        from l2s_mj.scenes.osm import osm_recipe
+
+        return osm_recipe(name, size=size)
+    raise L2SError(f"unknown scene {name!r}; known scenes: {', '.join(SCENE_NAMES)}")
+
+
+def load_scene(name_or_dir) -> Scene:
+    """A scene by catalogue name (built on demand into scenes_mjcf/NAME) or by folder path."""
+    path = Path(name_or_dir)
+    if (path / "scene.json").is_file():
+        return read_scene(path)
+    name = str(name_or_dir)
+    if name in SCENE_NAMES:
+        directory = SCENES_ROOT / name
+        if not (directory / "scene.json").is_file():
+            build_scene(name, directory)
+        return read_scene(directory)
+    if path.exists() or "/" in name:
+        raise L2SError(f"scene folder {path}: no scene.json (not a built scene)")
+    raise L2SError(f"unknown scene {name!r}; known scenes: {', '.join(SCENE_NAMES)}")

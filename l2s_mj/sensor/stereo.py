@@ -1,0 +1,120 @@
+"""Depth from the rig's rendered stereo pair by semi-global matching (OpenCV StereoSGBM).
+
+The left and right cameras sit 0.25 m either side of the depth camera (0.5 m baseline),
+parallel to it, so a disparity d (px) means planar depth Z = fx * B / d in all three frames.
+Matching runs twice: left-referenced, and right-referenced (both images mirrored and swapped),
+because each leaves a border of ``num_disparities`` columns without matches on its own side.
+A left pixel u with disparity d lands at column u - d / 2 of the depth camera, a right pixel at
+u + d / 2; each image is splatted with a z-buffer (nearest surface wins) and the two are fused:
+the mean where both have depth within ``fuse_tolerance`` of each other, the nearer one where
+they disagree, whichever exists where only one does. Pixels without any disparity are dropped.
+
+SGBM parameters (``SGBMParameters``): disparity range 0 .. num_disparities with
+num_disparities = fx * B / min_depth rounded up to a multiple of 16 (min_depth 1 m: 160 px at
+640 x 480), block size 5, P1 = 8 * block^2, P2 = 32 * block^2 (grey images), uniqueness ratio
+10 %, speckle filter window 100 px with disparity range 2, left-right check disp12MaxDiff 1,
+pre-filter cap 63, mode SGBM_3WAY (OpenCV's fast 3-direction variant of Hirschmueller's
+8-path SGM; "hh" selects the full 8 paths).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import Pose
+from l2s_mj.sensor.camera import STEREO_BASELINE, DepthCamera, DepthFrame
+
+SGBM_MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+              "hh": cv2.STEREO_SGBM_MODE_HH, "hh4": cv2.STEREO_SGBM_MODE_HH4}
+
+
+@dataclass(frozen=True)
+class SGBMParameters:
+    """Semi-global matching settings (see the module docstring)."""
+
+    min_depth: float = 1.0
+    block_size: int = 5
+    uniqueness_ratio: int = 10
+    speckle_window_size: int = 100
+    speckle_range: int = 2
+    disp12_max_diff: int = 1
+    pre_filter_cap: int = 63
+    mode: str = "sgbm_3way"
+    fuse_tolerance: float = 0.05
+
+    def __post_init__(self):
+        if self.mode not in SGBM_MODES:
+            raise L2SError(f"stereo: unknown SGBM mode {self.mode!r}; choose one of {', '.join(SGBM_MODES)}")
+        if not self.min_depth > 0.0:
+            raise L2SError(f"stereo: min_depth must be positive, got {self.min_depth}")
+        if self.block_size < 1 or self.block_size % 2 == 0:
+            raise L2SError(f"stereo: block_size must be a positive odd number, got {self.block_size}")
+
+    def num_disparities(self, fx: float, baseline: float = STEREO_BASELINE) -> int:
+        return int(16 * np.ceil(fx * baseline / self.min_depth / 16.0 - 1e-9))
+
+    def matcher(self, fx: float) -> cv2.StereoSGBM:
+        area = self.block_size * self.block_size
+        return cv2.StereoSGBM_create(
+            minDisparity=0, numDisparities=self.num_disparities(fx), blockSize=self.block_size,
+            P1=8 * area, P2=32 * area, disp12MaxDiff=self.disp12_max_diff,
+            preFilterCap=self.pre_filter_cap, uniquenessRatio=self.uniqueness_ratio,
+            speckleWindowSize=self.speckle_window_size, speckleRange=self.speckle_range,
+            mode=SGBM_MODES[self.mode])
+
+
+def _splat(disparity: np.ndarray, fx: float, shift_sign: float) -> np.ndarray:
+    """Depth [H, W] (inf where empty) at columns u + shift_sign * d / 2 of the depth camera."""
+    height, width = disparity.shape
+    rows, cols = np.nonzero(disparity > 0.0)
+    disp = disparity[rows, cols]
+    target = np.rint(cols + shift_sign * 0.5 * disp).astype(np.int64)
+    inside = (target >= 0) & (target < width)
+    depth = np.full(height * width, np.inf, dtype=np.float64)
+    np.minimum.at(depth, rows[inside] * width + target[inside], fx * STEREO_BASELINE / disp[inside])
+    return depth.reshape(height, width)
+
+
+class StereoDepth:
+    """Renders the stereo pair of a ``DepthCamera`` and turns it into a depth frame."""
+
+    def __init__(self, camera: DepthCamera, params: SGBMParameters = SGBMParameters()):
+        self.camera = camera
+        self.params = params
+        self._matcher = params.matcher(camera.spec.fx)
+
+    def disparities(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Left- and right-referenced disparity (px, float32; <= 0 where none was found)."""
+        left = cv2.cvtColor(left_rgb, cv2.COLOR_RGB2GRAY)
+        right = cv2.cvtColor(right_rgb, cv2.COLOR_RGB2GRAY)
+        left_ref = self._matcher.compute(left, right).astype(np.float32) / 16.0
+        mirrored = self._matcher.compute(np.ascontiguousarray(right[:, ::-1]),
+                                         np.ascontiguousarray(left[:, ::-1]))
+        right_ref = mirrored[:, ::-1].astype(np.float32) / 16.0
+        return left_ref, right_ref
+
+    def depth_from_pair(self, left_rgb: np.ndarray, right_rgb: np.ndarray, pose: Pose) -> DepthFrame:
+        """Depth in the depth camera's frame from a rendered stereo pair taken at ``pose``."""
+        fx = self.camera.spec.fx
+        left_ref, right_ref = self.disparities(left_rgb, right_rgb)
+        from_left = _splat(left_ref, fx, -1.0)
+        from_right = _splat(right_ref, fx, +1.0)
+        planar = np.minimum(from_left, from_right)
+        both = np.isfinite(from_left) & np.isfinite(from_right)
+        agree = both.copy()
+        agree[both] = (np.abs(from_left[both] - from_right[both])
+                       <= self.params.fuse_tolerance * planar[both])
+        planar[agree] = 0.5 * (from_left[agree] + from_right[agree])
+        dropped = ~np.isfinite(planar)
+        planar[dropped] = np.nan
+        return DepthFrame(planar.astype(np.float32), np.zeros_like(dropped), dropped, pose,
+                          self.camera.spec)
+
+    def render(self, pose: Pose) -> DepthFrame:
+        """Render the rig's stereo pair at ``pose`` and compute its depth frame."""
+        left, right = self.camera.render_stereo(pose)
+        return self.depth_from_pair(left, right, pose)

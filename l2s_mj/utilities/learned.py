@@ -1,0 +1,77 @@
+"""Learned utility (Hepp et al., ECCV 2018, "Learn-to-Score", section 4.3).
+
+score(p) = f(x(M, p)): the 3D ConvNet ``ScoreNet`` (``l2s_mj.learning.model``) applied to the
+multi-scale input x(M, p) of the map around the pose (``l2s_mj.mapping.multiscale_input``:
+3 scales x (occupancy, uncertainty) on a camera-aligned 16 x 16 x 8 grid), its output mapped
+back to oracle-score units with the checkpoint's target normalisation. The network was trained
+to imitate the oracle; it needs no ground truth.
+
+Context: ``checkpoint`` (default ``l2s_mj/data/checkpoints/learned.pt``), ``device`` (torch
+device, default cpu), ``bfloat16`` (autocast to bfloat16 on CPU, default off).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from l2s_mj.errors import L2SError
+from l2s_mj.utilities.base import Utility
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "learned.pt"
+BATCH = 256
+
+
+class LearnedUtility(Utility):
+    """ScoreNet prediction of the oracle's score from the multi-scale map input."""
+
+    name = "learned"
+
+    def __init__(self, checkpoint=None, device="cpu", bfloat16: bool = False):
+        import torch
+
+        from l2s_mj.learning.model import load_checkpoint
+        from l2s_mj.mapping import MultiScaleConfig
+
+        path = Path(DEFAULT_CHECKPOINT if checkpoint is None else checkpoint)
+        if not path.is_file():
+            raise L2SError(f"utility learned: checkpoint {path} not found (train one with `l2s train` or pass checkpoint=...)")
+        try:
+            self.device = torch.device(device)
+        except (RuntimeError, TypeError):
+            raise L2SError(f"utility learned: unknown torch device {device!r}") from None
+        if bfloat16 and self.device.type != "cpu":
+            raise L2SError(f"utility learned: bfloat16 autocast is the CPU option, the device is {self.device}")
+        self.model, self.meta = load_checkpoint(path, self.device)
+        self.checkpoint = path
+        self.bfloat16 = bool(bfloat16)
+        self.multiscale = MultiScaleConfig()
+        self._checked_resolution = None
+
+    def _check_layout(self, voxel_map) -> None:
+        from l2s_mj.learning.model import check_input_layout, make_input_layout
+
+        resolution = float(voxel_map.grid.resolution)
+        if self._checked_resolution == resolution:
+            return
+        forward, left, up = self.multiscale.size
+        expected = make_input_layout(len(self.multiscale.levels), (up, left, forward), resolution)
+        try:
+            check_input_layout(self.meta, expected)
+        except L2SError as error:
+            raise L2SError(f"utility learned: checkpoint {self.checkpoint}: {error}") from None
+        self._checked_resolution = resolution
+
+    def _score(self, voxel_map, poses: np.ndarray) -> np.ndarray:
+        import torch
+
+        from l2s_mj.mapping import multiscale_input
+
+        self._check_layout(voxel_map)
+        scores = []
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bfloat16):
+            for start in range(0, len(poses), BATCH):
+                inputs = multiscale_input(voxel_map, poses[start:start + BATCH], self.multiscale).to(self.device)
+                scores.append(self.model(inputs).float().cpu().numpy())
+        return self.meta.denormalise(np.concatenate(scores).astype(np.float64))

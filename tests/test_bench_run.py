@@ -1,0 +1,65 @@
+"""The benchmark end to end on a tiny config: outputs, resume, and Ray == process pool."""
+
+import json
+
+import pytest
+
+from l2s_mj.benchmark import run_benchmark
+from l2s_mj.benchmark.config import parse_config
+from l2s_mj.benchmark.jobs import plan_jobs
+from l2s_mj.errors import L2SError
+
+TINY = {"name": "tiny", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2, "steps": 3,
+        "width": 80, "height": 60, "noise_levels": ["medium"], "noise_utilities": ["frontier"], "rerun": True}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    config = parse_config(dict(TINY))
+    out = tmp_path_factory.mktemp("bench") / "tiny"
+    results = run_benchmark(config, out, workers=2, show_progress=False)
+    return config, out, results
+
+
+def test_tiny_config_writes_every_output(tiny_run):
+    config, out, results = tiny_run
+    for name in ("results.json", "report.md", "efficiency.png", "obs_surf_default.png"):
+        assert (out / name).is_file(), name
+    for job in plan_jobs(config):
+        folder = job.folder(out)
+        assert (folder / "trace.json").is_file() and (folder / "run.rrd").is_file(), folder
+    stored = json.loads((out / "results.json").read_text())
+    assert stored["efficiency"]["default"]["oracle"]["normalised"] == pytest.approx(1.0)
+    assert stored["episodes_total"] == len(plan_jobs(config)) == 6
+    assert "Table 2" in (out / "report.md").read_text()
+    assert stored["noise"]["medium"]["frontier"]["episodes"] == 2
+
+
+def test_resume_skips_finished_episodes(tiny_run):
+    config, out, first = tiny_run
+    again = run_benchmark(config, out, workers=1, show_progress=False)
+    assert again["episodes_run"] == 0
+    assert again["efficiency"] == first["efficiency"]
+
+
+def test_changing_the_config_reruns_only_what_it_changes(tiny_run, tmp_path):
+    config, out, first = tiny_run
+    raw = dict(TINY, utilities=["oracle", "frontier", "random"])
+    extended = run_benchmark(parse_config(raw), out, workers=1, show_progress=False)
+    assert extended["episodes_run"] == 2
+    assert extended["efficiency"]["default"]["frontier"] == first["efficiency"]["default"]["frontier"]
+
+
+def test_results_folder_of_another_config_is_refused(tiny_run):
+    _, out, _ = tiny_run
+    with pytest.raises(L2SError, match="holds results of config 'tiny'"):
+        run_benchmark(parse_config(dict(TINY, name="other")), out, show_progress=False)
+
+
+def test_local_ray_gives_the_same_numbers(tiny_run, tmp_path):
+    config, _, pooled = tiny_run
+    raw = dict(TINY, noise_levels=[], noise_utilities=[], rerun=False)
+    via_ray = run_benchmark(parse_config(raw), tmp_path / "ray", ray_address="local", show_progress=False)
+    for utility in ("oracle", "frontier"):
+        assert via_ray["efficiency"]["default"][utility]["mean"] == pytest.approx(
+            pooled["efficiency"]["default"][utility]["mean"], rel=1e-12)

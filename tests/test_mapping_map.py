@@ -1,0 +1,213 @@
+"""Voxel map: log-odds updates, once-per-image semantics, free-space rays, queries, levels, bad input."""
+
+import numpy as np
+import pytest
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec, Pose, Rays
+from l2s_mj.mapping import (FREE, OCCUPIED, UNKNOWN, Grid, SensorModel, VoxelMap, log_camera_frustum,
+                            log_map, map_nbytes, rays_from_depth, reduce_rays, stride_rays)
+
+GRID = Grid((0.0, 0.0, 0.0), (20, 12, 10), 0.5)
+X = np.array([1.0, 0.0, 0.0])
+
+
+def ray_along_x(y=1.25, z=1.25, start=0.25, length=3.0, no_return=False):
+    return Rays([start, y, z], X[None], [length], [no_return])
+
+
+def flat(i, j, k, grid=GRID):
+    return int(grid.flat_index([i, j, k]))
+
+
+def sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-np.float64(x)))
+
+
+def test_log_odds_formula_and_clamps():
+    model = SensorModel()
+    voxel_map = VoxelMap(GRID, model)
+    expected_hit = np.float32(0.0)
+    expected_miss = np.float32(0.0)
+    for step in range(12):
+        voxel_map.integrate(ray_along_x(length=3.0))  # voxels x = 0..5 miss, x = 6 hit
+        expected_hit = np.clip(expected_hit + model.log_hit, model.log_min, model.log_max)
+        expected_miss = np.clip(expected_miss + model.log_miss, model.log_min, model.log_max)
+        assert voxel_map.logodds[6, 2, 2] == pytest.approx(expected_hit, abs=1e-6)
+        assert voxel_map.logodds[3, 2, 2] == pytest.approx(expected_miss, abs=1e-6)
+        assert voxel_map.obs_count[6, 2, 2] == step + 1
+    occupancy = voxel_map.occupancy()
+    assert occupancy[6, 2, 2] == pytest.approx(0.97, abs=1e-5)
+    assert occupancy[3, 2, 2] == pytest.approx(0.12, abs=1e-5)
+    assert occupancy[7, 2, 2] == 0.5 and occupancy[0, 5, 5] == 0.5
+    assert voxel_map.uncertainty()[3, 2, 2] == pytest.approx(np.exp(-12 / 3), rel=1e-6)
+    states = voxel_map.states()
+    assert states[6, 2, 2] == OCCUPIED and states[3, 2, 2] == FREE and states[7, 2, 2] == UNKNOWN
+    # After one update a voxel sits between the thresholds (0.7 / 0.4): still unknown.
+    fresh = VoxelMap(GRID, model)
+    fresh.integrate(ray_along_x())
+    assert fresh.states()[6, 2, 2] == UNKNOWN and fresh.states()[3, 2, 2] == UNKNOWN
+    assert sigmoid(fresh.logodds[6, 2, 2]) == pytest.approx(0.7, abs=1e-6)
+
+
+def test_one_image_updates_each_voxel_once_and_hit_wins():
+    voxel_map = VoxelMap(GRID)
+    rng = np.random.default_rng(0)
+    n = 500
+    directions = np.tile(X, (n, 1)) + rng.normal(scale=0.01, size=(n, 3))
+    ranges = np.full(n, 3.0)
+    ranges[0] = 1.5                      # ends in a voxel that the other rays traverse
+    directions[0] = X
+    rays = Rays([0.25, 1.25, 1.25], directions, ranges, np.zeros(n, bool))
+    result = voxel_map.integrate(rays)
+    assert len(np.unique(result.flat)) == len(result.flat)
+    counts = voxel_map.obs_count.reshape(-1)
+    assert set(np.flatnonzero(counts).tolist()) == set(result.flat.tolist())
+    assert np.all(counts[result.flat] == 1)
+    assert voxel_map.logodds[3, 2, 2] == pytest.approx(SensorModel().log_hit)
+    assert result.hit[np.searchsorted(result.flat, flat(3, 2, 2))]
+
+
+def test_free_space_rays_and_dropped_rays():
+    model = SensorModel(max_range=2.0)
+    voxel_map = VoxelMap(GRID, model)
+    before = voxel_map.logodds.copy()
+    bad = Rays([0.25, 1.25, 1.25], np.tile(X, (4, 1)), [np.nan, np.inf, -1.0, 0.0], [False] * 4)
+    result = voxel_map.integrate(bad)
+    assert result.valid_rays == 0 and len(result.flat) == 0
+    assert np.array_equal(voxel_map.logodds, before) and voxel_map.obs_count.max() == 0
+    # A no-return ray and a ray beyond the maximum range clear up to 2 m: voxels 0..3, no hit.
+    for rays in (ray_along_x(no_return=True, length=np.nan), ray_along_x(length=7.0)):
+        fresh = VoxelMap(GRID, model)
+        result = fresh.integrate(rays)
+        assert not result.hit.any()
+        assert result.flat.tolist() == [flat(i, 2, 2) for i in range(4)]
+    assert not np.isnan(voxel_map.logodds).any()
+
+
+def test_uncertainty_and_obs_surf_monotone():
+    from l2s_mj.mapping import obs_surf
+
+    voxel_map = VoxelMap(GRID)
+    surface = np.arange(0, GRID.size, 7)
+    spec = CameraSpec(32, 24, 90.0)
+    rng = np.random.default_rng(3)
+    previous_u = voxel_map.uncertainty()
+    previous_surf = obs_surf(voxel_map, surface)
+    for _ in range(5):
+        pose = Pose(*rng.uniform([1, 1, 1], [9, 5, 4]), yaw=rng.uniform(0, 360))
+        voxel_map.integrate(rays_from_depth(rng.uniform(0.5, 6, (24, 32)), pose, spec))
+        u = voxel_map.uncertainty()
+        assert np.all(u <= previous_u)
+        surf = obs_surf(voxel_map, surface)
+        assert surf >= previous_surf
+        previous_u, previous_surf = u, surf
+
+
+def test_collision_and_clear_box():
+    voxel_map = VoxelMap(GRID)
+    center = np.array([5.0, 3.0, 2.5])
+    cleared = voxel_map.clear_box(center, 3.0)
+    assert cleared == 6 ** 3
+    assert voxel_map.obs_count.max() == 0, "clearing is not a measurement"
+    assert np.all(voxel_map.occupancy()[7:13, 3:9, 2:8] == pytest.approx(0.12))
+    positions = [center, center + [0.9, 0, 0], center + [1.1, 0, 0], [-1.0, 0, 0], [0.4, 0.4, 0.4]]
+    assert voxel_map.collides(positions).tolist() == [False, False, True, True, True]
+    # An occupied voxel inside the free box makes the box collide.
+    for _ in range(5):  # from the lower clamp, five hits pass 0.75
+        voxel_map.integrate(Rays(center, X[None], [0.3], [False]))
+    assert voxel_map.states()[10, 6, 5] == OCCUPIED
+    assert voxel_map.collides([center])[0]
+    assert not voxel_map.collides([center - [0.5, 0, 0]], size=0.9)[0]
+
+
+def test_levels_match_block_means_and_max():
+    grid = Grid((0.0, 0.0, 0.0), (21, 13, 10), 0.5)  # not divisible by 8: partial blocks at edges
+    rng = np.random.default_rng(4)
+    spec = CameraSpec(32, 24, 90.0)
+    for reduction in ("mean", "max"):
+        voxel_map = VoxelMap(grid, level_reduction=reduction)
+        for _ in range(4):
+            pose = Pose(*rng.uniform([1, 1, 1], [9, 5, 4]), yaw=rng.uniform(0, 360))
+            voxel_map.integrate(rays_from_depth(rng.uniform(0.5, 6, (24, 32)), pose, spec))
+        voxel_map.clear_box([2, 2, 2], 1.5)
+        occupancy = voxel_map.occupancy().astype(np.float64)
+        uncertainty = voxel_map.uncertainty().astype(np.float64)
+        for level in (1, 2, 3):
+            size = 2 ** level
+            occ, unc = voxel_map.level(level)
+            for index in np.ndindex(occ.shape):
+                block = tuple(slice(i * size, (i + 1) * size) for i in index)
+                expected = occupancy[block].max() if reduction == "max" else occupancy[block].mean()
+                assert occ[index] == pytest.approx(expected, abs=1e-5)
+                assert unc[index] == pytest.approx(uncertainty[block].mean(), abs=1e-5)
+
+
+def test_occlusion_distance_behind_hits():
+    voxel_map = VoxelMap(GRID, occlusion_extent=1.0)
+    voxel_map.integrate(ray_along_x(length=3.0))   # hit at x = 3.25 (voxel 6)
+    distance = voxel_map.occlusion_distance[:, 2, 2]
+    assert np.isinf(distance[:7]).all()
+    assert distance[7] == pytest.approx(0.25) and distance[8] == pytest.approx(0.75)
+    assert np.isinf(distance[9:]).all()
+
+
+def test_ray_reduction_and_striding():
+    spec = CameraSpec(64, 48, 90.0)
+    depth = np.full((48, 64), 5.0)
+    depth[10, 10] = 2.0
+    rays = rays_from_depth(depth, Pose(5, 3, 2), spec)
+    reduced = reduce_rays(rays, 2.0)
+    assert 0 < len(reduced) < len(rays)
+    assert reduced.ranges.min() == pytest.approx(rays.ranges[10 * 64 + 10])
+    strided = stride_rays(rays, (48, 64), 4)
+    assert len(strided) == 12 * 16
+    assert np.allclose(strided.directions[0], rays.directions[2 * 64 + 2])
+
+
+def test_bad_input():
+    spec = CameraSpec(32, 24, 90.0)
+    with pytest.raises(L2SError, match="shape"):
+        rays_from_depth(np.ones((10, 10)), Pose(1, 1, 1), spec)
+    with pytest.raises(L2SError, match="dtype"):
+        rays_from_depth(np.ones((24, 32), np.int32), Pose(1, 1, 1), spec)
+    voxel_map = VoxelMap(GRID)
+    with pytest.raises(L2SError, match="outside"):
+        voxel_map.integrate(rays_from_depth(np.ones((24, 32)), Pose(-3, 1, 1), spec))
+    with pytest.raises(L2SError, match="Rays"):
+        voxel_map.integrate(np.ones((5, 3)))
+    with pytest.raises(L2SError, match="memory budget"):
+        VoxelMap(Grid((0, 0, 0), (625, 625, 150), 0.4), memory_budget=1 << 29)
+    with pytest.raises(L2SError, match="positions"):
+        voxel_map.collides(np.ones((3, 2)))
+    with pytest.raises(L2SError, match="p_hit"):
+        SensorModel(p_hit=0.3)
+    # NaN / inf depth pixels are never written.
+    depth = np.full((24, 32), np.nan)
+    depth[0, :4] = np.inf
+    voxel_map.integrate(rays_from_depth(depth, Pose(5, 3, 2), spec))
+    assert voxel_map.obs_count.max() == 0 and np.all(voxel_map.logodds == 0)
+
+
+def test_paper_scene_memory_under_one_gib():
+    grid = Grid.from_bounds([0, 0, 0], [250, 250, 60], 0.4)
+    assert grid.shape == (625, 625, 150)
+    assert map_nbytes(grid) < 1 << 30
+
+
+def test_log_map_to_rerun(tmp_path):
+    import rerun as rr
+
+    recording = rr.RecordingStream("l2s-mapping-test")
+    recording.save(str(tmp_path / "map.rrd"))
+    voxel_map = VoxelMap(GRID)
+    for _ in range(3):
+        voxel_map.integrate(ray_along_x())
+    logged = log_map(recording, voxel_map, "map", layers=("occupied", "free", "unknown"))
+    assert logged == {"occupied": 1, "free": 6, "unknown": 0}
+    log_map(recording, voxel_map, "points", as_boxes=False)
+    log_camera_frustum(recording, Pose(1, 1, 1, 30), CameraSpec(32, 24, 90.0))
+    recording.flush()
+    assert (tmp_path / "map.rrd").stat().st_size > 0
+    with pytest.raises(L2SError, match="layers"):
+        log_map(recording, voxel_map, layers=("walls",))

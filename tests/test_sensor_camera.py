@@ -1,0 +1,221 @@
+"""Depth camera: exact wall depth, rendered == ray-cast, projection convention, stereo, check."""
+
+from types import SimpleNamespace
+
+import mujoco
+import numpy as np
+import pytest
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec, Pose
+from l2s_mj.sensor import DepthCamera, SGBMParameters, StereoDepth
+from l2s_mj.sensor.check import pose_problems, sensor_check
+
+SMALL = CameraSpec(160, 120, 90.0)
+WALL_X = 260.0
+
+
+def rig_xml(spec: CameraSpec = CameraSpec()) -> str:
+    """The rig exactly as docs/ARCHITECTURE.md specifies it."""
+    cameras = "".join(f'<camera name="{name}" pos="{x} 0 0" quat="0 1 0 0" fovy="{spec.vfov_deg}"/>'
+                      for name, x in (("depth_cam", 0), ("left_cam", -0.25), ("right_cam", 0.25)))
+    return (f'<body name="rig"><freejoint name="rig_joint"/>{cameras}'
+            '<geom name="rig_box" type="box" size="0.5 0.5 0.5" group="4" contype="2" conaffinity="1"/></body>')
+
+
+def scene_xml(geoms: str, textured: bool = False) -> str:
+    asset = ('<asset><texture name="noise" type="2d" builtin="flat" mark="random" random="0.5" '
+             'rgb1="0.4 0.4 0.4" rgb2="1 1 1" width="512" height="512"/>'
+             '<material name="noise" texture="noise" texrepeat="3 3"/></asset>') if textured else ""
+    return f"""<mujoco><option gravity="0 0 0"/><statistic extent="100" center="0 0 0"/>
+    <visual><map znear="0.001" zfar="4"/><global offwidth="640" offheight="480"/>
+    <quality shadowsize="0"/></visual>{asset}
+    <worldbody><light pos="0 0 50" dir="0 0 -1" directional="true"/>{geoms}{rig_xml()}</worldbody></mujoco>"""
+
+
+VISUAL = 'group="1" contype="0" conaffinity="0"'
+HULL = 'group="3" contype="1" conaffinity="2"'
+
+
+@pytest.fixture(scope="module")
+def wall_model():
+    # A visual-only wall facing -X, and a collision hull (group 3) in front of it that no sensor may see.
+    geoms = (f'<geom name="wall" type="box" pos="{WALL_X + 1} 0 0" size="1 600 600" {VISUAL}/>'
+             f'<geom name="hull" type="box" pos="{WALL_X - 0.3} 0 0" size="0.1 50 50" {HULL}/>')
+    return mujoco.MjModel.from_xml_string(scene_xml(geoms))
+
+
+def blocks_xml() -> str:
+    """Boxes whose visual geoms stick far out of their small hulls (mj_multiRay body culling trap)."""
+    geoms = ['<geom name="ground" type="plane" size="300 300 1"/>']
+    rng = np.random.default_rng(3)
+    for index in range(8):
+        x, y = rng.uniform(8, 60), rng.uniform(-40, 40)
+        geoms.append(f'<body name="b{index}" pos="{x:.2f} {y:.2f} 0">'
+                     f'<geom type="box" pos="0 0 6" euler="0 0 {rng.uniform(0, 90):.1f}" size="3 4 6" {VISUAL}/>'
+                     f'<geom type="box" pos="0 0 1" size="0.5 0.5 0.5" {HULL}/></body>')
+    return scene_xml("".join(geoms))
+
+
+@pytest.fixture(scope="module")
+def blocks_model():
+    return mujoco.MjModel.from_xml_string(blocks_xml())
+
+
+@pytest.mark.parametrize("backend", ["render", "raycast"])
+def test_wall_at_known_distances_gives_exact_depth(wall_model, backend):
+    with DepthCamera(wall_model, SMALL, backend) as camera:
+        for distance in (0.5, 1.0, 5.0, 20.0, 100.0, 250.0):
+            frame = camera.render(Pose(WALL_X - distance, 0.0, 0.0))
+            assert frame.valid.all()
+            np.testing.assert_allclose(frame.planar, distance, rtol=1e-6, atol=1e-6)
+            ranges = frame.ranges()
+            np.testing.assert_allclose(ranges, distance * np.linalg.norm(SMALL.pixel_directions(), axis=-1),
+                                       rtol=1e-5)
+
+
+@pytest.mark.parametrize("backend", ["render", "raycast"])
+def test_sky_is_no_return_not_far_plane(wall_model, backend):
+    with DepthCamera(wall_model, SMALL, backend) as camera:
+        frame = camera.render(Pose(0.0, 0.0, 0.0, yaw=180.0))
+        assert frame.no_return.all() and np.isnan(frame.planar).all() and not frame.dropped.any()
+        rays = frame.to_rays(stride=4)
+        assert rays.no_return.all() and np.isinf(rays.ranges).all()
+
+
+def test_rendered_equals_raycast(blocks_model):
+    spec = CameraSpec(320, 240, 90.0)
+    with DepthCamera(blocks_model, spec) as rendered, DepthCamera(blocks_model, spec, "raycast") as cast:
+        for pose in (Pose(0, 0, 2, 10), Pose(-5, 3, 12, 340, -20), Pose(2, -2, 1.5, 30, 5, 10)):
+            a, b = rendered.render(pose), cast.render(pose)
+            same = rendered.render_geom_ids(pose) == cast.render_geom_ids(pose)
+            assert (a.valid != b.valid).mean() < 1e-3
+            both = a.valid & b.valid & (b.planar < 100)
+            assert both.sum() > 0.5 * both.size and (both & ~same).mean() < 1e-3
+            keep = both & same
+            assert np.abs(a.planar[keep].astype(float) - b.planar[keep]).max() <= 1e-3
+
+
+def test_raycast_sees_visual_geoms_outside_their_hulls(blocks_model):
+    pose = Pose(0, 0, 10, 10, -10)
+    with DepthCamera(blocks_model, SMALL, "raycast") as cast, DepthCamera(blocks_model, SMALL) as rendered:
+        ids, rendered_ids = cast.render_geom_ids(pose), rendered.render_geom_ids(pose)
+    groups = blocks_model.geom_group[ids[ids >= 0]]
+    assert (groups == 1).sum() > 0.05 * ids.size and set(np.unique(groups)) <= {0, 1}
+    assert (ids != rendered_ids).mean() < 2e-3
+
+
+def test_projection_convention():
+    """A point in front, to the right and above the camera projects right of and above the centre."""
+    pose = Pose(1.0, 2.0, 3.0, yaw=30.0, pitch=10.0)
+    point_camera = np.array([2.0, -1.5, 10.0])  # right (x), up (-y), forward (z)
+    point_world = pose.rotation() @ point_camera + pose.position
+    marker = f'<geom type="sphere" pos="{point_world[0]} {point_world[1]} {point_world[2]}" size="0.2" {VISUAL}/>'
+    model = mujoco.MjModel.from_xml_string(scene_xml(marker))
+    spec = CameraSpec(320, 240, 90.0)
+    u = spec.fx * point_camera[0] / point_camera[2] + spec.cx
+    v = spec.fy * point_camera[1] / point_camera[2] + spec.cy
+    assert u > spec.cx and v < spec.cy
+    for backend in ("render", "raycast"):
+        with DepthCamera(model, spec, backend) as camera:
+            frame = camera.render(pose)
+        rows, cols = np.nonzero(frame.valid)
+        assert abs(cols.mean() + 0.5 - u) < 0.5 and abs(rows.mean() + 0.5 - v) < 0.5
+        points = frame.points_world()[frame.valid]
+        assert np.linalg.norm(points - point_world, axis=1).max() < 0.2 + 1e-3
+        rays = frame.to_rays()
+        hit = np.isfinite(rays.ranges)
+        ends = rays.origin + rays.directions[hit] * rays.ranges[hit, None]
+        np.testing.assert_allclose(ends, points, atol=1e-4)
+
+
+def test_hulls_and_rig_are_invisible(wall_model):
+    with DepthCamera(wall_model, SMALL) as camera:
+        ids = camera.render_geom_ids(Pose(WALL_X - 3.0, 0, 0))
+    assert set(np.unique(ids)) == {mujoco.mj_name2id(wall_model, mujoco.mjtObj.mjOBJ_GEOM, "wall")}
+
+
+def test_fovy_follows_spec_and_resolutions(wall_model):
+    for spec in (CameraSpec(160, 120), CameraSpec(320, 240), CameraSpec(640, 480), CameraSpec(320, 240, 60.0)):
+        with DepthCamera(wall_model, spec) as camera:
+            frame = camera.render(Pose(WALL_X - 10.0, 0, 0))
+        assert frame.planar.shape == (spec.height, spec.width)
+        assert np.allclose(wall_model.cam_fovy, spec.vfov_deg)
+        np.testing.assert_allclose(frame.planar, 10.0, rtol=1e-6)
+
+
+def test_bad_input(wall_model):
+    with pytest.raises(L2SError, match="offwidth/offheight"):
+        DepthCamera(wall_model, CameraSpec(1280, 960))
+    with pytest.raises(L2SError, match="backend"):
+        DepthCamera(wall_model, SMALL, "lidar")
+    no_rig = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size="1"/></worldbody></mujoco>')
+    with pytest.raises(L2SError, match="rig"):
+        DepthCamera(no_rig, SMALL, "raycast")
+    with pytest.raises(L2SError, match="stride"):
+        DepthCamera(wall_model, SMALL, "raycast").render(Pose(0, 0, 0)).to_rays(0)
+
+
+def test_stereo_on_textured_wall():
+    spec = CameraSpec(320, 240, 90.0)
+    geoms = (f'<geom type="box" pos="8 0 0" size="0.5 20 20" material="noise" {VISUAL}/>'
+             f'<geom type="box" pos="4 -2 0" euler="0 0 30" size="0.5 1.5 3" material="noise" {VISUAL}/>')
+    model = mujoco.MjModel.from_xml_string(scene_xml(geoms, textured=True))
+    with DepthCamera(model, spec) as camera:
+        pose = Pose(0, 0, 0, yaw=0.0)
+        truth = camera.render(pose)
+        left, right = camera.render_stereo(pose)
+        assert left.shape == (240, 320, 3) and left.dtype == np.uint8 and not np.array_equal(left, right)
+        frame = StereoDepth(camera, SGBMParameters()).render(pose)
+    near = truth.valid & (truth.planar < 20)
+    found = near & frame.valid
+    assert found.sum() >= 0.75 * near.sum()
+    assert np.median(np.abs(frame.planar[found] - truth.planar[found])) <= 0.2
+    assert SGBMParameters().num_disparities(320.0) == 160
+
+
+def test_sensor_check_on_a_small_scene(tmp_path):
+    xml = tmp_path / "scene.xml"
+    xml.write_text(blocks_xml())
+    occupied = np.zeros((50, 50, 10), dtype=bool)
+    occupied[10, 10, 0] = True
+    scene = SimpleNamespace(name="blocks", xml_path=xml, voxel_size=0.4, grid_origin=np.zeros(3),
+                            occupied=occupied, bounds_min=np.array([0.0, -5.0, 2.0]),
+                            bounds_max=np.array([6.0, 5.0, 8.0]))
+    assert pose_problems(scene, Pose(4.1, 4.1, 0.1)) and pose_problems(scene, Pose(-50, 0, 2))
+    assert not pose_problems(scene, Pose(2, 0, 2))
+    report = sensor_check(scene, n_poses=2, resolutions=((160, 120),), noise_levels=("none", "high"),
+                          fps_frames=2)
+    assert report["backend"] and report["gl_renderer"]
+    assert report["depth_vs_raycast"]["max_abs_error_m"] <= 1e-3
+    assert set(report["fps"]) == {"160x120"} and report["fps"]["160x120"]["ratio"] > 0
+    assert abs(report["noise"]["high"]["measured_dropout"] - 0.4) < 0.02
+    with pytest.raises(L2SError, match="offwidth/offheight"):
+        sensor_check(scene, n_poses=1, resolutions=((1920, 1080),))
+    with pytest.raises(L2SError, match="unknown level"):
+        sensor_check(scene, n_poses=1, noise_levels=("loud",))
+    flagged = sensor_check(scene, poses=[Pose(4.1, 4.1, 0.1)], resolutions=((160, 120),),
+                           noise_levels=("none",), fps_frames=1)
+    assert len(flagged["pose_problems"]) == 2
+
+
+def test_ray_source_is_seeded_and_strided(blocks_model):
+    from l2s_mj.sensor import depth_rays
+
+    poses = [Pose(0, 0, 3, 10), Pose(1, 0, 3, 20)]
+    first = depth_rays(blocks_model, SMALL, noise="medium", stride=2, seed=5)
+    second = depth_rays(blocks_model, SMALL, noise="medium", stride=2, seed=5)
+    other = depth_rays(blocks_model, SMALL, noise="medium", stride=2, seed=6)
+    for pose in poses:
+        a, b, c = first(pose), second(pose), other(pose)
+        assert len(a) == 80 * 60
+        assert np.array_equal(a.ranges, b.ranges, equal_nan=True)
+        assert not np.array_equal(a.ranges, c.ranges, equal_nan=True)
+        np.testing.assert_allclose(np.linalg.norm(a.directions, axis=1), 1.0, rtol=1e-6)
+        assert 0.35 < np.isnan(a.ranges).mean() < 0.45
+    stereo = depth_rays(blocks_model, SMALL, noise="stereo", stride=4)(poses[0])
+    assert len(stereo) == 40 * 30 and not stereo.no_return.any()
+    with pytest.raises(L2SError, match="unknown noise"):
+        depth_rays(blocks_model, SMALL, noise="fog")
+    for source in (first, second, other):
+        source.close()
