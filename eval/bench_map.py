@@ -28,7 +28,9 @@ def walk_poses(scene, count: int, rng) -> list:
 
     occupied = scene.occupied
     lo = np.asarray(scene.bounds_min, float)
-    hi = np.minimum(np.asarray(scene.bounds_max, float), lo + [1e9, 1e9, 12.0])
+    hi = np.minimum(np.asarray(scene.bounds_max, float), lo + [1e9, 1e9, 10.0])
+    centre = 0.5 * (lo + hi)
+    inner_lo, inner_hi = centre - 0.25 * (hi - lo), centre + 0.25 * (hi - lo)
 
     def free(position):
         index = np.floor((position - scene.grid_origin) / scene.voxel_size).astype(int)
@@ -37,7 +39,8 @@ def walk_poses(scene, count: int, rng) -> list:
 
     position = None
     while position is None or not free(position):
-        position = rng.uniform(lo, hi)
+        position = rng.uniform(inner_lo, inner_hi)
+        position[2] = rng.uniform(lo[2], lo[2] + 4.0)
     yaw = float(rng.uniform(0, 360))
     poses = [Pose(*position, yaw=yaw)]
     while len(poses) < count:

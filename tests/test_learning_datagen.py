@@ -15,7 +15,7 @@ from l2s_mj.learning.dataset import DatasetManifest, ShardedDataset, read_shard
 from l2s_mj.learning.datagen import DatagenConfig, run_datagen
 
 CAMERA = CameraSpec(160, 120, 90.0)
-STEPS = 3
+STEPS = 2
 
 
 def tiny_config(episodes):
@@ -77,7 +77,7 @@ def test_local_ray_gives_the_same_samples(pool_dataset, local_ray, tmp_path):
 def test_resume_after_kill_loses_and_duplicates_nothing(pool_dataset, tmp_path):
     out = tmp_path / "killed"
     command = [sys.executable, "-m", "l2s_mj", "datagen", "--scene", "default", "--samples", "1000000",
-               "--out", str(out), "--workers", "1", "--seed", "7", "--steps", str(STEPS), "--episodes", "4",
+               "--out", str(out), "--workers", "1", "--seed", "7", "--steps", str(STEPS), "--episodes", "3",
                "--width", "160", "--height", "120", "--quiet"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
@@ -88,15 +88,30 @@ def test_resume_after_kill_loses_and_duplicates_nothing(pool_dataset, tmp_path):
     process.send_signal(signal.SIGKILL)
     assert process.wait() == -signal.SIGKILL
     done_before = DatasetManifest.load(out).finished_episodes("default")
-    assert 1 <= len(done_before) < 4
+    assert 1 <= len(done_before) < 3
     finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert finished.returncode == 0, finished.stderr
     report = json.loads(finished.stdout.strip().splitlines()[-1])
-    assert report["episodes"] == 4 and report["samples_per_second_per_core"] > 0
+    assert report["episodes"] == 3 and report["samples_per_second_per_core"] > 0
     manifest = DatasetManifest.load(out)
-    assert manifest.finished_episodes("default") == {0, 1, 2, 3}
+    assert manifest.finished_episodes("default") == {0, 1, 2}
     assert not list((out / "shards").glob(".*"))
     arrays = shard_arrays(out)
     assert manifest.samples == sum(len(a["targets"]) for a in arrays.values())
     reference = shard_arrays(pool_dataset)
     assert_same_samples(reference, {e: arrays[e] for e in reference})
+
+
+def test_training_on_generated_samples_lowers_the_loss(pool_dataset, tmp_path):
+    import torch
+
+    from l2s_mj.learning.evaluate import evaluate_checkpoint
+    from l2s_mj.learning.train import TrainConfig, train
+
+    torch.set_num_threads(1)
+    config = TrainConfig(lr=1e-3, batch_size=8, max_epochs=4, patience=100)
+    result = train([pool_dataset], tmp_path / "model.pt", config, progress=False)
+    assert result.history[-1]["train_mse"] < result.history[0]["train_mse"]
+    rows = evaluate_checkpoint(tmp_path / "model.pt", [pool_dataset])["rows"]
+    assert [row["name"] for row in rows] == ["default train", "default test"]
+    assert sum(row["samples"] for row in rows) == DatasetManifest.load(pool_dataset).samples

@@ -25,12 +25,12 @@ def rig_xml(spec: CameraSpec = CameraSpec()) -> str:
 
 def scene_xml(geoms: str, textured: bool = False) -> str:
     asset = ('<asset><texture name="noise" type="2d" builtin="flat" mark="random" random="0.5" '
-             'rgb1="0.4 0.4 0.4" rgb2="1 1 1" width="512" height="512"/>'
-             '<material name="noise" texture="noise" texrepeat="3 3"/></asset>') if textured else ""
+             'rgb1="0.4 0.4 0.4" rgb2="1 1 1" width="128" height="128"/>'
+             '<material name="noise" texture="noise" texrepeat="2 1"/></asset>') if textured else ""
     return f"""<mujoco><option gravity="0 0 0"/><statistic extent="100" center="0 0 0"/>
     <visual><map znear="0.001" zfar="4"/><global offwidth="640" offheight="480"/>
     <quality shadowsize="0"/></visual>{asset}
-    <worldbody><light pos="0 0 50" dir="0 0 -1" directional="true"/>{geoms}{rig_xml()}</worldbody></mujoco>"""
+    <worldbody><light pos="0 0 50" dir="1 0 -1" directional="true"/>{geoms}{rig_xml()}</worldbody></mujoco>"""
 
 
 VISUAL = 'group="1" contype="0" conaffinity="0"'
@@ -105,6 +105,17 @@ def test_raycast_sees_visual_geoms_outside_their_hulls(blocks_model):
     assert (ids != rendered_ids).mean() < 2e-3
 
 
+def test_rig_quaternion_is_the_pose_rotation():
+    from l2s_mj.sensor import rig_quaternion
+
+    rng = np.random.default_rng(0)
+    for yaw, pitch, roll in rng.uniform(-360, 360, (200, 3)):
+        pose = Pose(0, 0, 0, yaw, pitch, roll)
+        matrix = np.empty(9)
+        mujoco.mju_quat2Mat(matrix, rig_quaternion(pose))
+        np.testing.assert_allclose(matrix.reshape(3, 3), pose.rotation(), atol=1e-12)
+
+
 def test_projection_convention():
     """A point in front, to the right and above the camera projects right of and above the centre."""
     pose = Pose(1.0, 2.0, 3.0, yaw=30.0, pitch=10.0)
@@ -158,19 +169,21 @@ def test_bad_input(wall_model):
 
 def test_stereo_on_textured_wall():
     spec = CameraSpec(320, 240, 90.0)
-    geoms = (f'<geom type="box" pos="8 0 0" size="0.5 20 20" material="noise" {VISUAL}/>'
+    geoms = (f'<geom type="box" pos="8 0 0" size="0.5 20 8" material="noise" {VISUAL}/>'
              f'<geom type="box" pos="4 -2 0" euler="0 0 30" size="0.5 1.5 3" material="noise" {VISUAL}/>')
     model = mujoco.MjModel.from_xml_string(scene_xml(geoms, textured=True))
     with DepthCamera(model, spec) as camera:
-        pose = Pose(0, 0, 0, yaw=0.0)
-        truth = camera.render(pose)
-        left, right = camera.render_stereo(pose)
+        stereo = StereoDepth(camera, SGBMParameters())
+        left, right = camera.render_stereo(Pose(0, 0, 0))
         assert left.shape == (240, 320, 3) and left.dtype == np.uint8 and not np.array_equal(left, right)
-        frame = StereoDepth(camera, SGBMParameters()).render(pose)
-    near = truth.valid & (truth.planar < 20)
-    found = near & frame.valid
-    assert found.sum() >= 0.75 * near.sum()
-    assert np.median(np.abs(frame.planar[found] - truth.planar[found])) <= 0.2
+        for pose in (Pose(0, 0, 0), Pose(0, 0, 0, pitch=30.0)):
+            truth, frame = camera.render(pose), stereo.render(pose)
+            near = truth.valid & (truth.planar < 20)
+            found = near & frame.valid
+            assert found.sum() >= 0.75 * near.sum()
+            assert np.median(np.abs(frame.planar[found] - truth.planar[found])) <= 0.2
+            assert (truth.no_return & frame.valid).sum() <= 0.05 * max(truth.no_return.sum(), 1)
+        assert truth.no_return.mean() > 0.1
     assert SGBMParameters().num_disparities(320.0) == 160
 
 

@@ -23,6 +23,8 @@ def register(subparsers) -> None:
     datagen.add_argument("--width", type=int, default=640, help="depth image width (default 640)")
     datagen.add_argument("--height", type=int, default=480, help="depth image height (default 480)")
     datagen.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view in degrees")
+    datagen.add_argument("--ray-bin-deg", type=float, default=None,
+                         help="bin depth rays on a yaw/pitch grid of this many degrees (default: the map's)")
     datagen.add_argument("--quiet", action="store_true", help="no progress bar")
     datagen.set_defaults(func=run_datagen_command)
 
@@ -58,7 +60,8 @@ def run_datagen_command(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise L2SError(f"datagen: --workers must be >= 1, got {args.workers}")
     config = DatagenConfig(scene=args.scene, samples=args.samples, steps=args.steps, seed=args.seed,
-                           camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes)
+                           camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes,
+                           ray_bin_deg=args.ray_bin_deg)
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet)
     print(json.dumps({
         "out": str(result.out), "samples": result.samples, "episodes": result.episodes,

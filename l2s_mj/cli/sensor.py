@@ -31,8 +31,9 @@ def _summary(report: dict) -> str:
     for name, entry in report["fps"].items():
         lines.append(f"fps {name}: ours {entry['ours_fps']:.1f}, bare renderer {entry['bare_renderer_fps']:.1f}, "
                      f"ratio {entry['ratio']:.2f}  [{'ok' if entry['ok'] else 'MISSED'}]")
-    lines.append(f"stereo (< 20 m): median error {stereo['median_abs_error_m']}, valid {stereo['valid_fraction']}"
-                 f"  [{'ok' if stereo['ok'] else 'MISSED'}]")
+    median, valid = stereo["median_abs_error_m"], stereo["valid_fraction"]
+    lines.append(f"stereo (< 20 m): median error {'n/a' if median is None else f'{median:.3f} m'}, valid "
+                 f"{'n/a' if valid is None else f'{valid:.3f}'}  [{'ok' if stereo['ok'] else 'MISSED'}]")
     for level, entry in report["noise"].items():
         lines.append(f"noise {level}: dropout {entry['measured_dropout']:.4f} (set {entry['dropout']}), "
                      f"sigma {entry['measured_sigma_m']:.4f} m (set {entry['sigma_m']})  "

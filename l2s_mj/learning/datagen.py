@@ -39,6 +39,7 @@ class DatagenConfig:
     utility_stride: int = 8
     max_episodes: int | None = None
     render_backend: str = "render"
+    ray_bin_deg: float | None = None
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
@@ -49,6 +50,12 @@ class DatagenConfig:
             raise L2SError(f"datagen: --steps must be >= 0, got {self.steps}")
         if self.max_episodes is not None and self.max_episodes <= 0:
             raise L2SError(f"datagen: --episodes must be positive, got {self.max_episodes}")
+        if self.ray_bin_deg is None:
+            from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG
+
+            self.ray_bin_deg = DEFAULT_RAY_BIN_DEG
+        if self.ray_bin_deg is not None and not self.ray_bin_deg > 0:
+            raise L2SError(f"datagen: --ray-bin-deg must be positive, got {self.ray_bin_deg}")
 
     def generator_settings(self, scene_name: str) -> dict:
         """The settings recorded in the manifest; a resumed run must match them."""
@@ -68,17 +75,17 @@ def episode_seed(base_seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([int(base_seed), int(episode), 0x4C32]).generate_state(1)[0] >> 1)
 
 
-def map_configuration(voxel_size: float) -> dict:
+def map_configuration(voxel_size: float, ray_bin_deg: float | None) -> dict:
     """The map configuration that datagen records in the manifest (and training in checkpoints)."""
     from l2s_mj.learning.model import multiscale_layout
-    from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, MultiScaleConfig, SensorModel
+    from l2s_mj.mapping import MultiScaleConfig, SensorModel
 
     multiscale = MultiScaleConfig()
     return {
         "voxel_size": float(voxel_size),
         "input_layout": multiscale_layout(multiscale, voxel_size),
         "sensor_model": _plain(asdict(SensorModel())),
-        "ray_bin_deg": DEFAULT_RAY_BIN_DEG,
+        "ray_bin_deg": ray_bin_deg,
     }
 
 
@@ -161,6 +168,7 @@ def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
         camera=config.camera,
         utility_stride=config.utility_stride,
         render_backend=config.render_backend,
+        ray_bin_deg=config.ray_bin_deg,
     )
     run_episode(episode_config, observer=recorder)
     return recorder.samples(load_scene(config.scene).name, episode, time.perf_counter() - started)
@@ -288,7 +296,7 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
     out = Path(out)
     scene = load_scene(config.scene)
     scene_name = scene.name
-    manifest = DatasetManifest.open_or_create(out, map_configuration(scene.voxel_size),
+    manifest = DatasetManifest.open_or_create(out, map_configuration(scene.voxel_size, config.ray_bin_deg),
                                               config.generator_settings(scene_name))
     finished = manifest.finished_episodes(scene_name)
     runner = _RayRunner(config, ray_address) if ray_address else _PoolRunner(config, max(1, workers or os.cpu_count() or 1))

@@ -43,81 +43,129 @@ def _ray_segment(dirs, ranges, no_return, i, max_range):
     return dx, dy, dz, r, True
 
 
+@njit(cache=True)
+def _start_ray(dirs, ranges, no_return, i, max_range, ox, oy, oz, gx, gy, gz, resolution, ny, nz):
+    """DDA state of ray i: (active, hit, length, ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz, flat)."""
+    dx, dy, dz, length, hit = _ray_segment(dirs, ranges, no_return, i, max_range)
+    ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz = dda_init(
+        ox, oy, oz, dx, dy, dz, gx, gy, gz, resolution
+    )
+    return (length >= 0.0, hit, length, ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz,
+            (ix * ny + iy) * nz + iz)
+
+
+@njit(cache=True, inline="always")
+def _step(mark, ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz, flat, length, nx, ny, nz):
+    """Mark the current voxel traversed and move on: (ix, iy, iz, tx, ty, tz, flat, status).
+
+    status 0: moved to the next voxel; 1: the segment ends in the current voxel (not marked);
+    2: the segment left the grid. The axis choice is branch-free when one axis crosses strictly
+    first before the end; ties (edges, corners) and a crossing exactly at the end go to
+    ``dda_next_axes``.
+    """
+    t = min(tx, min(ty, tz))
+    if t > length:
+        return ix, iy, iz, tx, ty, tz, flat, 1
+    ax = tx == t
+    ay = ty == t
+    az = tz == t
+    if ax + ay + az == 1 and t < length:
+        mark[flat] = 1
+        ix += sx * ax
+        iy += sy * ay
+        iz += sz * az
+        flat += sx * ny * nz if ax else (sy * nz if ay else sz)
+        tx = tx + dtx if ax else tx
+        ty = ty + dty if ay else ty
+        tz = tz + dtz if az else tz
+    else:
+        axes, t = dda_next_axes(tx, ty, tz, sx, sy, sz, length)
+        if axes == 0:
+            return ix, iy, iz, tx, ty, tz, flat, 1
+        mark[flat] = 1
+        if axes & 1:
+            ix += sx
+            tx += dtx
+            flat += sx * ny * nz
+        if axes & 2:
+            iy += sy
+            ty += dty
+            flat += sy * nz
+        if axes & 4:
+            iz += sz
+            tz += dtz
+            flat += sz
+    if ix < 0 or iy < 0 or iz < 0 or ix >= nx or iy >= ny or iz >= nz:
+        return ix, iy, iz, tx, ty, tz, flat, 2
+    return ix, iy, iz, tx, ty, tz, flat, 0
+
+
 @njit(parallel=True, cache=True)
 def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolution, shape, mark,
               end_flat):
-    """Mark traversed voxels 1 and end voxels of returns 2; returns (valid rays, visits, bbox)."""
+    """Mark traversed voxels 1 and end voxels of returns 2; returns (valid rays, visits, bbox).
+
+    Rays go in pairs through one loop so that the two latency-bound traversals overlap.
+    """
     n = dirs.shape[0]
     nx, ny, nz = shape[0], shape[1], shape[2]
     ox, oy, oz = origin[0], origin[1], origin[2]
     gx, gy, gz = grid_origin[0], grid_origin[1], grid_origin[2]
-    stride_x = ny * nz
     ix0 = int(math.floor((ox - gx) / resolution))
     iy0 = int(math.floor((oy - gy) / resolution))
     iz0 = int(math.floor((oz - gz) / resolution))
     valid = 0
     visits = 0
     lo_x, lo_y, lo_z, hi_x, hi_y, hi_z = ix0, iy0, iz0, ix0, iy0, iz0
-    for i in prange(n):
-        end_flat[i] = -1
-        dx, dy, dz, length, hit = _ray_segment(dirs, ranges, no_return, i, max_range)
-        last_x, last_y, last_z = ix0, iy0, iz0
-        count = 0
-        if length >= 0.0:
-            valid += 1
-            ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz = dda_init(
-                ox, oy, oz, dx, dy, dz, gx, gy, gz, resolution
-            )
-            flat = (ix * ny + iy) * nz + iz
-            # Fast path: one axis strictly first; ties (edges, corners) go to dda_next_axes.
-            while True:
-                count += 1
-                if tx < ty and tx < tz:
-                    if tx > length or (sx < 0 and tx == length):
-                        axes = 0
-                    else:
-                        axes = 1
-                elif ty < tx and ty < tz:
-                    if ty > length or (sy < 0 and ty == length):
-                        axes = 0
-                    else:
-                        axes = 2
-                elif tz < tx and tz < ty:
-                    if tz > length or (sz < 0 and tz == length):
-                        axes = 0
-                    else:
-                        axes = 4
+    for pair in prange((n + 1) // 2):
+        a = 2 * pair
+        b = min(a + 1, n - 1)
+        end_flat[a] = -1
+        end_flat[b] = -1
+        (run_a, hit_a, len_a, ax_, ay_, az_, sxa, sya, sza, txa, tya, tza, dxa, dya, dza,
+         fa) = _start_ray(dirs, ranges, no_return, a, max_range, ox, oy, oz, gx, gy, gz, resolution, ny, nz)
+        (run_b, hit_b, len_b, bx_, by_, bz_, sxb, syb, szb, txb, tyb, tzb, dxb, dyb, dzb,
+         fb) = _start_ray(dirs, ranges, no_return, b, max_range, ox, oy, oz, gx, gy, gz, resolution, ny, nz)
+        run_b = run_b and b != a
+        pair_valid = int(run_a) + int(run_b)
+        count = pair_valid
+        la_x, la_y, la_z = ix0, iy0, iz0
+        lb_x, lb_y, lb_z = ix0, iy0, iz0
+        while run_a or run_b:
+            if run_a:
+                ax_, ay_, az_, txa, tya, tza, fa, status = _step(
+                    mark, ax_, ay_, az_, sxa, sya, sza, txa, tya, tza, dxa, dya, dza, fa, len_a, nx, ny, nz)
+                if status == 0:
+                    count += 1
+                    la_x, la_y, la_z = ax_, ay_, az_
                 else:
-                    axes, t = dda_next_axes(tx, ty, tz, sx, sy, sz, length)
-                if axes == 0:
-                    if hit:
-                        end_flat[i] = flat
-                    else:
-                        count -= 1
-                    break
-                mark[flat] = 1
-                if axes & 1:
-                    ix += sx
-                    tx += dtx
-                    flat += sx * stride_x
-                if axes & 2:
-                    iy += sy
-                    ty += dty
-                    flat += sy * nz
-                if axes & 4:
-                    iz += sz
-                    tz += dtz
-                    flat += sz
-                if ix < 0 or iy < 0 or iz < 0 or ix >= nx or iy >= ny or iz >= nz:
-                    break
-                last_x, last_y, last_z = ix, iy, iz
+                    run_a = False
+                    if status == 1:
+                        if hit_a:
+                            end_flat[a] = fa
+                        else:
+                            count -= 1
+            if run_b:
+                bx_, by_, bz_, txb, tyb, tzb, fb, status = _step(
+                    mark, bx_, by_, bz_, sxb, syb, szb, txb, tyb, tzb, dxb, dyb, dzb, fb, len_b, nx, ny, nz)
+                if status == 0:
+                    count += 1
+                    lb_x, lb_y, lb_z = bx_, by_, bz_
+                else:
+                    run_b = False
+                    if status == 1:
+                        if hit_b:
+                            end_flat[b] = fb
+                        else:
+                            count -= 1
+        valid += pair_valid
         visits += count
-        lo_x = min(lo_x, last_x)
-        lo_y = min(lo_y, last_y)
-        lo_z = min(lo_z, last_z)
-        hi_x = max(hi_x, last_x)
-        hi_y = max(hi_y, last_y)
-        hi_z = max(hi_z, last_z)
+        lo_x = min(lo_x, min(la_x, lb_x))
+        lo_y = min(lo_y, min(la_y, lb_y))
+        lo_z = min(lo_z, min(la_z, lb_z))
+        hi_x = max(hi_x, max(la_x, lb_x))
+        hi_y = max(hi_y, max(la_y, lb_y))
+        hi_z = max(hi_z, max(la_z, lb_z))
     for i in range(n):
         if end_flat[i] >= 0:
             mark[end_flat[i]] = 2
@@ -206,14 +254,12 @@ def collect_gain(mark, box, shape, counts, surface, u_table, max_count):
     return gain
 
 
-@njit(cache=True)
-def record_occlusion(origin, dirs, ranges, no_return, max_range, extent, grid_origin, resolution,
-                     shape, end_flat, states, occlusion):
-    """Behind each hit, unknown voxels within ``extent`` keep their minimum distance to the hit."""
-    buffer_size = 3 * int(math.ceil(extent / resolution)) + 4
-    flats = np.empty(buffer_size, np.int64)
-    ts = np.empty(buffer_size, np.float64)
-    for i in range(dirs.shape[0]):
+@njit(parallel=True, cache=True)
+def occlusion_candidates(origin, dirs, ranges, no_return, max_range, extent, grid_origin, resolution,
+                         shape, end_flat, states, out_flat, out_distance, out_count):
+    """Per hit ray: the unknown voxels within ``extent`` behind the hit and their distances to it."""
+    for i in prange(dirs.shape[0]):
+        out_count[i] = 0
         e = end_flat[i]
         if e < 0:
             continue
@@ -221,12 +267,28 @@ def record_occlusion(origin, dirs, ranges, no_return, max_range, extent, grid_or
         hx = origin[0] + dx * length
         hy = origin[1] + dy * length
         hz = origin[2] + dz * length
+        flats = out_flat[i]
+        distances = out_distance[i]
         count = walk(hx, hy, hz, dx, dy, dz, extent, grid_origin[0], grid_origin[1],
-                     grid_origin[2], resolution, shape[0], shape[1], shape[2], flats, ts)
+                     grid_origin[2], resolution, shape[0], shape[1], shape[2], flats, distances)
+        kept = 0
         for j in range(1, count):
             v = flats[j]
-            if v != e and states[v] == UNKNOWN and ts[j] < occlusion[v]:
-                occlusion[v] = ts[j]
+            if v != e and states[v] == UNKNOWN:
+                flats[kept] = v
+                distances[kept] = distances[j]
+                kept += 1
+        out_count[i] = kept
+
+
+@njit(cache=True)
+def record_occlusion(out_flat, out_distance, out_count, occlusion):
+    """Keep, per voxel, the minimum candidate distance (serial, so the result is deterministic)."""
+    for i in range(out_count.shape[0]):
+        for j in range(out_count[i]):
+            v = out_flat[i, j]
+            if out_distance[i, j] < occlusion[v]:
+                occlusion[v] = out_distance[i, j]
 
 
 @njit(cache=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
@@ -57,32 +57,38 @@ def stride_rays(rays: Rays, image_shape, stride: int) -> Rays:
     return subset_rays(rays, (rows[:, None] * width + cols[None, :]).reshape(-1))
 
 
-@njit(cache=True)
-def _bin_minimum(directions, ranges, no_return, bin_deg):
-    n_yaw = int(math.ceil(360.0 / bin_deg))
-    n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
-    best = np.full(n_yaw * n_pitch, -1, np.int64)
-    best_key = np.full(n_yaw * n_pitch, np.inf)
-    for i in range(directions.shape[0]):
+@njit(parallel=True, cache=True)
+def _bin_keys(directions, ranges, no_return, bin_deg, n_yaw, n_pitch):
+    """Per ray: its yaw/pitch bin (-1 if dropped) and its key (range; +inf for no return)."""
+    n = directions.shape[0]
+    bins = np.full(n, -1, np.int64)
+    keys = np.full(n, np.inf)
+    for i in prange(n):
         dx = np.float64(directions[i, 0])
         dy = np.float64(directions[i, 1])
         dz = np.float64(directions[i, 2])
         norm = math.sqrt(dx * dx + dy * dy + dz * dz)
         if not (norm > 0.0 and math.isfinite(norm)):
             continue
-        if no_return[i]:
-            key = np.inf
-        else:
+        if not no_return[i]:
             r = np.float64(ranges[i])
             if not (math.isfinite(r) and r > 0.0):
                 continue
-            key = r
+            keys[i] = r
         yaw = math.degrees(math.atan2(dy, dx)) + 180.0
         pitch = math.degrees(math.asin(max(-1.0, min(1.0, dz / norm)))) + 90.0
-        b = min(int(pitch / bin_deg), n_pitch - 1) * n_yaw + min(int(yaw / bin_deg), n_yaw - 1)
-        if best[b] < 0 or key < best_key[b]:
+        bins[i] = min(int(pitch / bin_deg), n_pitch - 1) * n_yaw + min(int(yaw / bin_deg), n_yaw - 1)
+    return bins, keys
+
+
+@njit(cache=True)
+def _bin_minimum(bins, keys, n_bins):
+    """Indices (sorted) of the first ray with the minimum key in each occupied bin."""
+    best = np.full(n_bins, -1, np.int64)
+    for i in range(bins.shape[0]):
+        b = bins[i]
+        if b >= 0 and (best[b] < 0 or keys[i] < keys[best[b]]):
             best[b] = i
-            best_key[b] = key
     chosen = best[best >= 0]
     chosen.sort()
     return chosen
@@ -99,6 +105,8 @@ def reduce_rays(rays: Rays, bin_deg: float | None) -> Rays:
         return rays
     if not (np.isfinite(bin_deg) and 0 < bin_deg <= 90):
         raise L2SError(f"reduce_rays: bin_deg must be in (0, 90], got {bin_deg}")
-    chosen = _bin_minimum(np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
-                          np.ascontiguousarray(rays.no_return), float(bin_deg))
-    return subset_rays(rays, chosen)
+    n_yaw = int(math.ceil(360.0 / bin_deg))
+    n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
+    bins, keys = _bin_keys(np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
+                           np.ascontiguousarray(rays.no_return), float(bin_deg), n_yaw, n_pitch)
+    return subset_rays(rays, _bin_minimum(bins, keys, n_yaw * n_pitch))

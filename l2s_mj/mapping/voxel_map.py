@@ -11,6 +11,7 @@ from l2s_mj.geometry import Rays
 from l2s_mj.mapping import kernels
 from l2s_mj.mapping.grid import Grid
 from l2s_mj.mapping.sensor_model import SensorModel
+from l2s_mj.mapping.traversal import max_voxels_per_ray
 
 UNKNOWN, FREE, OCCUPIED = kernels.UNKNOWN, kernels.FREE, kernels.OCCUPIED
 MAX_COUNT = np.iinfo(np.uint16).max
@@ -91,6 +92,7 @@ class VoxelMap:
         self._states = np.zeros(shape, np.int8)
         self.occlusion_distance = np.full(shape, np.inf, np.float32)
         self._mark = np.zeros(grid.size, np.uint8)
+        self._occlusion_scratch = None
         self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
         self._levels = []
         self._level_flags = []
@@ -140,14 +142,25 @@ class VoxelMap:
             model.log_min, model.log_max, model.log_free_below, model.log_occupied_above,
             MAX_COUNT, self._level_flags[0], out_flat, out_hit, out_cells,
         )
-        kernels.record_occlusion(
+        self._record_occlusion(rays, end_flat)
+        self._refresh_levels(out_cells[:n_cells])
+        return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
+
+    def _record_occlusion(self, rays: Rays, end_flat: np.ndarray) -> None:
+        n = len(rays)
+        width = max_voxels_per_ray(self.occlusion_extent, self.grid.resolution)
+        if self._occlusion_scratch is None or self._occlusion_scratch[0].shape[0] < n:
+            self._occlusion_scratch = (np.empty((n, width), np.int64), np.empty((n, width), np.float64),
+                                       np.empty(n, np.int64))
+        flats, distances, counts = (a[:n] for a in self._occlusion_scratch)
+        model = self.sensor_model
+        kernels.occlusion_candidates(
             rays.origin, np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
             np.ascontiguousarray(rays.no_return), float(model.max_range), self.occlusion_extent,
             self.grid.origin_array, self.grid.resolution, self.grid.shape_array, end_flat,
-            self._states.reshape(-1), self.occlusion_distance.reshape(-1),
+            self._states.reshape(-1), flats, distances, counts,
         )
-        self._refresh_levels(out_cells[:n_cells])
-        return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
+        kernels.record_occlusion(flats, distances, counts, self.occlusion_distance.reshape(-1))
 
     def observed_voxels(self, rays: Rays) -> IntegrationResult:
         """The voxels ``integrate(rays)`` would observe (and hit), without changing the map."""

@@ -23,6 +23,7 @@ from l2s_mj.scenes.hulls import collision_hulls
 from l2s_mj.scenes.mesh import Part, box_projection_uv, obj_text, validate_mesh
 from l2s_mj.scenes.textures import png_bytes, texture_image, tile_metres
 
+BUILDER_VERSION = 1
 VOXEL_SIZE = 0.4
 VOXEL_BUDGET = 150_000_000
 TOP_MARGIN = 10.0
@@ -154,11 +155,10 @@ def _voxelise(recipe: SceneRecipe, layout: GridLayout, r: float):
 
 def _hfield(recipe: SceneRecipe, layout: GridLayout):
     """Terrain height field (collision): binary file bytes and the ground dict for the MJCF."""
-    lo, hi = np.asarray(recipe.area_min, float) - XY_MARGIN, np.asarray(recipe.area_max, float) + XY_MARGIN
-    ncol = int(np.ceil((hi[0] - lo[0]) / HFIELD_CELL)) + 1
-    nrow = int(np.ceil((hi[1] - lo[1]) / HFIELD_CELL)) + 1
-    cell_x, cell_y = (hi[0] - lo[0]) / (ncol - 1), (hi[1] - lo[1]) / (nrow - 1)
-    heights = voxels.height_map(recipe.terrain.triangles, [lo[0] - cell_x / 2, lo[1] - cell_y / 2, 0.0], ncol, nrow, cell_x)
+    lo = np.asarray(recipe.area_min, float) - XY_MARGIN
+    ncol, nrow = (np.ceil((np.asarray(recipe.area_max, float) + XY_MARGIN - lo) / HFIELD_CELL).astype(int) + 1)
+    hi = lo + (np.array([ncol, nrow]) - 1) * HFIELD_CELL
+    heights = voxels.height_map(recipe.terrain.triangles, [*(lo - HFIELD_CELL / 2), 0.0], ncol, nrow, HFIELD_CELL)
     base, top = float(heights.min()), float(heights.max())
     elevation = max(top - base, 1e-3)
     normalised = ((heights.T - base) / elevation).astype(np.float32)
@@ -272,7 +272,7 @@ def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = No
                   "cached_hull_parts": report.cached_parts, "coacd_timeouts": report.timed_out_parts,
                   "dropped_degenerate_faces": dropped}
         meta = {
-            "name": recipe.name, "seed": recipe.seed, "source": recipe.source, "licence": recipe.licence,
+            "name": recipe.name, "builder_version": BUILDER_VERSION, "seed": recipe.seed, "source": recipe.source, "licence": recipe.licence,
             "voxel_size": r, "grid_origin": layout.origin.tolist(), "grid_shape": layout.shape.tolist(),
             "bounds_min": layout.bounds_min.tolist(), "bounds_max": layout.bounds_max.tolist(),
             "area_min": list(map(float, recipe.area_min)), "area_max": list(map(float, recipe.area_max)),

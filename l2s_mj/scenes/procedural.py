@@ -134,14 +134,14 @@ def paris(seed: int = 3, size: float = 200.0) -> SceneRecipe:
     for k, angle in enumerate(np.linspace(0, np.pi, 5)[:-1] + rng.uniform(0, np.pi / 4)):
         direction = np.array([np.cos(angle), np.sin(angle)]) * size * 1.5
         line = shapely.LineString([centre - direction, centre + direction])
-        streets.append(line.buffer(rng.uniform(10, 13) if k % 2 == 0 else rng.uniform(7, 9), cap_style="flat"))
+        streets.append(line.buffer(rng.uniform(9, 11) if k % 2 == 0 else rng.uniform(6, 7.5), cap_style="flat"))
     grid_angle = rng.uniform(-0.2, 0.2)
     for axis in range(2):
         offset = -size
         while offset < size:
-            offset += rng.uniform(55, 80)
+            offset += rng.uniform(50, 70)
             ends = np.array([[offset, -size], [offset, size]]) if axis == 0 else np.array([[-size, offset], [size, offset]])
-            streets.append(_rotate(shapely.LineString(ends), grid_angle).buffer(rng.uniform(5, 7), cap_style="flat"))
+            streets.append(_rotate(shapely.LineString(ends), grid_angle).buffer(rng.uniform(4.5, 6.0), cap_style="flat"))
     blocks = region.difference(shapely.unary_union(streets))
     parts = []
     for block in sorted(getattr(blocks, "geoms", [blocks]), key=lambda p: (round(p.centroid.x, 3), round(p.centroid.y, 3))):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,16 +111,34 @@ def scene_recipe(name: str, seed: int | None = None, size: float | None = None):
     raise L2SError(f"unknown scene {name!r}; known scenes: {', '.join(SCENE_NAMES)}")
 
 
+def _is_current(directory: Path) -> bool:
+    """A built catalogue scene made by this builder version (older builds are rebuilt on load)."""
+    from l2s_mj.scenes.build import BUILDER_VERSION
+
+    path = directory / "scene.json"
+    if not path.is_file():
+        return False
+    try:
+        return json.loads(path.read_text()).get("builder_version") == BUILDER_VERSION
+    except json.JSONDecodeError:
+        return False
+
+
 def load_scene(name_or_dir) -> Scene:
-    """A scene by catalogue name (built on demand into scenes_mjcf/NAME) or by folder path."""
+    """A scene by catalogue name (built on demand into scenes_mjcf/NAME, rebuilt when it was made by an
+    older builder) or by folder path."""
     path = Path(name_or_dir)
     if (path / "scene.json").is_file():
         return read_scene(path)
     name = str(name_or_dir)
     if name in SCENE_NAMES:
         directory = SCENES_ROOT / name
-        if not (directory / "scene.json").is_file():
-            build_scene(name, directory)
+        if not _is_current(directory):
+            SCENES_ROOT.mkdir(parents=True, exist_ok=True)
+            with open(SCENES_ROOT / f".{name}.lock", "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                if not _is_current(directory):
+                    build_scene(name, directory)
         return read_scene(directory)
     if path.exists() or "/" in name:
         raise L2SError(f"scene folder {path}: no scene.json (not a built scene)")

@@ -10,17 +10,21 @@ point (X, Y, Z) in the camera frame projects to u = fx X / Z + cx, v = fy Y / Z 
 Planar depth is Z of the surface point seen through each pixel centre. Pixels that hit nothing
 within 99 % of the far clipping plane are ``no_return`` (sky) and NaN, never the far value.
 
-MuJoCo 4's ``Renderer`` draws with a reversed-Z float32 depth buffer and linearises it in
-float64 with the same float32 projection coefficients as the GL frustum, so a wall facing the
-camera reads back exactly and surfaces within 100 m agree with ray casting to well under 1 mm
-(the residual is float32 depth interpolation across large triangles seen at grazing angles;
-``l2s sensor check`` measures it).
+Depth precision: MuJoCo 4's ``Renderer`` draws into a float32 depth buffer with reversed Z
+(``readDepthMap = mjDEPTH_ZEROFAR``: 1 at the near plane, 0 at the far plane) and linearises it
+in float64 with the same float32 projection coefficients the GL frustum uses, then casts to
+float32. A wall facing the camera reads back exactly from 0.5 m to 250 m (near 0.1 m, far
+300-400 m), so no re-linearisation is needed. What remains is the rasteriser's float32 geometry:
+at grazing incidence, where planar depth changes by ~30 m per pixel (ground 60-100 m away seen
+from 1 m up), a 1e-5 px sample offset is 0.3-1.2 mm; from the scenes' lowest camera height
+(1.5 m) it stays under 0.5 mm within 100 m. ``l2s sensor check`` measures it against ray casting.
 """
 
 from __future__ import annotations
 
 import atexit
 import importlib
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -93,11 +97,33 @@ class DepthFrame:
         return Rays(self.pose.position, directions, ranges, no_return)
 
 
+def _quat_multiply(a: tuple, b: tuple) -> tuple:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _axis_quat(axis: int, angle_rad: float) -> tuple:
+    half = 0.5 * angle_rad
+    quat = [math.cos(half), 0.0, 0.0, 0.0]
+    quat[1 + axis] = math.sin(half)
+    return tuple(quat)
+
+
+# Rig orientation at yaw = pitch = roll = 0: camera x right = -Y, y down = -Z, z forward = +X.
+_RDF_AT_ZERO = (0.5, -0.5, 0.5, -0.5)
+
+
 def rig_quaternion(pose: Pose) -> np.ndarray:
-    """World quaternion (w, x, y, z) of the rig body for ``pose``."""
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, pose.rotation().reshape(-1))
-    return quat
+    """World quaternion (w, x, y, z) of the rig body for ``pose``; its matrix is ``pose.rotation()``.
+
+    R = Rz(yaw) Ry(-pitch) R0 Rz(roll): yaw about world Z, pitch about the horizontal right axis,
+    roll about the viewing axis (the composition ``camera_rotation`` spells out with vectors).
+    """
+    quat = _quat_multiply(_axis_quat(2, math.radians(pose.yaw)), _axis_quat(1, -math.radians(pose.pitch)))
+    quat = _quat_multiply(_quat_multiply(quat, _RDF_AT_ZERO), _axis_quat(2, math.radians(pose.roll)))
+    return np.array(quat)
 
 
 def _name_id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:

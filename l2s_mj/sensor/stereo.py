@@ -7,14 +7,20 @@ because each leaves a border of ``num_disparities`` columns without matches on i
 A left pixel u with disparity d lands at column u - d / 2 of the depth camera, a right pixel at
 u + d / 2; each image is splatted with a z-buffer (nearest surface wins) and the two are fused:
 the mean where both have depth within ``fuse_tolerance`` of each other, the nearer one where
-they disagree, whichever exists where only one does. Pixels without any disparity are dropped.
+they disagree, whichever exists where only one does. One-pixel gaps the splatting leaves on
+slanted surfaces are filled with the mean of their left and right neighbours when those agree.
+Pixels without any disparity are dropped.
 
 SGBM parameters (``SGBMParameters``): disparity range 0 .. num_disparities with
 num_disparities = fx * B / min_depth rounded up to a multiple of 16 (min_depth 1 m: 160 px at
 640 x 480), block size 5, P1 = 8 * block^2, P2 = 32 * block^2 (grey images), uniqueness ratio
 10 %, speckle filter window 100 px with disparity range 2, left-right check disp12MaxDiff 1,
 pre-filter cap 63, mode SGBM_3WAY (OpenCV's fast 3-direction variant of Hirschmueller's
-8-path SGM; "hh" selects the full 8 paths).
+8-path SGM; "hh" selects the full 8 paths). A disparity is also discarded where its block in the
+reference image is textureless (intensity standard deviation <= 1 grey level), which keeps
+SGM's smoothness term from painting depth onto the uniform sky. SGBM's sub-pixel values lock
+towards integers (up to 0.2 px off on fine textures); three Gauss-Newton steps on the same
+windows (``refine_iterations``, 0 turns them off) remove that bias.
 """
 
 from __future__ import annotations
@@ -45,6 +51,8 @@ class SGBMParameters:
     pre_filter_cap: int = 63
     mode: str = "sgbm_3way"
     fuse_tolerance: float = 0.05
+    min_texture_std: float = 1.0
+    refine_iterations: int = 3
 
     def __post_init__(self):
         if self.mode not in SGBM_MODES:
@@ -67,6 +75,41 @@ class SGBMParameters:
             mode=SGBM_MODES[self.mode])
 
 
+def _textured(grey: np.ndarray, block_size: int, min_std: float) -> np.ndarray:
+    """Pixels whose block has an intensity standard deviation above ``min_std`` grey levels."""
+    image = grey.astype(np.float32)
+    mean = cv2.boxFilter(image, -1, (block_size, block_size))
+    square = cv2.boxFilter(image * image, -1, (block_size, block_size))
+    return np.sqrt(np.maximum(square - mean * mean, 0.0)) > min_std
+
+
+def _refine_subpixel(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray,
+                     block_size: int, iterations: int) -> np.ndarray:
+    """Gauss-Newton refinement of disparity on ``block_size`` windows (undoes pixel locking).
+
+    Minimises sum (I_ref(x) - I_other(x - d))^2 over each window, starting from SGBM's value; a
+    pixel whose refined value moves by more than 1 px keeps the SGBM value.
+    """
+    reference = reference.astype(np.float32)
+    other = other.astype(np.float32)
+    gradient = cv2.Sobel(other, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    height, width = reference.shape
+    xs, ys = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    found = disparity > 0.0
+    refined = np.where(found, disparity, 0.0).astype(np.float32)
+    window = (block_size, block_size)
+    for _ in range(iterations):
+        map_x = xs - refined
+        residual = reference - cv2.remap(other, map_x, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        slope = cv2.remap(gradient, map_x, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        numerator = cv2.boxFilter(residual * slope, -1, window, normalize=False)
+        denominator = cv2.boxFilter(slope * slope, -1, window, normalize=False)
+        step = np.where(denominator > 1e-3, -numerator / np.maximum(denominator, 1e-3), 0.0)
+        refined += np.clip(step, -0.5, 0.5).astype(np.float32)
+    keep = found & (np.abs(refined - disparity) <= 1.0)
+    return np.where(keep, refined, disparity).astype(np.float32)
+
+
 def _splat(disparity: np.ndarray, fx: float, shift_sign: float) -> np.ndarray:
     """Depth [H, W] (inf where empty) at columns u + shift_sign * d / 2 of the depth camera."""
     height, width = disparity.shape
@@ -77,6 +120,16 @@ def _splat(disparity: np.ndarray, fx: float, shift_sign: float) -> np.ndarray:
     depth = np.full(height * width, np.inf, dtype=np.float64)
     np.minimum.at(depth, rows[inside] * width + target[inside], fx * STEREO_BASELINE / disp[inside])
     return depth.reshape(height, width)
+
+
+def _fill_splat_gaps(planar: np.ndarray, tolerance: float) -> np.ndarray:
+    """Fill one-pixel horizontal gaps left by splatting where both neighbours agree (their mean)."""
+    left, right = planar[:, :-2], planar[:, 2:]
+    gap = ~np.isfinite(planar[:, 1:-1]) & np.isfinite(left) & np.isfinite(right)
+    gap[gap] = np.abs(left[gap] - right[gap]) <= tolerance * np.minimum(left[gap], right[gap])
+    filled = planar.copy()
+    filled[:, 1:-1][gap] = 0.5 * (left[gap] + right[gap])
+    return filled
 
 
 class StereoDepth:
@@ -91,10 +144,16 @@ class StereoDepth:
         """Left- and right-referenced disparity (px, float32; <= 0 where none was found)."""
         left = cv2.cvtColor(left_rgb, cv2.COLOR_RGB2GRAY)
         right = cv2.cvtColor(right_rgb, cv2.COLOR_RGB2GRAY)
+        size, min_std = self.params.block_size, self.params.min_texture_std
         left_ref = self._matcher.compute(left, right).astype(np.float32) / 16.0
-        mirrored = self._matcher.compute(np.ascontiguousarray(right[:, ::-1]),
-                                         np.ascontiguousarray(left[:, ::-1]))
-        right_ref = mirrored[:, ::-1].astype(np.float32) / 16.0
+        right_mirror, left_mirror = np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1])
+        mirrored = self._matcher.compute(right_mirror, left_mirror).astype(np.float32) / 16.0
+        if self.params.refine_iterations > 0:
+            left_ref = _refine_subpixel(left, right, left_ref, size, self.params.refine_iterations)
+            mirrored = _refine_subpixel(right_mirror, left_mirror, mirrored, size, self.params.refine_iterations)
+        right_ref = np.ascontiguousarray(mirrored[:, ::-1])
+        left_ref[~_textured(left, size, min_std)] = -1.0
+        right_ref[~_textured(right, size, min_std)] = -1.0
         return left_ref, right_ref
 
     def depth_from_pair(self, left_rgb: np.ndarray, right_rgb: np.ndarray, pose: Pose) -> DepthFrame:
@@ -109,6 +168,7 @@ class StereoDepth:
         agree[both] = (np.abs(from_left[both] - from_right[both])
                        <= self.params.fuse_tolerance * planar[both])
         planar[agree] = 0.5 * (from_left[agree] + from_right[agree])
+        planar = _fill_splat_gaps(planar, self.params.fuse_tolerance)
         dropped = ~np.isfinite(planar)
         planar[dropped] = np.nan
         return DepthFrame(planar.astype(np.float32), np.zeros_like(dropped), dropped, pose,

@@ -16,9 +16,11 @@ never measured (p = 0.5). These deliberately differ from the map's own state thr
 log-odds directly (thresholds converted to log-odds; p = sigmoid(L) only for visited voxels), so
 no whole-grid array is computed per call.
 
-A utility kernel (numba, ``prange`` over chunks of poses x rays) calls ``trace_ray`` for each
-ray into a per-chunk scratch buffer and reduces the traversed flat voxel indices; results are
-written per ray and summed per pose in a fixed order, so scores are deterministic.
+A utility kernel (numba, ``prange`` over chunks of poses x rays) calls ``cast`` for each ray
+into a per-chunk scratch buffer and reduces the traversed flat voxel indices; results are
+written per ray and summed per pose in a fixed order, so scores are deterministic. Counting
+distinct voxels (``count_distinct``) runs in parallel over poses instead, each pose with its own
+bit set.
 """
 
 from __future__ import annotations
@@ -225,22 +227,18 @@ def trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape,
 
 @njit(cache=True, parallel=True)
 def _count_class(origins, rotations, directions, max_range, grid_origin, resolution, shape, logodds,
-                 free_below, occupied_above, wanted_class, box_lo, box_shape, box_offset, marks, steps):
+                 free_below, occupied_above, wanted_class, marks, steps):
     """Per pose, count the distinct traversed voxels of ``wanted_class``.
 
-    Each pose's rays run on one thread and mark voxels in the pose's own box of ``marks``
-    (test-and-set, no races); poses run in parallel.
+    Pose k owns the bit set ``marks[k]`` over the whole grid (flat index = bit index); each
+    pose's rays run on one thread (test-and-set, no races); poses run in parallel.
     """
     poses = origins.shape[0]
     per_pose = directions.shape[0]
-    ny = shape[1]
-    nz = shape[2]
     counts = np.zeros(poses, np.int64)
     for k in prange(poses):
         voxels = np.empty(steps, np.int64)
-        lx, ly, lz = box_lo[k, 0], box_lo[k, 1], box_lo[k, 2]
-        by, bz = box_shape[k, 1], box_shape[k, 2]
-        base = box_offset[k]
+        bits = marks[k]
         total = 0
         for ray in range(k * per_pose, (k + 1) * per_pose):
             ox, oy, oz, dx, dy, dz = ray_world(origins, rotations, directions, ray)
@@ -248,14 +246,10 @@ def _count_class(origins, rotations, directions, max_range, grid_origin, resolut
                                  occupied_above, voxels)
             for i in range(count):
                 flat = voxels[i]
-                if voxel_class(logodds[flat], free_below, occupied_above) != wanted_class:
-                    continue
-                x = flat // (ny * nz)
-                y = (flat // nz) % ny
-                z = flat % nz
-                local = base + ((x - lx) * by + (y - ly)) * bz + (z - lz)
-                if marks[local] == 0:
-                    marks[local] = 1
+                byte = flat >> 3
+                bit = np.uint8(1 << (flat & 7))
+                if (bits[byte] & bit) == 0 and voxel_class(logodds[flat], free_below, occupied_above) == wanted_class:
+                    bits[byte] |= bit
                     total += 1
         counts[k] = total
     return counts
@@ -265,19 +259,13 @@ def count_distinct(arrays: MapArrays, rays: CandidateRays, max_range: float, fre
                    occupied_above: float, wanted_class: int) -> np.ndarray:
     """Per pose, the number of distinct traversed voxels of ``wanted_class`` (int64 [K]).
 
-    Each pose marks its voxels in its own box around the origin (the bounding box of the range
-    ball, clipped to the grid), so counting is exact and needs no pass over the boxes.
+    The per-pose bit sets come from ``np.zeros`` (calloc): only the pages around each pose's
+    rays are ever touched, so K grids' worth of bits costs little memory or time.
     """
-    reach = int(math.ceil(max_range / arrays.resolution)) + 1
-    centre = np.floor((rays.origins - arrays.origin) / arrays.resolution).astype(np.int64)
-    box_lo = np.clip(centre - reach, 0, arrays.shape - 1)
-    box_hi = np.clip(centre + reach + 1, 1, arrays.shape)
-    box_shape = np.maximum(box_hi - box_lo, 1)
-    box_offset = np.concatenate([[0], np.cumsum(np.prod(box_shape, axis=1))]).astype(np.int64)
-    marks = np.zeros(int(box_offset[-1]), dtype=np.uint8)
+    marks = np.zeros((rays.poses, (arrays.size + 7) // 8), dtype=np.uint8)
     return _count_class(rays.origins, rays.rotations, rays.directions, float(max_range), arrays.origin,
                         arrays.resolution, arrays.shape, arrays.logodds, logit(free_below), logit(occupied_above),
-                        int(wanted_class), box_lo, box_shape, box_offset, marks, max_steps(arrays, max_range))
+                        int(wanted_class), marks, max_steps(arrays, max_range))
 
 
 def kernel_args(arrays: MapArrays, rays: CandidateRays, max_range: float, free_below: float,
