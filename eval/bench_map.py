@@ -68,9 +68,24 @@ def neighbours(pose) -> list:
     return moved + turned
 
 
-def stats(values) -> dict:
+def stats(values, cpu=None) -> dict:
+    """Median and minimum wall-clock seconds (and median CPU seconds over all threads)."""
     values = np.asarray(values, float)
-    return {"median_s": round(float(np.median(values)), 5), "min_s": round(float(values.min()), 5)}
+    out = {"median_s": round(float(np.median(values)), 5), "min_s": round(float(values.min()), 5)}
+    if cpu is not None:
+        out["cpu_median_s"] = round(float(np.median(cpu)), 5)
+    return out
+
+
+class Timer:
+    """Wall-clock and process CPU seconds of a block."""
+
+    def __enter__(self):
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall, self.cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
 
 
 def octomap_points(rays, max_range: float):
@@ -109,18 +124,19 @@ def bench_integration(scene, frames, with_octomap: bool) -> dict:
     warm = VoxelMap(grid)
     warm.integrate(frames[0][1])
     warm.observed_voxels(frames[0][1])
-    times, visits, rays_count, touched = [], [], [], []
+    times, cpu, visits, rays_count, touched = [], [], [], [], []
     for _, rays in frames:
-        start = time.perf_counter()
-        result = voxel_map.integrate(rays)
-        times.append(time.perf_counter() - start)
+        with Timer() as timer:
+            result = voxel_map.integrate(rays)
+        times.append(timer.wall)
+        cpu.append(timer.cpu)
         visits.append(result.visits)
         rays_count.append(result.valid_rays)
         touched.append(len(result.flat))
     median = float(np.median(times))
     report = {
         "image": "640x480", "rays_per_image": len(frames[0][1]), "scans": len(frames),
-        "integrate": stats(times),
+        "integrate": stats(times, cpu),
         "rays_per_s": round(float(np.median(rays_count)) / median),
         "voxel_visits_per_image": int(np.median(visits)),
         "voxel_visits_per_s": round(float(np.median(visits)) / median),
@@ -160,13 +176,14 @@ def bench_octomap(voxel_map, frames, our_median: float) -> dict:
     tree.setProbMiss(model.p_miss)
     tree.setClampingThresMin(model.clamp_min)
     tree.setClampingThresMax(model.clamp_max)
-    times, points_count = [], []
+    times, cpu, points_count = [], [], []
     for _, rays in frames:
         points = octomap_points(rays, model.max_range)
         origin = np.asarray(rays.origin, np.float64)
-        start = time.perf_counter()
-        tree.insertPointCloud(points, origin, maxrange=model.max_range)
-        times.append(time.perf_counter() - start)
+        with Timer() as timer:
+            tree.insertPointCloud(points, origin, maxrange=model.max_range)
+        times.append(timer.wall)
+        cpu.append(timer.cpu)
         points_count.append(len(points))
     median = float(np.median(times))
     theirs = octomap_states(tree, voxel_map.grid, model)
@@ -177,7 +194,7 @@ def bench_octomap(voxel_map, frames, our_median: float) -> dict:
     only_theirs = either & (ours < 0)
     both_differ = either & (ours >= 0) & (theirs >= 0) & (ours != theirs)
     return {
-        "insert": stats(times), "points_per_s": round(float(np.median(points_count)) / median),
+        "insert": stats(times, cpu), "points_per_s": round(float(np.median(points_count)) / median),
         "speed_ratio": round(median / our_median, 2), "target_ratio": 3.0,
         "voxels_touched_by_either": int(either.sum()),
         "state_agreement": round(float(same.sum() / either.sum()), 5), "target_agreement": 0.99,
@@ -192,32 +209,37 @@ def bench_multiscale(voxel_map, poses) -> dict:
     batch = np.array([pose.as_array() for pose in poses], float)
     batch = np.resize(batch, (64, 6))
     multiscale_input(voxel_map, batch)
-    times = []
+    times, cpu = [], []
     for _ in range(10):
-        start = time.perf_counter()
-        multiscale_input(voxel_map, batch)
-        times.append(time.perf_counter() - start)
-    return {"poses": 64, **stats(times), "target_s": 0.02, "target_met": float(np.median(times)) <= 0.02}
+        with Timer() as timer:
+            multiscale_input(voxel_map, batch)
+        times.append(timer.wall)
+        cpu.append(timer.cpu)
+    return {"poses": 64, **stats(times, cpu), "target_s": 0.02, "target_met": float(np.median(times)) <= 0.02}
 
 
 def bench_oracle(scene, camera, voxel_map, pose) -> dict:
-    from l2s_mj.mapping import oracle_gains, surface_mask
+    """Oracle scores of the 9 neighbours: rendering + rays, then gains, at full resolution and binned."""
+    from l2s_mj.mapping import oracle_gains, reduce_rays, surface_mask
 
     mask = surface_mask(voxel_map, scene.surface_flat)
     candidates = neighbours(pose)
-    total, render, gains = [], [], []
-    for _ in range(3):
-        start = time.perf_counter()
-        rays_list = [camera.render(candidate).to_rays() for candidate in candidates]
-        rendered = time.perf_counter()
-        scores = oracle_gains(voxel_map, mask, rays_list)
-        done = time.perf_counter()
-        total.append(done - start)
-        render.append(rendered - start)
-        gains.append(done - rendered)
-    return {"candidates": len(candidates), "total": stats(total), "render_and_rays": stats(render),
-            "gains": stats(gains), "scores": [round(float(s), 3) for s in scores],
-            "target_s": 0.2, "target_met": float(np.median(total)) <= 0.2}
+    report = {"candidates": len(candidates), "target_s": 0.2}
+    for label, bin_deg in (("full_resolution", None), ("bin_1deg", 1.0)):
+        total, render, gains, gains_cpu = [], [], [], []
+        for _ in range(3):
+            with Timer() as render_timer:
+                rays_list = [reduce_rays(camera.render(candidate).to_rays(), bin_deg) for candidate in candidates]
+            with Timer() as gain_timer:
+                scores = oracle_gains(voxel_map, mask, rays_list)
+            render.append(render_timer.wall)
+            gains.append(gain_timer.wall)
+            gains_cpu.append(gain_timer.cpu)
+            total.append(render_timer.wall + gain_timer.wall)
+        report[label] = {"total": stats(total), "render_and_rays": stats(render),
+                         "gains": stats(gains, gains_cpu), "scores": [round(float(v), 3) for v in scores],
+                         "target_met": float(np.median(total)) <= 0.2}
+    return report
 
 
 def bench_memory() -> dict:
@@ -255,6 +277,7 @@ def main(argv=None) -> int:
         output = {
             "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                         "load_average_1min": os.getloadavg()[0]},
+            "load_average_1min_end": os.getloadavg()[0],
             "scene": scene.name, "grid_shape": [int(n) for n in scene.grid_shape],
             "resolution": float(scene.voxel_size),
             "integration": integration,

@@ -79,7 +79,9 @@ def main(argv=None) -> int:
     report = {
         "settings": {
             "scene": args.scene, "width": camera.width, "height": camera.height, "hfov_deg": camera.hfov_deg,
-            "ray_bin_deg": config.ray_bin_deg, "voxel_size_m": 0.4, "lazy": True,
+            "ray_bin_deg": config.ray_bin_deg,
+            "ray_reduction": "none (every pixel)" if config.ray_bin_deg is None else f"{config.ray_bin_deg} deg bins",
+            "voxel_size_m": 0.4, "lazy": True,
             "utility_stride": config.utility_stride, "steps": args.steps, "warmup_steps_excluded": args.warmup,
             "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                         "load_average": list(os.getloadavg())},

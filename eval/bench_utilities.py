@@ -12,8 +12,8 @@ utility is built as the episode builds it (default stride 8: 80 x 60 rays, range
 called once untimed (JIT), then ``--repeats`` times per batch; the JSON gives the median and
 minimum in ms. The oracle's time includes rendering the ground-truth depth at every candidate.
 ``learned`` runs with ``--checkpoint`` or the default checkpoint; when neither exists, with a
-randomly initialised ScoreNet of the paper's size (timing only; the JSON says so). Timings
-depend on the machine's load.
+randomly initialised ScoreNet of the paper's size (timing only; the JSON says so), and again
+with bfloat16 autocast (``learned_bfloat16``). Timings depend on the machine's load.
 """
 
 from __future__ import annotations
@@ -90,12 +90,13 @@ def build_map(scene, camera, frames: int, bin_deg, rng):
     return voxel_map, pose
 
 
-def random_checkpoint(directory: Path) -> Path:
+def random_checkpoint(directory: Path, voxel_size: float) -> Path:
     from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, make_input_layout, save_checkpoint
 
     path = directory / "random_scorenet.pt"
     config = NetConfig()
-    save_checkpoint(path, ScoreNet(config), CheckpointMeta(net=config, input_layout=make_input_layout(3, config.grid, 0.4)))
+    meta = CheckpointMeta(net=config, input_layout=make_input_layout(3, config.grid, voxel_size))
+    save_checkpoint(path, ScoreNet(config), meta)
     return path
 
 
@@ -143,7 +144,8 @@ def main(argv=None) -> int:
     map_seconds = time.perf_counter() - start
     poses = {
         "9": neighbours(last),
-        "64": np.column_stack([last[:3] + rng.uniform(-2.5, 2.5, (64, 3)), 5.0 * rng.integers(0, 72, 64), np.zeros((64, 2))]),
+        "64": np.column_stack([last[:3] + rng.uniform(-2.5, 2.5, (64, 3)), 5.0 * rng.integers(0, 72, 64),
+                               np.zeros((64, 2))]),
     }
     states = np.bincount(voxel_map.states().reshape(-1), minlength=3) / voxel_map.grid.size
     result = {
@@ -153,7 +155,8 @@ def main(argv=None) -> int:
             "camera": [spec.width, spec.height, spec.hfov_deg], "utility_stride": 8, "rays_per_pose": 80 * 60,
             "max_range_m": voxel_map.sensor_model.max_range, "frames_integrated": args.frames,
             "ray_bin_deg": bin_deg, "repeats": args.repeats, "seed": args.seed,
-            "map_states_fraction": {"unknown": round(states[0], 4), "free": round(states[1], 4), "occupied": round(states[2], 4)},
+            "map_states_fraction": {name: round(float(value), 4)
+                                    for name, value in zip(("unknown", "free", "occupied"), states)},
             "map_build_s": round(map_seconds, 2),
             "numba_threads": numba.get_num_threads(), "torch_threads": torch.get_num_threads(),
             "cpu_count": os.cpu_count(), "platform": platform.platform(),
@@ -170,10 +173,14 @@ def main(argv=None) -> int:
             extra = {}
             if name == "learned":
                 checkpoint = args.checkpoint or (DEFAULT_CHECKPOINT if DEFAULT_CHECKPOINT.is_file() else None)
-                extra = {"checkpoint": checkpoint or random_checkpoint(Path(scratch)), "device": "cpu"}
-                result["settings"]["learned_checkpoint"] = str(checkpoint) if checkpoint else "random initialisation (timing only)"
-            utility = make_utility(name, **context, **extra)
-            result["utilities"][name] = {batch: time_scores(utility, voxel_map, p, args.repeats) for batch, p in poses.items()}
+                extra = {"checkpoint": checkpoint or random_checkpoint(Path(scratch), scene.voxel_size), "device": "cpu"}
+                result["settings"]["learned_checkpoint"] = (
+                    str(checkpoint) if checkpoint else "random initialisation (timing only)")
+            variants = {name: extra} if name != "learned" else {name: extra, "learned_bfloat16": extra | {"bfloat16": True}}
+            for label, options in variants.items():
+                utility = make_utility(name, **context, **options)
+                result["utilities"][label] = {
+                    batch: time_scores(utility, voxel_map, candidates, args.repeats) for batch, candidates in poses.items()}
     camera.close()
     json.dump(result, sys.stdout, indent=2)
     print()

@@ -208,28 +208,30 @@ def _random_poses(rng, scene, count: int) -> np.ndarray:
 
 
 class GroundTruthOccupancy:
-    """Box queries against a scene's solid ground-truth occupancy (a 3D summed-volume table)."""
+    """Box queries against a scene's solid ground-truth occupancy (``Scene.occupied``)."""
 
     def __init__(self, scene):
-        occupied = np.asarray(scene.occupied, dtype=np.int32)
-        self.shape = np.asarray(occupied.shape)
-        self.table = np.zeros(self.shape + 1, dtype=np.int64)
-        self.table[1:, 1:, 1:] = occupied.cumsum(0, dtype=np.int64).cumsum(1).cumsum(2)
+        self.occupied = np.asarray(scene.occupied, dtype=bool)
+        self.shape = np.asarray(self.occupied.shape)
         self.origin = np.asarray(scene.grid_origin, dtype=np.float64)
         self.voxel_size = float(scene.voxel_size)
 
     def collides(self, positions, size: float = 1.0) -> np.ndarray:
         """bool [K]: a cube of edge ``size`` centred at each position overlaps an occupied voxel
         (or leaves the grid)."""
-        rel = (np.atleast_2d(positions) - self.origin) / self.voxel_size
+        rel = (np.atleast_2d(np.asarray(positions, dtype=np.float64)) - self.origin) / self.voxel_size
         half = 0.5 * size / self.voxel_size
-        lo = np.clip(np.floor(rel - half).astype(np.int64), 0, self.shape)
-        hi = np.clip(np.ceil(rel + half).astype(np.int64), 0, self.shape)
-        (x0, y0, z0), (x1, y1, z1), t = lo.T, hi.T, self.table
-        total = (t[x1, y1, z1] - t[x0, y1, z1] - t[x1, y0, z1] - t[x1, y1, z0]
-                 + t[x0, y0, z1] + t[x0, y1, z0] + t[x1, y0, z0] - t[x0, y0, z0])
-        outside = np.any((rel - half < 0) | (rel + half > self.shape), axis=1)
-        return (total > 0) | outside
+        lo = np.floor(rel - half).astype(np.int64)
+        hi = np.ceil(rel + half).astype(np.int64)
+        outside = np.any((lo < 0) | (hi > self.shape), axis=1)
+        span = int(np.ceil(2.0 * half)) + 1
+        steps = np.arange(span)
+        offsets = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), axis=-1).reshape(-1, 3)
+        cells = lo[:, None, :] + offsets[None, :, :]
+        inside = np.all(cells < hi[:, None, :], axis=2)
+        cells = np.clip(cells, 0, self.shape - 1)
+        hit = self.occupied[cells[..., 0], cells[..., 1], cells[..., 2]] & inside
+        return outside | hit.any(axis=1)
 
 
 def start_poses(scene, count: int, seed: int, lattice: PoseLattice | None = None,
@@ -300,12 +302,15 @@ class RigCollision:
 
 
 class World:
-    """A scene, its depth camera (with the noise level), the map and the rig collision check."""
+    """A scene, its depth camera (with the noise level), the map and the rig collision check.
+
+    ``map`` exists after ``reset_map(start_pose)``.
+    """
 
     def __init__(self, config: EpisodeConfig, model=None):
         import mujoco
 
-        from l2s_mj.mapping import Grid, VoxelMap
+        from l2s_mj.mapping import Grid
         from l2s_mj.scenes import load_scene
         from l2s_mj.sensor import DepthCamera, StereoDepth
 
@@ -318,9 +323,8 @@ class World:
         self.stereo_pair = None
         self.rig = RigCollision(self.model)
         self.grid = Grid.from_scene(self.scene)
-        self.surface_flat = np.ravel_multi_index(
-            np.asarray(self.scene.surface_voxels, dtype=np.int64).T, tuple(self.scene.grid_shape))
-        self.map = VoxelMap(self.grid)
+        self.surface_flat = self.scene.surface_flat
+        self.map = None
 
     def reset_map(self, start_pose) -> None:
         from l2s_mj.mapping import VoxelMap
@@ -451,15 +455,11 @@ class Explorer:
         return scores
 
     def select(self) -> int:
-        """Greedy choice among ``candidates()``; a choice the map now says collides is dropped."""
+        """Greedy choice among ``candidates()`` (an index into it)."""
         self._check_running()
         start = time.perf_counter()
         scored_before = self.selector.stats.score_seconds
-        while True:
-            entry = self.selector.select(self.candidate_set, self.t)
-            if not self.world.map_collides(self.candidate_set.poses([entry])[:, :3])[0]:
-                break
-            self.candidate_set.drop(entry)
+        entry = self.selector.select(self.candidate_set, self.t)
         scoring = self.selector.stats.score_seconds - scored_before
         self._pending["score"] += scoring
         self._pending["select"] += time.perf_counter() - start - scoring

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError
+from l2s_mj.geometry import camera_rotation
 
 DEPTH_LOG_WIDTH = 160
 MESH_FACE_LIMIT = 2_000_000
@@ -95,6 +96,11 @@ class RunRecorder:
                 self.stream.log("world/scene", rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces,
                                                          albedo_factor=[200, 200, 200, 255]), static=True)
 
+    def _downsample(self, image: np.ndarray) -> np.ndarray:
+        """Every ``factor``-th pixel from the middle of each block, cropped to the logged Pinhole."""
+        spec, f = self.world.config.camera, self.factor
+        return image[f // 2::f, f // 2::f][: spec.height // f, : spec.width // f]
+
     def log_step(self, state) -> None:
         from l2s_mj.mapping import log_map
 
@@ -102,17 +108,14 @@ class RunRecorder:
         stream = self.stream
         stream.set_time("step", sequence=int(state.t))
         pose = np.asarray(state.pose, dtype=np.float64)
-        from l2s_mj.geometry import camera_rotation
-
         stream.log(CAMERA_ENTITY, rr.Transform3D(translation=pose[:3], mat3x3=camera_rotation(*pose[3:6])))
         if state.frame is not None:
-            depth = np.nan_to_num(state.frame.planar[::self.factor, ::self.factor], nan=0.0)
-            depth = depth[: self.world.config.camera.height // self.factor, : self.world.config.camera.width // self.factor]
+            depth = np.nan_to_num(self._downsample(state.frame.planar), nan=0.0)
             stream.log(f"{CAMERA_ENTITY}/depth",
                        rr.DepthImage(np.clip(depth * 1000.0, 0, 65535).astype(np.uint16), meter=1000.0))
         if state.stereo_pair is not None:
             for side, image in zip(("left", "right"), state.stereo_pair):
-                stream.log(f"{CAMERA_ENTITY}/{side}_rgb", rr.Image(image[::self.factor, ::self.factor]))
+                stream.log(f"{CAMERA_ENTITY}/{side}_rgb", rr.Image(self._downsample(image)))
         if state.candidates is not None and len(state.candidates):
             stream.log("world/candidates", rr.Points3D(state.candidates[:, :3], colors=score_colours(state.scores),
                                                        radii=0.3))

@@ -8,7 +8,6 @@ import shapely
 from l2s_mj.geometry import CameraSpec, Pose
 from l2s_mj.scenes import build_scene, load_scene
 from l2s_mj.scenes.build import BuildOptions, SceneRecipe, build_recipe
-from l2s_mj.scenes.mesh import Part
 from l2s_mj.scenes.mjcf import rig_quaternion
 from l2s_mj.scenes.shapes import make_part, prism
 
@@ -71,8 +70,8 @@ def test_rig_box_contacts_hulls_inside_building_not_in_street(small_scene):
     hull_ids = [i for i in range(model.ngeom) if model.geom(i).name.startswith("building_000_hull")]
     part = small_scene.meta["parts"][0]
     assert part["name"] == "building_000" and hull_ids
-    centres = model.geom_aabb[hull_ids, :3] if model.geom_aabb.shape[1] == 6 else None
-    centre = model.geom_pos[hull_ids[0]] + (centres[0] if centres is not None else 0.0)
+    mujoco.mj_forward(model, data)
+    centre = data.geom_xpos[hull_ids[0]]
     _place_rig(model, data, Pose(centre[0], centre[1], 4.0))
     touched = {data.contact.geom[k, 0] for k in range(data.ncon)} | {data.contact.geom[k, 1] for k in range(data.ncon)}
     assert touched & set(hull_ids)

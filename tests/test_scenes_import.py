@@ -32,14 +32,24 @@ def test_import_each_format(tmp_path, suffix):
     assert len(scene.surface_voxels) > 0
 
 
-def test_import_non_convex_part_uses_coacd_and_caches(tmp_path):
+def test_import_extruded_footprint_is_decomposed_exactly(tmp_path):
     path = tmp_path / "l_shape.obj"
     _l_shape().export(str(path))
-    first = load_scene(import_scene(path, "l_shape", out_dir=tmp_path / "a", cache_dir=tmp_path / "c"))
+    scene = load_scene(import_scene(path, "l_shape", out_dir=tmp_path / "a", cache_dir=tmp_path / "c"))
+    counts = scene.meta["counts"]
+    assert counts["prism_parts"] == 1 and counts["coacd_parts"] == 0 and counts["hulls"] == 2
+
+
+def test_import_non_convex_part_uses_coacd_and_caches(tmp_path):
+    lying = _l_shape()
+    lying.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    path = tmp_path / "lying_l.obj"
+    lying.export(str(path))
+    first = load_scene(import_scene(path, "lying", out_dir=tmp_path / "a", cache_dir=tmp_path / "c"))
     assert first.meta["counts"]["coacd_parts"] + first.meta["counts"]["coacd_timeouts"] == 1
-    second = load_scene(import_scene(path, "l_shape", out_dir=tmp_path / "b", cache_dir=tmp_path / "c"))
+    second = load_scene(import_scene(path, "lying", out_dir=tmp_path / "b", cache_dir=tmp_path / "c"))
     assert second.meta["counts"]["cached_hull_parts"] == 1
-    assert second.meta["counts"]["hulls"] == first.meta["counts"]["hulls"]
+    assert second.meta["counts"]["hulls"] == first.meta["counts"]["hulls"] >= 2
 
 
 def test_import_y_up_scale_and_crop(tmp_path):

@@ -46,6 +46,8 @@ def test_load_returns_a_control_environment_with_masked_candidates():
         assert not observation["candidate_poses"][count:].any()
         assert observation["obs_surf"] > 0
         step = env.step(greedy_action(observation))
+        chosen = observation["candidate_poses"][greedy_action(observation)]
+        np.testing.assert_allclose(env.physics.rig_position(), chosen[:3])
         assert step.reward == pytest.approx(step.observation["obs_surf"] - observation["obs_surf"])
         with pytest.raises(L2SError, match="not a candidate"):
             env.step(np.int32(1 + 9 * STEPS - 1))

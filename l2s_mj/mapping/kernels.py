@@ -2,9 +2,12 @@
 
 One image is integrated in passes so that each voxel changes at most once per image:
 ``mark_rays`` (parallel over rays) writes 1 into a scratch byte per traversed voxel, then 2 into
-every end voxel of a ray with a return (a hit wins over a miss); ``apply_marks`` scans the
-bounding box of the marks in grid order, updates every marked voxel once and clears the marks.
-``collect_marks`` / ``collect_gain`` read and clear the marks without touching the map.
+every end voxel of a ray with a return (a hit wins over a miss), and lists the voxels just
+behind each hit; ``apply_marks`` scans the bounding box of the marks in grid order, updates
+every marked voxel once, clears the marks and lists the level-1 cells to refresh;
+``record_occlusion`` then keeps the minimum distance behind a hit of the voxels still unknown.
+``collect_marks`` / ``collect_gain`` read and clear the marks without touching the map. Passes
+that write shared arrays from several rays run serially, so results never depend on threads.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from l2s_mj.mapping.traversal import dda_init, dda_next_axes, walk
+from l2s_mj.mapping.traversal import dda_init, dda_next_axes
 
 UNKNOWN = 0
 FREE = 1
@@ -100,12 +103,44 @@ def _step(mark, ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz, flat, length,
     return ix, iy, iz, tx, ty, tz, flat, 0
 
 
+@njit(cache=True, inline="always")
+def _extend(ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz, flat, length, extent, nx, ny, nz,
+            flats, distances):
+    """Continue a ray past its end voxel for ``extent`` m: voxels and entry distances behind the hit."""
+    limit = length + extent
+    k = 0
+    while k < flats.shape[0]:
+        axes, t = dda_next_axes(tx, ty, tz, sx, sy, sz, limit)
+        if axes == 0:
+            break
+        if axes & 1:
+            ix += sx
+            tx += dtx
+            flat += sx * ny * nz
+        if axes & 2:
+            iy += sy
+            ty += dty
+            flat += sy * nz
+        if axes & 4:
+            iz += sz
+            tz += dtz
+            flat += sz
+        if ix < 0 or iy < 0 or iz < 0 or ix >= nx or iy >= ny or iz >= nz:
+            break
+        flats[k] = flat
+        distances[k] = t - length
+        k += 1
+    return k
+
+
 @njit(parallel=True, cache=True)
 def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolution, shape, mark,
-              end_flat):
+              end_flat, extent, behind_flat, behind_distance, behind_count):
     """Mark traversed voxels 1 and end voxels of returns 2; returns (valid rays, visits, bbox).
 
-    Rays go in pairs through one loop so that the two latency-bound traversals overlap.
+    Each ray with a hit also lists up to ``behind_flat.shape[1]`` voxels within ``extent`` m
+    behind its end voxel (row i of ``behind_*``; ProximityCount's occlusion record). Rays go in
+    pairs through one loop so that the two latency-bound traversals overlap.
     """
     n = dirs.shape[0]
     nx, ny, nz = shape[0], shape[1], shape[2]
@@ -122,6 +157,8 @@ def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolutio
         b = min(a + 1, n - 1)
         end_flat[a] = -1
         end_flat[b] = -1
+        behind_count[a] = 0
+        behind_count[b] = 0
         (run_a, hit_a, len_a, ax_, ay_, az_, sxa, sya, sza, txa, tya, tza, dxa, dya, dza,
          fa) = _start_ray(dirs, ranges, no_return, a, max_range, ox, oy, oz, gx, gy, gz, resolution, ny, nz)
         (run_b, hit_b, len_b, bx_, by_, bz_, sxb, syb, szb, txb, tyb, tzb, dxb, dyb, dzb,
@@ -143,6 +180,10 @@ def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolutio
                     if status == 1:
                         if hit_a:
                             end_flat[a] = fa
+                            if extent > 0.0:
+                                behind_count[a] = _extend(
+                                    ax_, ay_, az_, sxa, sya, sza, txa, tya, tza, dxa, dya, dza, fa, len_a,
+                                    extent, nx, ny, nz, behind_flat[a], behind_distance[a])
                         else:
                             count -= 1
             if run_b:
@@ -156,6 +197,10 @@ def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolutio
                     if status == 1:
                         if hit_b:
                             end_flat[b] = fb
+                            if extent > 0.0:
+                                behind_count[b] = _extend(
+                                    bx_, by_, bz_, sxb, syb, szb, txb, tyb, tzb, dxb, dyb, dzb, fb, len_b,
+                                    extent, nx, ny, nz, behind_flat[b], behind_distance[b])
                         else:
                             count -= 1
         valid += pair_valid
@@ -254,41 +299,14 @@ def collect_gain(mark, box, shape, counts, surface, u_table, max_count):
     return gain
 
 
-@njit(parallel=True, cache=True)
-def occlusion_candidates(origin, dirs, ranges, no_return, max_range, extent, grid_origin, resolution,
-                         shape, end_flat, states, out_flat, out_distance, out_count):
-    """Per hit ray: the unknown voxels within ``extent`` behind the hit and their distances to it."""
-    for i in prange(dirs.shape[0]):
-        out_count[i] = 0
-        e = end_flat[i]
-        if e < 0:
-            continue
-        dx, dy, dz, length, hit = _ray_segment(dirs, ranges, no_return, i, max_range)
-        hx = origin[0] + dx * length
-        hy = origin[1] + dy * length
-        hz = origin[2] + dz * length
-        flats = out_flat[i]
-        distances = out_distance[i]
-        count = walk(hx, hy, hz, dx, dy, dz, extent, grid_origin[0], grid_origin[1],
-                     grid_origin[2], resolution, shape[0], shape[1], shape[2], flats, distances)
-        kept = 0
-        for j in range(1, count):
-            v = flats[j]
-            if v != e and states[v] == UNKNOWN:
-                flats[kept] = v
-                distances[kept] = distances[j]
-                kept += 1
-        out_count[i] = kept
-
-
 @njit(cache=True)
-def record_occlusion(out_flat, out_distance, out_count, occlusion):
-    """Keep, per voxel, the minimum candidate distance (serial, so the result is deterministic)."""
-    for i in range(out_count.shape[0]):
-        for j in range(out_count[i]):
-            v = out_flat[i, j]
-            if out_distance[i, j] < occlusion[v]:
-                occlusion[v] = out_distance[i, j]
+def record_occlusion(behind_flat, behind_distance, behind_count, states, occlusion):
+    """Unknown voxels behind hits keep their minimum distance to the hit (serial: deterministic)."""
+    for i in range(behind_count.shape[0]):
+        for j in range(behind_count[i]):
+            v = behind_flat[i, j]
+            if states[v] == UNKNOWN and behind_distance[i, j] < occlusion[v]:
+                occlusion[v] = behind_distance[i, j]
 
 
 @njit(cache=True)
@@ -296,7 +314,7 @@ def _voxel_weight(c, size, n):
     return min(size, n - c * size)
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True)
 def refresh_level_one(cells, logodds, counts, shape, u_table, use_max, occ, unc, flags):
     """Recompute the listed level-1 cells (2^3 voxels each) and clear their flags."""
     ny, nz = shape[1], shape[2]
@@ -304,7 +322,7 @@ def refresh_level_one(cells, logodds, counts, shape, u_table, use_max, occ, unc,
     occ_flat = occ.reshape(-1)
     unc_flat = unc.reshape(-1)
     flags_flat = flags.reshape(-1)
-    for j in prange(cells.shape[0]):
+    for j in range(cells.shape[0]):
         c = cells[j]
         cx = c // (my * mz)
         cy = (c // mz) % my
@@ -342,7 +360,7 @@ def parent_cells(cells, child_shape, parent_flags, out):
     return n
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True)
 def refresh_coarser(cells, level, shape, use_max, child_occ, child_unc, occ, unc, flags):
     """Recompute the listed cells of ``level`` from ``level - 1`` (voxel-count weighted), clear flags."""
     child_size = 1 << (level - 1)
@@ -351,7 +369,7 @@ def refresh_coarser(cells, level, shape, use_max, child_occ, child_unc, occ, unc
     occ_flat = occ.reshape(-1)
     unc_flat = unc.reshape(-1)
     flags_flat = flags.reshape(-1)
-    for j in prange(cells.shape[0]):
+    for j in range(cells.shape[0]):
         c = cells[j]
         cx = c // (my * mz)
         cy = (c // mz) % my
@@ -424,27 +442,30 @@ def sample_level(occ, unc, grid_origin, cell, centers, axes, offsets, outside_oc
     """Trilinear samples of one level at ``centers[k] + axes[k] @ offsets[s]`` -> out[k, c, s]."""
     n_poses = centers.shape[0]
     n_samples = offsets.shape[0]
-    for job in prange(n_poses * n_samples):
-        k = job // n_samples
-        s = job % n_samples
-        wx, wy, wz = offsets[s, 0], offsets[s, 1], offsets[s, 2]
-        px = centers[k, 0] + axes[k, 0, 0] * wx + axes[k, 0, 1] * wy + axes[k, 0, 2] * wz
-        py = centers[k, 1] + axes[k, 1, 0] * wx + axes[k, 1, 1] * wy + axes[k, 1, 2] * wz
-        pz = centers[k, 2] + axes[k, 2, 0] * wx + axes[k, 2, 1] * wy + axes[k, 2, 2] * wz
-        o, u = _trilinear_pair(occ, unc, (px - grid_origin[0]) / cell - 0.5,
-                               (py - grid_origin[1]) / cell - 0.5, (pz - grid_origin[2]) / cell - 0.5,
-                               outside_occ, outside_unc)
-        out[k, channel, s] = o
-        out[k, channel + 1, s] = u
+    inv = 1.0 / cell
+    for k in prange(n_poses):
+        cx = (centers[k, 0] - grid_origin[0]) * inv - 0.5
+        cy = (centers[k, 1] - grid_origin[1]) * inv - 0.5
+        cz = (centers[k, 2] - grid_origin[2]) * inv - 0.5
+        a00, a01, a02 = axes[k, 0, 0] * inv, axes[k, 0, 1] * inv, axes[k, 0, 2] * inv
+        a10, a11, a12 = axes[k, 1, 0] * inv, axes[k, 1, 1] * inv, axes[k, 1, 2] * inv
+        a20, a21, a22 = axes[k, 2, 0] * inv, axes[k, 2, 1] * inv, axes[k, 2, 2] * inv
+        for s in range(n_samples):
+            wx, wy, wz = offsets[s, 0], offsets[s, 1], offsets[s, 2]
+            o, u = _trilinear_pair(occ, unc, cx + a00 * wx + a01 * wy + a02 * wz,
+                                   cy + a10 * wx + a11 * wy + a12 * wz,
+                                   cz + a20 * wx + a21 * wy + a22 * wz, outside_occ, outside_unc)
+            out[k, channel, s] = o
+            out[k, channel + 1, s] = u
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True)
 def boxes_collide(lo, hi, states):
     """Whether each voxel index box [lo, hi] (inclusive) leaves the grid or holds a non-free voxel."""
     nx, ny, nz = states.shape[0], states.shape[1], states.shape[2]
     k_total = lo.shape[0]
     result = np.zeros(k_total, np.bool_)
-    for k in prange(k_total):
+    for k in range(k_total):
         if lo[k, 0] < 0 or lo[k, 1] < 0 or lo[k, 2] < 0 or hi[k, 0] >= nx or hi[k, 1] >= ny \
                 or hi[k, 2] >= nz:
             result[k] = True

@@ -10,9 +10,12 @@ from numba import njit, prange
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
 
-# The paper protocol inserts full-resolution images: eval/bench_map.py measures a 640x480 image
-# (307,200 rays) within the 100 ms target, so no reduction is needed; 1 or 2 deg binning is an option.
-DEFAULT_RAY_BIN_DEG = None
+# Default ray reduction of the paper protocol (integration and the oracle alike): the authors'
+# 1 deg yaw/pitch binning. eval/bench_map.py measured a full 640x480 image (307,200 rays) at
+# 0.15-0.24 s wall (0.14 s CPU) on this shared 2-core machine, over the 100 ms target, and the
+# oracle's 9 candidates at 1.1 s CPU; 1 deg bins (~6,300 rays) integrate in ~15 ms, score the 9
+# candidates in 0.09 s CPU and keep 95.5 % of the full-resolution voxel states. None = every pixel.
+DEFAULT_RAY_BIN_DEG = 1.0
 
 
 def rays_from_depth(depth, pose: Pose, spec: CameraSpec, no_return=None) -> Rays:

@@ -92,7 +92,7 @@ class VoxelMap:
         self._states = np.zeros(shape, np.int8)
         self.occlusion_distance = np.full(shape, np.inf, np.float32)
         self._mark = np.zeros(grid.size, np.uint8)
-        self._occlusion_scratch = None
+        self._behind_scratch = {}
         self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
         self._levels = []
         self._level_flags = []
@@ -108,7 +108,8 @@ class VoxelMap:
         arrays += [a for pair in self._levels for a in pair] + self._level_flags
         return int(sum(a.nbytes for a in arrays))
 
-    def _mark_rays(self, rays: Rays):
+    def _mark_rays(self, rays: Rays, record_behind: bool = False):
+        """Mark the image's voxels in the scratch array; returns (behind buffers, valid, visits, box)."""
         rays = _check_rays(rays)
         origin = rays.origin
         if not np.all(np.isfinite(origin)) or not self.grid.contains(origin):
@@ -117,12 +118,14 @@ class VoxelMap:
                 f"{np.round(self.grid.origin_array, 3).tolist()} .. {np.round(self.grid.bounds_max, 3).tolist()}"
             )
         end_flat = np.empty(len(rays), np.int64)
+        behind = self._behind_buffers(len(rays), record_behind)
         valid, visits, *box = kernels.mark_rays(
             origin, np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
             np.ascontiguousarray(rays.no_return), float(self.sensor_model.max_range),
             self.grid.origin_array, self.grid.resolution, self.grid.shape_array, self._mark, end_flat,
+            self.occlusion_extent if record_behind else 0.0, *behind,
         )
-        return rays, end_flat, int(valid), int(visits), np.array(box, np.int64)
+        return behind, int(valid), int(visits), np.array(box, np.int64)
 
     @staticmethod
     def _box_volume(box) -> int:
@@ -130,7 +133,7 @@ class VoxelMap:
 
     def integrate(self, rays: Rays) -> IntegrationResult:
         """Insert one image's rays: each touched voxel updated once (hit wins) and observed once."""
-        rays, end_flat, valid, visits, box = self._mark_rays(rays)
+        behind, valid, visits, box = self._mark_rays(rays, record_behind=True)
         capacity = self._box_volume(box)
         out_flat = np.empty(capacity, np.int64)
         out_hit = np.empty(capacity, np.bool_)
@@ -142,29 +145,22 @@ class VoxelMap:
             model.log_min, model.log_max, model.log_free_below, model.log_occupied_above,
             MAX_COUNT, self._level_flags[0], out_flat, out_hit, out_cells,
         )
-        self._record_occlusion(rays, end_flat)
+        kernels.record_occlusion(*behind, self._states.reshape(-1), self.occlusion_distance.reshape(-1))
         self._refresh_levels(out_cells[:n_cells])
         return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
 
-    def _record_occlusion(self, rays: Rays, end_flat: np.ndarray) -> None:
-        n = len(rays)
-        width = max_voxels_per_ray(self.occlusion_extent, self.grid.resolution)
-        if self._occlusion_scratch is None or self._occlusion_scratch[0].shape[0] < n:
-            self._occlusion_scratch = (np.empty((n, width), np.int64), np.empty((n, width), np.float64),
-                                       np.empty(n, np.int64))
-        flats, distances, counts = (a[:n] for a in self._occlusion_scratch)
-        model = self.sensor_model
-        kernels.occlusion_candidates(
-            rays.origin, np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
-            np.ascontiguousarray(rays.no_return), float(model.max_range), self.occlusion_extent,
-            self.grid.origin_array, self.grid.resolution, self.grid.shape_array, end_flat,
-            self._states.reshape(-1), flats, distances, counts,
-        )
-        kernels.record_occlusion(flats, distances, counts, self.occlusion_distance.reshape(-1))
+    def _behind_buffers(self, n: int, record: bool):
+        """Scratch rows for the voxels behind each hit (width 0 when not recording)."""
+        width = max_voxels_per_ray(self.occlusion_extent, self.grid.resolution) if record else 0
+        scratch = self._behind_scratch.get(width)
+        if scratch is None or scratch[0].shape[0] < n:
+            scratch = (np.empty((n, width), np.int64), np.empty((n, width), np.float32), np.empty(n, np.int64))
+            self._behind_scratch[width] = scratch
+        return tuple(a[:n] for a in scratch)
 
     def observed_voxels(self, rays: Rays) -> IntegrationResult:
         """The voxels ``integrate(rays)`` would observe (and hit), without changing the map."""
-        rays, _, valid, visits, box = self._mark_rays(rays)
+        _, valid, visits, box = self._mark_rays(rays)
         capacity = self._box_volume(box)
         out_flat = np.empty(capacity, np.int64)
         out_hit = np.empty(capacity, np.bool_)
@@ -173,7 +169,7 @@ class VoxelMap:
 
     def observation_gain(self, rays: Rays, surface_mask_flat: np.ndarray) -> float:
         """sum over surface voxels the rays would observe of u(n) - u(n + 1); the map is unchanged."""
-        rays, _, _, _, box = self._mark_rays(rays)
+        _, _, _, box = self._mark_rays(rays)
         return float(kernels.collect_gain(
             self._mark, box, self.grid.shape_array, self.obs_count.reshape(-1), surface_mask_flat,
             self._u_table, MAX_COUNT,

@@ -103,10 +103,6 @@ class CandidateSet:
         if self.visits[index] >= self.max_visits:
             self.is_active[index] = False
 
-    def drop(self, index: int) -> None:
-        """Remove an entry from the candidates (it stays known, so it is never re-added)."""
-        self.is_active[index] = False
-
     def expand(self, index: int, collides: Collides) -> np.ndarray:
         """Add the collision-free neighbours of entry ``index``; returns those neighbours' keys."""
         free = self.free_neighbours(self._keys[index], collides)

@@ -129,27 +129,29 @@ def paris(seed: int = 3, size: float = 200.0) -> SceneRecipe:
     half = size / 2
     region = shapely.box(-half, -half, half, half)
     centre = rng.uniform(-0.15, 0.15, 2) * size
-    place = shapely.Point(*centre).buffer(rng.uniform(22, 30), quad_segs=16)
+    shrink = min(1.0, size / 200.0)
+    place = shapely.Point(*centre).buffer(rng.uniform(22, 30) * shrink, quad_segs=16)
     streets = [place]
     for k, angle in enumerate(np.linspace(0, np.pi, 5)[:-1] + rng.uniform(0, np.pi / 4)):
         direction = np.array([np.cos(angle), np.sin(angle)]) * size * 1.5
         line = shapely.LineString([centre - direction, centre + direction])
-        streets.append(line.buffer(rng.uniform(9, 11) if k % 2 == 0 else rng.uniform(6, 7.5), cap_style="flat"))
+        width = rng.uniform(9, 11) if k % 2 == 0 else rng.uniform(6, 7.5)
+        streets.append(line.buffer(max(width * shrink, 4.0), cap_style="flat"))
     grid_angle = rng.uniform(-0.2, 0.2)
     for axis in range(2):
         offset = -size
         while offset < size:
-            offset += rng.uniform(50, 70)
+            offset += rng.uniform(38, 55)
             ends = np.array([[offset, -size], [offset, size]]) if axis == 0 else np.array([[-size, offset], [size, offset]])
-            streets.append(_rotate(shapely.LineString(ends), grid_angle).buffer(rng.uniform(4.5, 6.0), cap_style="flat"))
+            streets.append(_rotate(shapely.LineString(ends), grid_angle).buffer(rng.uniform(4.0, 5.5), cap_style="flat"))
     blocks = region.difference(shapely.unary_union(streets))
     parts = []
     for block in sorted(getattr(blocks, "geoms", [blocks]), key=lambda p: (round(p.centroid.x, 3), round(p.centroid.y, 3))):
         block = block.buffer(-1.5, join_style="mitre").buffer(1.0, join_style="mitre", mitre_limit=1.5).simplify(0.3)
         for poly in getattr(block, "geoms", [block]):
-            if not isinstance(poly, Polygon) or poly.area < 250.0:
+            if not isinstance(poly, Polygon) or poly.area < max(100.0, 250.0 * shrink**2):
                 continue
-            depth = rng.uniform(12, 16)
+            depth = rng.uniform(10, 14)
             court = poly.buffer(-depth, join_style="mitre").simplify(0.3)
             footprint = poly
             if isinstance(court, Polygon) and court.area > 60.0:
@@ -157,7 +159,7 @@ def paris(seed: int = 3, size: float = 200.0) -> SceneRecipe:
             if not isinstance(footprint, Polygon) or not footprint.is_valid:
                 footprint = poly
             height = rng.uniform(18, 25)
-            parts.append(_building(rng, len(parts), footprint, height - 4.0, "mansard",
+            parts.append(_building(rng, len(parts), footprint, height, "mansard",
                                    mansard_height=rng.uniform(3.0, 4.5), mansard_inset=rng.uniform(1.5, 2.5)))
     return _recipe("paris", parts, size, seed,
                    "After the paper's Paris: dense perimeter blocks around inner courtyards with uniform "

@@ -59,9 +59,12 @@ def _mitre_offset(ring: np.ndarray, distance: float) -> np.ndarray:
 def _cap(rings: list[np.ndarray], z: float, tile: float) -> MeshPiece:
     """Flat upward-facing cap over the rings at height z, planar texture coordinates."""
     points = np.concatenate(rings)
-    tris = np.asarray(manifold3d.triangulate([r.astype(np.float64) for r in rings]), dtype=np.int64)
+    tris = np.asarray(manifold3d.triangulate([r.astype(np.float64) for r in rings]), dtype=np.int64).reshape(-1, 3)
+    corners = points[tris]
+    ab, ac = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    area2 = ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0]
     vertices = np.column_stack([points, np.full(len(points), z)])
-    return MeshPiece(vertices, tris.reshape(-1, 3), points / tile, [])
+    return MeshPiece(vertices, tris[np.abs(area2) > 1e-9], points / tile, [])
 
 
 def _band(lower: np.ndarray, upper: np.ndarray, z0: float, z1: float, tile: float) -> MeshPiece:
@@ -135,6 +138,7 @@ def prism(footprint: Polygon, z0: float, z1: float, roof: str = "flat", mansard_
     ``roof_exclude`` leaves that area of a flat roof open (a tower standing on a podium).
     """
     tile = tile_metres("facade")
+    footprint = footprint.simplify(1e-6)
     rings = _rings(footprint)
     pieces = [_band(r, r, z0, z1, tile) for r in rings]
     top_z, top_polygon = z1, footprint

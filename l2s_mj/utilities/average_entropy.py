@@ -16,9 +16,8 @@ from l2s_mj.utilities.raycast import (
     cast,
     chunk_count,
     chunk_rays,
-    entropy,
+    occupancy_entropy,
     per_pose_sum,
-    probability,
     ray_count,
 )
 
@@ -37,7 +36,7 @@ def _ray_sums(args, steps):
                 continue
             total = 0.0
             for i in range(count):
-                total += entropy(probability(logodds[voxels[i]]))
+                total += occupancy_entropy(logodds[voxels[i]])[1]
             sums[ray, 0] = total
             sums[ray, 1] = count
     return sums

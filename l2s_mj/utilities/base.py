@@ -22,6 +22,13 @@ from l2s_mj.utilities.raycast import (
 )
 
 
+def _number(utility: str, key: str, value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise L2SError(f"utility {utility}: {key} must be a number, got {value!r}") from None
+
+
 class Utility(ABC):
     """Scores candidate poses against the current map: ``score(map, poses [K, 6]) -> float64 [K]``."""
 
@@ -55,19 +62,20 @@ class RayUtility(Utility):
         self.camera_spec = camera_spec if camera_spec is not None else CameraSpec()
         if not isinstance(self.camera_spec, CameraSpec):
             raise L2SError(f"utility {self.name}: camera_spec must be a CameraSpec, got {type(camera_spec).__name__}")
-        self.stride = default_stride(self.camera_spec) if stride is None else int(stride)
-        if self.stride < 1:
-            raise L2SError(f"utility {self.name}: stride must be >= 1, got {stride}")
-        if max_range is not None and not (np.isfinite(max_range) and max_range > 0):
+        self.stride = default_stride(self.camera_spec) if stride is None else _number(self.name, "stride", stride)
+        if self.stride < 1 or self.stride != int(self.stride):
+            raise L2SError(f"utility {self.name}: stride must be an integer >= 1, got {stride}")
+        self.stride = int(self.stride)
+        self.max_range = None if max_range is None else _number(self.name, "max_range", max_range)
+        if self.max_range is not None and not (np.isfinite(self.max_range) and self.max_range > 0):
             raise L2SError(f"utility {self.name}: max_range must be a positive number of metres, got {max_range}")
-        self.max_range = None if max_range is None else float(max_range)
-        if not 0.0 < free_below <= 0.5 <= occupied_above < 1.0:
+        self.free_below = _number(self.name, "free_below", free_below)
+        self.occupied_above = _number(self.name, "occupied_above", occupied_above)
+        if not 0.0 < self.free_below <= 0.5 <= self.occupied_above < 1.0:
             raise L2SError(
                 f"utility {self.name}: thresholds need 0 < free_below <= 0.5 <= occupied_above < 1, "
                 f"got {free_below}, {occupied_above}"
             )
-        self.free_below = float(free_below)
-        self.occupied_above = float(occupied_above)
 
     def _score(self, voxel_map, poses: np.ndarray) -> np.ndarray:
         arrays = map_arrays(voxel_map)

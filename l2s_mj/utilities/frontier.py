@@ -2,7 +2,9 @@
 
 gain(p) = number of distinct unknown voxels that the rays from pose p traverse, each ray
 stopping at the first occupied voxel: the unobserved volume visible from p (the paper's
-"Frontier" baseline, section 5).
+"Frontier" baseline, section 5). Unknown / occupied use the IG-metric classes of REFERENCE.md
+(unknown: 0.2 <= p <= 0.8 or never measured; occupied: p > 0.8), like the other baselines;
+pass ``free_below`` / ``occupied_above`` in the context to use other thresholds.
 """
 
 from __future__ import annotations

@@ -36,7 +36,8 @@ class LearnedUtility(Utility):
 
         path = Path(DEFAULT_CHECKPOINT if checkpoint is None else checkpoint)
         if not path.is_file():
-            raise L2SError(f"utility learned: checkpoint {path} not found (train one with `l2s train` or pass checkpoint=...)")
+            raise L2SError(
+                f"utility learned: checkpoint {path} not found (train one with `l2s train` or pass checkpoint=...)")
         try:
             self.device = torch.device(device)
         except (RuntimeError, TypeError):

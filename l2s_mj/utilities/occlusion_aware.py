@@ -17,9 +17,8 @@ from l2s_mj.utilities.raycast import (
     cast,
     chunk_count,
     chunk_rays,
-    entropy,
+    occupancy_entropy,
     per_pose_sum,
-    probability,
     ray_count,
 )
 
@@ -36,8 +35,8 @@ def _ray_gains(args, steps):
             visibility = 1.0
             gain = 0.0
             for i in range(count):
-                p = probability(logodds[voxels[i]])
-                gain += visibility * entropy(p)
+                p, h = occupancy_entropy(logodds[voxels[i]])
+                gain += visibility * h
                 visibility *= 1.0 - p
             gains[ray] = gain
     return gains

@@ -25,10 +25,12 @@ class OracleUtility(Utility):
         if surface_flat is None or ray_source is None:
             raise L2SError("utility oracle: needs the ground truth: context keys surface_flat and ray_source")
         if not callable(ray_source):
-            raise L2SError(f"utility oracle: ray_source must be a callable Pose -> Rays, got {type(ray_source).__name__}")
+            raise L2SError(
+                f"utility oracle: ray_source must be a callable Pose -> Rays, got {type(ray_source).__name__}")
         surface_flat = np.asarray(surface_flat)
         if surface_flat.ndim != 1 or not np.issubdtype(surface_flat.dtype, np.integer):
-            raise L2SError(f"utility oracle: surface_flat must be 1-D integer flat indices, got {surface_flat.dtype} {surface_flat.shape}")
+            raise L2SError(f"utility oracle: surface_flat must be 1-D integer flat indices, "
+                           f"got {surface_flat.dtype} {surface_flat.shape}")
         self.surface_flat = surface_flat
         self.ray_source = ray_source
         self._mask = None

@@ -13,7 +13,7 @@ Voxel classes for the information-gain metrics follow REFERENCE.md "Baseline uti
 et al. 2016 / Delmerico et al. 2017): occupied p > 0.8, free p < 0.2, unknown in between or
 never measured (p = 0.5). These deliberately differ from the map's own state thresholds
 (0.25 / 0.75); both are configurable through the utility context. Kernels read the map's
-log-odds directly (thresholds converted to log-odds; p = sigmoid(L) only for visited voxels), so
+log-odds directly (thresholds converted to log-odds; p and H(p) only for visited voxels), so
 no whole-grid array is computed per call.
 
 A utility kernel (numba, ``prange`` over chunks of poses x rays) calls ``cast`` for each ray
@@ -72,7 +72,8 @@ def map_arrays(voxel_map) -> MapArrays:
     shape = np.asarray(grid.shape, dtype=np.int64).reshape(3)
     logodds = np.ascontiguousarray(voxel_map.logodds, dtype=np.float32).reshape(-1)
     if logodds.size != int(np.prod(shape)):
-        raise L2SError(f"map: log-odds has {logodds.size} voxels, grid shape {shape.tolist()} expects {int(np.prod(shape))}")
+        raise L2SError(f"map: log-odds has {logodds.size} voxels, grid shape {shape.tolist()} "
+                       f"expects {int(np.prod(shape))}")
     return MapArrays(
         origin=np.asarray(grid.origin, dtype=np.float64).reshape(3),
         shape=shape,
@@ -122,7 +123,8 @@ def candidate_rays(poses: np.ndarray, spec: CameraSpec, stride: int) -> Candidat
     directions = spec.pixel_directions(stride).reshape(-1, 3)
     directions = directions / np.linalg.norm(directions, axis=1, keepdims=True)
     rotations = camera_rotations(poses[:, 3], poses[:, 4], poses[:, 5]).reshape(-1, 3, 3)
-    return CandidateRays(np.ascontiguousarray(poses[:, :3]), np.ascontiguousarray(rotations), np.ascontiguousarray(directions))
+    return CandidateRays(np.ascontiguousarray(poses[:, :3]), np.ascontiguousarray(rotations),
+                         np.ascontiguousarray(directions))
 
 
 def max_steps(arrays: MapArrays, max_range: float) -> int:
@@ -141,17 +143,16 @@ def voxel_class(logodds, free_below, occupied_above):
 
 
 @njit(cache=True, inline="always")
-def probability(logodds):
-    """Occupancy probability of a log-odds value."""
-    return 1.0 / (1.0 + math.exp(-logodds))
+def occupancy_entropy(logodds):
+    """(p, H(p)) of a log-odds value: occupancy probability and binary entropy in nats.
 
-
-@njit(cache=True, inline="always")
-def entropy(p):
-    """Binary entropy in nats, 0 at p in {0, 1}."""
-    if p <= 0.0 or p >= 1.0:
-        return 0.0
-    return -p * math.log(p) - (1.0 - p) * math.log(1.0 - p)
+    With a = |L| and e = exp(-a): H = log(1 + e) + a e / (1 + e), one exp and one log1p.
+    """
+    a = abs(logodds)
+    e = math.exp(-a)
+    tail = e / (1.0 + e)
+    p = 1.0 - tail if logodds >= 0.0 else tail
+    return p, math.log1p(e) + a * tail
 
 
 @njit(cache=True, inline="always")
@@ -160,9 +161,10 @@ def ray_world(origins, rotations, directions, ray):
     per_pose = directions.shape[0]
     k = ray // per_pose
     j = ray - k * per_pose
-    dx = rotations[k, 0, 0] * directions[j, 0] + rotations[k, 0, 1] * directions[j, 1] + rotations[k, 0, 2] * directions[j, 2]
-    dy = rotations[k, 1, 0] * directions[j, 0] + rotations[k, 1, 1] * directions[j, 1] + rotations[k, 1, 2] * directions[j, 2]
-    dz = rotations[k, 2, 0] * directions[j, 0] + rotations[k, 2, 1] * directions[j, 1] + rotations[k, 2, 2] * directions[j, 2]
+    cx, cy, cz = directions[j, 0], directions[j, 1], directions[j, 2]
+    dx = rotations[k, 0, 0] * cx + rotations[k, 0, 1] * cy + rotations[k, 0, 2] * cz
+    dy = rotations[k, 1, 0] * cx + rotations[k, 1, 1] * cy + rotations[k, 1, 2] * cz
+    dz = rotations[k, 2, 0] * cx + rotations[k, 2, 1] * cy + rotations[k, 2, 2] * cz
     return origins[k, 0], origins[k, 1], origins[k, 2], dx, dy, dz
 
 

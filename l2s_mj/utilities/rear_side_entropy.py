@@ -18,9 +18,8 @@ from l2s_mj.utilities.raycast import (
     chunk_count,
     chunk_rays,
     classify,
-    entropy,
+    occupancy_entropy,
     per_pose_sum,
-    probability,
     ray_count,
 )
 
@@ -39,9 +38,9 @@ def _ray_gains(args, steps):
             visibility = 1.0
             run = 0.0
             for i in range(count - 1):
-                p = probability(logodds[voxels[i]])
+                p, h = occupancy_entropy(logodds[voxels[i]])
                 if classify(args, voxels[i]) == UNKNOWN:
-                    run += visibility * entropy(p)
+                    run += visibility * h
                 else:
                     run = 0.0
                 visibility *= 1.0 - p

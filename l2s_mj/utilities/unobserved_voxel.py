@@ -18,9 +18,8 @@ from l2s_mj.utilities.raycast import (
     chunk_count,
     chunk_rays,
     classify,
-    entropy,
+    occupancy_entropy,
     per_pose_sum,
-    probability,
     ray_count,
 )
 
@@ -37,9 +36,9 @@ def _ray_gains(args, steps):
             visibility = 1.0
             gain = 0.0
             for i in range(count):
-                p = probability(logodds[voxels[i]])
+                p, h = occupancy_entropy(logodds[voxels[i]])
                 if classify(args, voxels[i]) == UNKNOWN:
-                    gain += visibility * entropy(p)
+                    gain += visibility * h
                 visibility *= 1.0 - p
             gains[ray] = gain
     return gains
