@@ -7,7 +7,8 @@ Scans are rendered by ``l2s_mj.sensor.DepthCamera`` (640x480, 90 deg) along a ra
 the paper's moves in ``l2s_mj.scenes.load_scene(scene)``. OctoMap (``octomap-python``, a test
 extra) inserts the same scans as point clouds (no-return pixels as points beyond the maximum
 range). Times are wall-clock seconds on this machine, which other jobs share: each figure is
-the median over the scans with the minimum beside it.
+the median over the scans with the minimum beside it, and ``cpu_median_s`` the process CPU
+seconds summed over threads (what an idle 2-core machine would spread over both cores).
 """
 
 from __future__ import annotations
@@ -258,6 +259,7 @@ def main(argv=None) -> int:
     import mujoco
 
     from l2s_mj.errors import L2SError
+    from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG
     from l2s_mj.scenes import load_scene
     from l2s_mj.sensor import DepthCamera
 
@@ -280,6 +282,7 @@ def main(argv=None) -> int:
             "load_average_1min_end": os.getloadavg()[0],
             "scene": scene.name, "grid_shape": [int(n) for n in scene.grid_shape],
             "resolution": float(scene.voxel_size),
+            "default_ray_bin_deg": DEFAULT_RAY_BIN_DEG,
             "integration": integration,
             "multiscale_input": bench_multiscale(voxel_map, poses),
             "oracle_9_candidates": bench_oracle(scene, camera, voxel_map, poses[-1]),

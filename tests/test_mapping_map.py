@@ -211,3 +211,18 @@ def test_log_map_to_rerun(tmp_path):
     assert (tmp_path / "map.rrd").stat().st_size > 0
     with pytest.raises(L2SError, match="layers"):
         log_map(recording, voxel_map, layers=("walls",))
+
+
+def test_same_scans_give_identical_maps():
+    spec = CameraSpec(64, 48, 90.0)
+    rng = np.random.default_rng(5)
+    scans = [rays_from_depth(rng.uniform(0.5, 8, (48, 64)), Pose(*rng.uniform([1, 1, 1], [9, 5, 4]),
+                                                                      yaw=rng.uniform(0, 360)), spec)
+             for _ in range(3)]
+    maps = [VoxelMap(GRID), VoxelMap(GRID)]
+    for voxel_map in maps:
+        for rays in scans:
+            voxel_map.integrate(rays)
+    for name in ("logodds", "obs_count", "occlusion_distance"):
+        assert np.array_equal(getattr(maps[0], name), getattr(maps[1], name))
+    assert np.array_equal(maps[0].level(3)[0], maps[1].level(3)[0])

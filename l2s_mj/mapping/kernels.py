@@ -6,8 +6,9 @@ every end voxel of a ray with a return (a hit wins over a miss), and lists the v
 behind each hit; ``apply_marks`` scans the bounding box of the marks in grid order, updates
 every marked voxel once, clears the marks and lists the level-1 cells to refresh;
 ``record_occlusion`` then keeps the minimum distance behind a hit of the voxels still unknown.
-``collect_marks`` / ``collect_gain`` read and clear the marks without touching the map. Passes
-that write shared arrays from several rays run serially, so results never depend on threads.
+``collect_marks`` / ``collect_gain`` read and clear the marks without touching the map. The
+parallel pass only stores the same value (1) into shared bytes; every other shared write runs
+serially, so results never depend on thread timing.
 """
 
 from __future__ import annotations

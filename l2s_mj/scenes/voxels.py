@@ -56,22 +56,23 @@ def _triangle_box_overlap(v0, v1, v2, h):
     return abs(d) <= h * (abs(nx) + abs(ny) + abs(nz))
 
 
-@numba.njit(cache=True, parallel=True)
-def _mark_triangles(tris, origin, r, grid):
+@numba.njit(cache=True)
+def _mark_range(tris, start, stop, origin, r, grid):
+    """Mark the voxels that triangles ``start:stop`` intersect (serial)."""
     nx, ny, nz = grid.shape
     h = 0.5 * r
-    for t in numba.prange(tris.shape[0]):
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    dims = (nx, ny, nz)
+    centre = np.empty(3)
+    v0 = np.empty(3)
+    v1 = np.empty(3)
+    v2 = np.empty(3)
+    for t in range(start, stop):
         tri = tris[t]
-        lo = np.empty(3, np.int64)
-        hi = np.empty(3, np.int64)
-        dims = (nx, ny, nz)
         for a in range(3):
             lo[a] = max(int(np.floor((min(tri[0, a], tri[1, a], tri[2, a]) - origin[a]) / r)) - 1, 0)
             hi[a] = min(int(np.floor((max(tri[0, a], tri[1, a], tri[2, a]) - origin[a]) / r)) + 1, dims[a] - 1)
-        centre = np.empty(3)
-        v0 = np.empty(3)
-        v1 = np.empty(3)
-        v2 = np.empty(3)
         for i in range(lo[0], hi[0] + 1):
             centre[0] = origin[0] + (i + 0.5) * r
             for j in range(lo[1], hi[1] + 1):
@@ -86,6 +87,17 @@ def _mark_triangles(tris, origin, r, grid):
                         v2[a] = tri[2, a] - centre[a]
                     if _triangle_box_overlap(v0, v1, v2, h):
                         grid[i, j, k] = True
+
+
+@numba.njit(cache=True, parallel=True)
+def _mark_parallel(tris, origin, r, grid, chunk):
+    """``_mark_range`` over chunks of triangles in parallel (writes of True may race harmlessly)."""
+    chunks = (tris.shape[0] + chunk - 1) // chunk
+    for c in numba.prange(chunks):
+        _mark_range(tris, c * chunk, min((c + 1) * chunk, tris.shape[0]), origin, r, grid)
+
+
+PARALLEL_MIN_TRIANGLES = 4096
 
 
 def subdivide(tris: np.ndarray, max_edge: float) -> np.ndarray:
@@ -108,8 +120,12 @@ def surface_grid(tris: np.ndarray, origin, shape, voxel_size: float) -> np.ndarr
     """Boolean grid of every voxel that a triangle of ``tris`` [T, 3, 3] intersects."""
     grid = np.zeros(tuple(int(s) for s in shape), dtype=np.bool_)
     if len(tris):
-        tris = subdivide(np.asarray(tris, dtype=np.float64) + NUDGE, 6.0 * voxel_size)
-        _mark_triangles(np.ascontiguousarray(tris), np.asarray(origin, dtype=np.float64), float(voxel_size), grid)
+        tris = np.ascontiguousarray(subdivide(np.asarray(tris, dtype=np.float64) + NUDGE, 6.0 * voxel_size))
+        origin = np.asarray(origin, dtype=np.float64)
+        if len(tris) < PARALLEL_MIN_TRIANGLES:
+            _mark_range(tris, 0, len(tris), origin, float(voxel_size), grid)
+        else:
+            _mark_parallel(tris, origin, float(voxel_size), grid, 256)
     return grid
 
 
