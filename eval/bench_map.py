@@ -9,6 +9,8 @@ extra) inserts the same scans as point clouds (no-return pixels as points beyond
 range). Times are wall-clock seconds on this machine, which other jobs share: each figure is
 the median over the scans with the minimum beside it, and ``cpu_median_s`` the process CPU
 seconds summed over threads (what an idle 2-core machine would spread over both cores).
+OpenMP threads (numba's and OctoMap's) wait passively unless ``OMP_WAIT_POLICY`` is set: on a
+shared, oversubscribed machine spinning threads only slow everyone down.
 """
 
 from __future__ import annotations
@@ -20,7 +22,9 @@ import platform
 import sys
 import time
 
-import numpy as np
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+
+import numpy as np  # noqa: E402
 
 
 def walk_poses(scene, count: int, rng) -> list:
@@ -278,7 +282,8 @@ def main(argv=None) -> int:
         integration, voxel_map = bench_integration(scene, frames, not args.no_octomap)
         output = {
             "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                        "load_average_1min": os.getloadavg()[0]},
+                        "load_average_1min": os.getloadavg()[0],
+                        "omp_wait_policy": os.environ["OMP_WAIT_POLICY"]},
             "load_average_1min_end": os.getloadavg()[0],
             "scene": scene.name, "grid_shape": [int(n) for n in scene.grid_shape],
             "resolution": float(scene.voxel_size),

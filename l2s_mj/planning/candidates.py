@@ -43,11 +43,6 @@ class CandidateSet:
     def __len__(self) -> int:
         return int(self.is_active.sum())
 
-    @property
-    def size(self) -> int:
-        """Entries ever added (active or dropped)."""
-        return len(self._keys)
-
     def active(self) -> np.ndarray:
         """Indices of the current candidates, in insertion order."""
         return np.flatnonzero(self.is_active)
@@ -57,10 +52,6 @@ class CandidateSet:
 
     def keys(self, indices=None) -> np.ndarray:
         return self._keys if indices is None else self._keys[indices]
-
-    def find(self, key) -> int:
-        """Entry index of a key, or -1."""
-        return self._index.get(tuple(int(v) for v in key), -1)
 
     def add(self, keys) -> np.ndarray:
         """Add keys that are new and within bounds; returns the indices of the entries added."""
