@@ -29,24 +29,29 @@ RHO_TOLERANCE = 0.005
 SHIPPED = Path(__file__).resolve().parents[1] / "l2s_mj" / "data" / "checkpoints" / "learned.pt"
 
 
+class _LastMap:
+    """Episode observer keeping the map and pose of the latest step."""
+
+    def on_step(self, state) -> None:
+        self.map, self.pose = state.map, np.asarray(state.pose, dtype=np.float64)
+
+
 def explored_map(scene: str, steps: int, camera):
-    """The map after a short frontier episode, and the poses it visited."""
-    from l2s_mj.episode import EpisodeConfig, Explorer
+    """The map after a short frontier episode, and its last pose."""
+    from l2s_mj.episode import EpisodeConfig, run_episode
 
-    explorer = Explorer(EpisodeConfig(scene=scene, utility="frontier", steps=steps, camera=camera))
-    try:
-        explorer.reset()
-        while not explorer.done:
-            explorer.step(explorer.select())
-        return explorer.map, np.asarray(explorer.poses)
-    finally:
-        explorer.close()
+    last = _LastMap()
+    run_episode(EpisodeConfig(scene=scene, utility="frontier", steps=steps, camera=camera), observer=last)
+    return last.map, last.pose
 
 
-def candidate_poses(last_pose: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
+def candidate_poses(voxel_map, last_pose: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` random poses within 5 m of ``last_pose`` (inside the map grid), yaw on the 5 deg lattice."""
     rng = np.random.default_rng(seed)
     poses = np.tile(last_pose, (count, 1))
     poses[:, :3] += rng.uniform(-5.0, 5.0, size=(count, 3)) * np.array([1.0, 1.0, 0.3])
+    margin = voxel_map.grid.resolution
+    poses[:, :3] = np.clip(poses[:, :3], voxel_map.grid.origin_array + margin, voxel_map.grid.bounds_max - margin)
     poses[:, 3] = rng.integers(0, 72, size=count) * 5.0
     return poses
 
@@ -123,8 +128,8 @@ def main(argv=None) -> int:
         model, _ = load_checkpoint(args.checkpoint)
     else:
         model = ScoreNet().eval()
-    voxel_map, visited = explored_map(args.scene, args.map_steps, CameraSpec(160, 120, 90.0))
-    poses = candidate_poses(visited[-1], args.candidates)
+    voxel_map, last_pose = explored_map(args.scene, args.map_steps, CameraSpec(160, 120, 90.0))
+    poses = candidate_poses(voxel_map, last_pose, args.candidates)
     multiscale = MultiScaleConfig()
     report = {
         "benchmark": "learned utility: score candidates (input extraction + forward pass)",

@@ -9,8 +9,10 @@ in 30 deg steps at the start, then 2.5 m moves through free space with a look ar
 integrated with the mapping room's default ray reduction. Candidates: the paper's 9 neighbours
 of the last pose, and 64 poses at random in the cleared box (yaw a multiple of 5 deg). Each
 utility is built as the episode builds it (default stride 8: 80 x 60 rays, range 20 m) and
-called once untimed (JIT), then ``--repeats`` times per batch; the JSON gives the median and
-minimum in ms. The oracle's time includes rendering the ground-truth depth at every candidate.
+called once untimed (JIT), then ``--repeats`` times per batch; the JSON gives the wall-clock
+median and minimum and the median CPU time of the process over all threads, in ms (on a loaded
+machine the CPU time, divided by the threads a kernel keeps busy, estimates the unloaded wall
+time). The oracle's time includes rendering the ground-truth depth at every candidate.
 ``learned`` runs with ``--checkpoint`` or the default checkpoint; when neither exists, with a
 randomly initialised ScoreNet of the paper's size (timing only; the JSON says so), and again
 with bfloat16 autocast (``learned_bfloat16``). Timings depend on the machine's load.
@@ -101,13 +103,16 @@ def random_checkpoint(directory: Path, voxel_size: float) -> Path:
 
 
 def time_scores(utility, voxel_map, poses: np.ndarray, repeats: int) -> dict:
+    """Wall-clock median / minimum and the median CPU time of the process (all threads), in ms."""
     utility.score(voxel_map, poses)
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         utility.score(voxel_map, poses)
-        times.append(time.perf_counter() - start)
-    return {"median_ms": round(1e3 * statistics.median(times), 2), "min_ms": round(1e3 * min(times), 2)}
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return {"median_ms": round(1e3 * statistics.median(wall), 2), "min_ms": round(1e3 * min(wall), 2),
+            "cpu_median_ms": round(1e3 * statistics.median(cpu), 2)}
 
 
 def main(argv=None) -> int:
@@ -161,6 +166,7 @@ def main(argv=None) -> int:
             "numba_threads": numba.get_num_threads(), "torch_threads": torch.get_num_threads(),
             "cpu_count": os.cpu_count(), "platform": platform.platform(),
             "note": "measured on a shared machine; other processes add load",
+            "load_average_1min_start": round(os.getloadavg()[0], 2),
         },
         "utilities": {},
     }
@@ -182,6 +188,7 @@ def main(argv=None) -> int:
                 result["utilities"][label] = {
                     batch: time_scores(utility, voxel_map, candidates, args.repeats) for batch, candidates in poses.items()}
     camera.close()
+    result["settings"]["load_average_1min_end"] = round(os.getloadavg()[0], 2)
     json.dump(result, sys.stdout, indent=2)
     print()
     return 0

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -28,6 +29,7 @@ RIG_GEOM = "rig_box"
 RIG_JOINT = "rig_joint"
 HULL_GROUP = 3
 TRACE_VERSION = 1
+GROUND_TRUTH_CACHE = 1024
 
 
 @dataclass
@@ -325,6 +327,7 @@ class World:
         self.grid = Grid.from_scene(self.scene)
         self.surface_flat = self.scene.surface_flat
         self.map = None
+        self._ground_truth_cache: OrderedDict[bytes, object] = OrderedDict()
 
     def reset_map(self, start_pose) -> None:
         from l2s_mj.mapping import VoxelMap
@@ -357,8 +360,22 @@ class World:
         return reduce_rays(frame.to_rays(), self.config.ray_bin_deg)
 
     def ground_truth_rays(self, pose):
-        """Noise-free rays measured at ``pose`` (a Pose or [6]; the oracle's and datagen's ray source)."""
-        return self.reduce(self.camera.render(pose if isinstance(pose, Pose) else Pose.from_array(pose)))
+        """Noise-free rays measured at ``pose`` (a Pose or [6]; the oracle's and datagen's ray source).
+
+        The scene is static, so a pose's rays never change: the last ``GROUND_TRUTH_CACHE`` poses'
+        rays are kept, and the oracle's repeated (lazy) evaluations render each pose once.
+        """
+        pose = pose if isinstance(pose, Pose) else Pose.from_array(pose)
+        key = pose.as_array().tobytes()
+        rays = self._ground_truth_cache.get(key)
+        if rays is None:
+            rays = self.reduce(self.camera.render(pose))
+            self._ground_truth_cache[key] = rays
+            if len(self._ground_truth_cache) > GROUND_TRUTH_CACHE:
+                self._ground_truth_cache.popitem(last=False)
+        else:
+            self._ground_truth_cache.move_to_end(key)
+        return rays
 
     def integrate(self, rays) -> float:
         start = time.perf_counter()

@@ -138,3 +138,18 @@ def test_open_adopts_renamed_shards_and_drops_partial_ones(tmp_path):
     with pytest.raises(L2SError, match="other settings"):
         DatasetManifest.open_or_create(tmp_path / "gen", MAP_CONFIG, {"steps": 5}).save()
         DatasetManifest.open_or_create(tmp_path / "gen", MAP_CONFIG, {"steps": 6})
+
+
+def test_cli_bad_input_exits_with_2(tmp_path, capsys):
+    from l2s_mj.cli import main
+
+    make_dataset(tmp_path / "data", episodes=2)
+    truncated = tmp_path / "model.pt"
+    save_checkpoint(truncated, ScoreNet(SMALL_NET), CheckpointMeta(net=SMALL_NET))
+    truncated.write_bytes(truncated.read_bytes()[:1000])
+    assert main(["eval-model", str(truncated), "--data", str(tmp_path / "data")]) == 2
+    assert "truncated" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["train", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "m.pt")]) == 2
+    assert "empty" in capsys.readouterr().err
+    assert main(["datagen", "--scene", "default", "--samples", "0", "--out", str(tmp_path / "d")]) == 2

@@ -248,7 +248,7 @@ def _save_state(path, model, optimiser, meta, config, epoch, history, best_val, 
 
 def _load_state(path: Path, meta: CheckpointMeta, config: TrainConfig) -> dict:
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:
         raise L2SError(f"train: resume state {path} is unreadable ({type(error).__name__}); delete it to start over") from None
     if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:

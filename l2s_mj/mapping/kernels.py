@@ -47,63 +47,6 @@ def _ray_segment(dirs, ranges, no_return, i, max_range):
     return dx, dy, dz, r, True
 
 
-@njit(cache=True)
-def _start_ray(dirs, ranges, no_return, i, max_range, ox, oy, oz, gx, gy, gz, resolution, ny, nz):
-    """DDA state of ray i: (active, hit, length, ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz, flat)."""
-    dx, dy, dz, length, hit = _ray_segment(dirs, ranges, no_return, i, max_range)
-    ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz = dda_init(
-        ox, oy, oz, dx, dy, dz, gx, gy, gz, resolution
-    )
-    return (length >= 0.0, hit, length, ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz,
-            (ix * ny + iy) * nz + iz)
-
-
-@njit(cache=True, inline="always")
-def _step(mark, ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz, flat, length, nx, ny, nz):
-    """Mark the current voxel traversed and move on: (ix, iy, iz, tx, ty, tz, flat, status).
-
-    status 0: moved to the next voxel; 1: the segment ends in the current voxel (not marked);
-    2: the segment left the grid. The axis choice is branch-free when one axis crosses strictly
-    first before the end; ties (edges, corners) and a crossing exactly at the end go to
-    ``dda_next_axes``.
-    """
-    t = min(tx, min(ty, tz))
-    if t > length:
-        return ix, iy, iz, tx, ty, tz, flat, 1
-    ax = tx == t
-    ay = ty == t
-    az = tz == t
-    if ax + ay + az == 1 and t < length:
-        mark[flat] = 1
-        ix += sx * ax
-        iy += sy * ay
-        iz += sz * az
-        flat += sx * ny * nz if ax else (sy * nz if ay else sz)
-        tx = tx + dtx if ax else tx
-        ty = ty + dty if ay else ty
-        tz = tz + dtz if az else tz
-    else:
-        axes, t = dda_next_axes(tx, ty, tz, sx, sy, sz, length)
-        if axes == 0:
-            return ix, iy, iz, tx, ty, tz, flat, 1
-        mark[flat] = 1
-        if axes & 1:
-            ix += sx
-            tx += dtx
-            flat += sx * ny * nz
-        if axes & 2:
-            iy += sy
-            ty += dty
-            flat += sy * nz
-        if axes & 4:
-            iz += sz
-            tz += dtz
-            flat += sz
-    if ix < 0 or iy < 0 or iz < 0 or ix >= nx or iy >= ny or iz >= nz:
-        return ix, iy, iz, tx, ty, tz, flat, 2
-    return ix, iy, iz, tx, ty, tz, flat, 0
-
-
 @njit(cache=True, inline="always")
 def _extend(ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz, flat, length, extent, nx, ny, nz,
             flats, distances):
@@ -134,14 +77,96 @@ def _extend(ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz, flat, length, ext
     return k
 
 
+@njit(cache=True)
+def _mark_ray(mark, ox, oy, oz, dx, dy, dz, length, hit, gx, gy, gz, resolution, nx, ny, nz,
+              extent, behind_flat, behind_distance):
+    """Mark one ray's traversed voxels 1 (all but its end voxel).
+
+    Returns (visits, end voxel flat index or -1 when the ray leaves the grid first, last voxel
+    inside the grid, voxels listed behind the hit). The classic nested comparisons handle a
+    strictly first crossing (branch prediction follows each ray's regular axis pattern); ties
+    (edges, corners) and a crossing exactly at the end go to ``dda_next_axes``.
+    """
+    ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz = dda_init(
+        ox, oy, oz, dx, dy, dz, gx, gy, gz, resolution
+    )
+    step_x = sx * ny * nz
+    step_y = sy * nz
+    flat = (ix * ny + iy) * nz + iz
+    count = 1
+    while True:
+        axes = 0
+        if tx < ty:
+            if tx < tz:
+                axes = 1
+            elif tz < tx:
+                axes = 4
+        elif ty < tx:
+            if ty < tz:
+                axes = 2
+            elif tz < ty:
+                axes = 4
+        elif tz < tx:
+            axes = 4
+        if axes == 1 and tx < length:
+            mark[flat] = 1
+            ix += sx
+            tx += dtx
+            flat += step_x
+            if ix < 0 or ix >= nx:
+                break
+        elif axes == 2 and ty < length:
+            mark[flat] = 1
+            iy += sy
+            ty += dty
+            flat += step_y
+            if iy < 0 or iy >= ny:
+                break
+        elif axes == 4 and tz < length:
+            mark[flat] = 1
+            iz += sz
+            tz += dtz
+            flat += sz
+            if iz < 0 or iz >= nz:
+                break
+        else:
+            axes, t = dda_next_axes(tx, ty, tz, sx, sy, sz, length)
+            if axes == 0:
+                # The segment ends in the current voxel: a hit there, or nothing for a free ray.
+                behind = 0
+                if hit:
+                    if extent > 0.0:
+                        behind = _extend(ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz, flat,
+                                         length, extent, nx, ny, nz, behind_flat, behind_distance)
+                    return count, flat, ix, iy, iz, behind
+                return count - 1, -1, ix, iy, iz, 0
+            mark[flat] = 1
+            if axes & 1:
+                ix += sx
+                tx += dtx
+                flat += step_x
+            if axes & 2:
+                iy += sy
+                ty += dty
+                flat += step_y
+            if axes & 4:
+                iz += sz
+                tz += dtz
+                flat += sz
+            if ix < 0 or iy < 0 or iz < 0 or ix >= nx or iy >= ny or iz >= nz:
+                break
+        count += 1
+    # Left the grid: the last voxel inside lies within the clamped index box of the path.
+    return count, -1, min(max(ix, 0), nx - 1), min(max(iy, 0), ny - 1), min(max(iz, 0), nz - 1), 0
+
+
 @njit(parallel=True, cache=True)
 def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolution, shape, mark,
               end_flat, extent, behind_flat, behind_distance, behind_count):
     """Mark traversed voxels 1 and end voxels of returns 2; returns (valid rays, visits, bbox).
 
     Each ray with a hit also lists up to ``behind_flat.shape[1]`` voxels within ``extent`` m
-    behind its end voxel (row i of ``behind_*``; ProximityCount's occlusion record). Rays go in
-    pairs through one loop so that the two latency-bound traversals overlap.
+    behind its end voxel (row i of ``behind_*``; ProximityCount's occlusion record).
     """
     n = dirs.shape[0]
     nx, ny, nz = shape[0], shape[1], shape[2]
@@ -153,65 +178,26 @@ def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolutio
     valid = 0
     visits = 0
     lo_x, lo_y, lo_z, hi_x, hi_y, hi_z = ix0, iy0, iz0, ix0, iy0, iz0
-    for pair in prange((n + 1) // 2):
-        a = 2 * pair
-        b = min(a + 1, n - 1)
-        end_flat[a] = -1
-        end_flat[b] = -1
-        behind_count[a] = 0
-        behind_count[b] = 0
-        (run_a, hit_a, len_a, ax_, ay_, az_, sxa, sya, sza, txa, tya, tza, dxa, dya, dza,
-         fa) = _start_ray(dirs, ranges, no_return, a, max_range, ox, oy, oz, gx, gy, gz, resolution, ny, nz)
-        (run_b, hit_b, len_b, bx_, by_, bz_, sxb, syb, szb, txb, tyb, tzb, dxb, dyb, dzb,
-         fb) = _start_ray(dirs, ranges, no_return, b, max_range, ox, oy, oz, gx, gy, gz, resolution, ny, nz)
-        run_b = run_b and b != a
-        pair_valid = int(run_a) + int(run_b)
-        count = pair_valid
-        la_x, la_y, la_z = ix0, iy0, iz0
-        lb_x, lb_y, lb_z = ix0, iy0, iz0
-        while run_a or run_b:
-            if run_a:
-                ax_, ay_, az_, txa, tya, tza, fa, status = _step(
-                    mark, ax_, ay_, az_, sxa, sya, sza, txa, tya, tza, dxa, dya, dza, fa, len_a, nx, ny, nz)
-                if status == 0:
-                    count += 1
-                    la_x, la_y, la_z = ax_, ay_, az_
-                else:
-                    run_a = False
-                    if status == 1:
-                        if hit_a:
-                            end_flat[a] = fa
-                            if extent > 0.0:
-                                behind_count[a] = _extend(
-                                    ax_, ay_, az_, sxa, sya, sza, txa, tya, tza, dxa, dya, dza, fa, len_a,
-                                    extent, nx, ny, nz, behind_flat[a], behind_distance[a])
-                        else:
-                            count -= 1
-            if run_b:
-                bx_, by_, bz_, txb, tyb, tzb, fb, status = _step(
-                    mark, bx_, by_, bz_, sxb, syb, szb, txb, tyb, tzb, dxb, dyb, dzb, fb, len_b, nx, ny, nz)
-                if status == 0:
-                    count += 1
-                    lb_x, lb_y, lb_z = bx_, by_, bz_
-                else:
-                    run_b = False
-                    if status == 1:
-                        if hit_b:
-                            end_flat[b] = fb
-                            if extent > 0.0:
-                                behind_count[b] = _extend(
-                                    bx_, by_, bz_, sxb, syb, szb, txb, tyb, tzb, dxb, dyb, dzb, fb, len_b,
-                                    extent, nx, ny, nz, behind_flat[b], behind_distance[b])
-                        else:
-                            count -= 1
-        valid += pair_valid
+    for i in prange(n):
+        end_flat[i] = -1
+        behind_count[i] = 0
+        dx, dy, dz, length, hit = _ray_segment(dirs, ranges, no_return, i, max_range)
+        last_x, last_y, last_z = ix0, iy0, iz0
+        count = 0
+        if length >= 0.0:
+            valid += 1
+            count, end, last_x, last_y, last_z, behind = _mark_ray(
+                mark, ox, oy, oz, dx, dy, dz, length, hit, gx, gy, gz, resolution, nx, ny, nz,
+                extent, behind_flat[i], behind_distance[i])
+            end_flat[i] = end
+            behind_count[i] = behind
         visits += count
-        lo_x = min(lo_x, min(la_x, lb_x))
-        lo_y = min(lo_y, min(la_y, lb_y))
-        lo_z = min(lo_z, min(la_z, lb_z))
-        hi_x = max(hi_x, max(la_x, lb_x))
-        hi_y = max(hi_y, max(la_y, lb_y))
-        hi_z = max(hi_z, max(la_z, lb_z))
+        lo_x = min(lo_x, last_x)
+        lo_y = min(lo_y, last_y)
+        lo_z = min(lo_z, last_z)
+        hi_x = max(hi_x, last_x)
+        hi_y = max(hi_y, last_y)
+        hi_z = max(hi_z, last_z)
     for i in range(n):
         if end_flat[i] >= 0:
             mark[end_flat[i]] = 2

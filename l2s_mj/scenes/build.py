@@ -100,6 +100,10 @@ def grid_layout(recipe: SceneRecipe, options: BuildOptions, ground_low: float, g
     r = options.voxel_size
     if not np.isfinite(r) or r <= 0:
         raise L2SError(f"scene {recipe.name}: voxel size must be positive, got {r}")
+    if not np.isfinite(options.top_margin) or options.top_margin < 0:
+        raise L2SError(f"scene {recipe.name}: top margin must be >= 0 m, got {options.top_margin}")
+    if options.max_height is not None and not (np.isfinite(options.max_height) and options.max_height > 0):
+        raise L2SError(f"scene {recipe.name}: max height must be positive, got {options.max_height}")
     tops = [p.vertices[:, 2].max() for p in recipe.parts]
     top = max(tops + [ground_high]) + options.top_margin
     truncated = options.max_height is not None and top > ground_low + options.max_height
@@ -125,7 +129,7 @@ def grid_layout(recipe: SceneRecipe, options: BuildOptions, ground_low: float, g
 
 
 def _voxelise(recipe: SceneRecipe, layout: GridLayout, r: float):
-    """(part surface grid, ground surface grid, occupied grid, ground heights per column)."""
+    """(part surface grid, ground surface grid without what parts enclose, solid occupancy grid)."""
     origin, shape = layout.origin, layout.shape
     if recipe.terrain is not None:
         heights = voxels.height_map(recipe.terrain.triangles, origin, shape[0], shape[1], r)
@@ -150,10 +154,10 @@ def _voxelise(recipe: SceneRecipe, layout: GridLayout, r: float):
         local = voxels.surface_grid(part.triangles, origin + lo * r, hi - lo, r)
         surface[window] |= local
         solid[window] |= voxels.solid_fill(local, below[window] | ground_surface[window])
-    return surface, ground_surface & ~(solid & ~surface), below | ground_surface | solid, heights
+    return surface, ground_surface & ~(solid & ~surface), below | ground_surface | solid
 
 
-def _hfield(recipe: SceneRecipe, layout: GridLayout):
+def _hfield(recipe: SceneRecipe):
     """Terrain height field (collision): binary file bytes and the ground dict for the MJCF."""
     lo = np.asarray(recipe.area_min, float) - XY_MARGIN
     ncol, nrow = (np.ceil((np.asarray(recipe.area_max, float) + XY_MARGIN - lo) / HFIELD_CELL).astype(int) + 1)
@@ -223,7 +227,7 @@ def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = No
         ground_low = ground_high = recipe.ground_z
     layout = grid_layout(recipe, options, float(ground_low), float(ground_high))
     report = collision_hulls(recipe.parts, cache_dir, options.coacd_time_limit, options.workers)
-    surface, ground_surface, occupied, _ = _voxelise(recipe, layout, r)
+    surface, ground_surface, occupied = _voxelise(recipe, layout, r)
     surface_all = surface | ground_surface if options.include_ground else surface
     surface_voxels = np.argwhere(surface_all).astype(np.int32)
     ground_voxels = np.argwhere(ground_surface).astype(np.int32)
@@ -249,7 +253,7 @@ def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = No
             vertices, faces, uv = box_projection_uv(recipe.terrain.vertices, recipe.terrain.faces, tile_metres("ground"))
             (assets / "terrain.obj").write_text(obj_text(vertices, faces, uv))
             visuals.append(mjcf.VisualGeom("terrain", "terrain.obj", "ground", group=0))
-            hfield_bytes, ground = _hfield(recipe, layout)
+            hfield_bytes, ground = _hfield(recipe)
             (assets / "terrain.hfield").write_bytes(hfield_bytes)
         else:
             centre = (layout.origin[:2] + (layout.origin[:2] + layout.shape[:2] * r)) / 2

@@ -1,6 +1,7 @@
 """Collision hulls per part: known convex pieces, the part's own hull when it is convex, the
-exact 2D decomposition of an extruded footprint with a flat roof, or coacd's convex decomposition (time-bounded per part, cached by content hash; on timeout the part
-is read as an extruded footprint)."""
+exact 2D decomposition of an extruded footprint with a flat roof, or coacd's convex decomposition
+(time-bounded per part, cached by content hash; on timeout the part is read as an extruded
+footprint)."""
 
 from __future__ import annotations
 

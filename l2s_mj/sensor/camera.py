@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import atexit
 import importlib
+import functools
 import math
 from dataclasses import dataclass
 
@@ -88,13 +89,20 @@ class DepthFrame:
             raise L2SError(f"to_rays: stride must be a positive integer, got {stride}")
         stride = int(stride)
         rows = slice(stride // 2, None, stride)
-        camera_dirs = self.spec.pixel_directions(stride).reshape(-1, 3)
-        norms = np.linalg.norm(camera_dirs, axis=1)
-        ranges = self.planar[rows, rows].reshape(-1).astype(np.float64) * norms
+        unit_dirs, norms = _unit_pixel_directions(self.spec, stride)
+        ranges = self.planar[rows, rows].reshape(-1) * norms
         no_return = self.no_return[rows, rows].reshape(-1) & ~self.dropped[rows, rows].reshape(-1)
         ranges[no_return] = np.inf
-        directions = (camera_dirs / norms[:, None]) @ self.pose.rotation().T
+        directions = unit_dirs @ self.pose.rotation().T.astype(np.float32)
         return Rays(self.pose.position, directions, ranges, no_return)
+
+
+@functools.lru_cache(maxsize=16)
+def _unit_pixel_directions(spec: CameraSpec, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame unit ray directions [N, 3] float32 and the planar-to-range factors [N] float32."""
+    camera_dirs = spec.pixel_directions(stride).reshape(-1, 3)
+    norms = np.linalg.norm(camera_dirs, axis=1)
+    return (camera_dirs / norms[:, None]).astype(np.float32), norms.astype(np.float32)
 
 
 def _quat_multiply(a: tuple, b: tuple) -> tuple:

@@ -39,6 +39,7 @@ FREE_BELOW = 0.2
 OCCUPIED_ABOVE = 0.8
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 RAYS_PER_CHUNK = 128
+LN2 = math.log(2.0)
 TARGET_RAYS_ACROSS = 80
 
 
@@ -146,8 +147,11 @@ def voxel_class(logodds, free_below, occupied_above):
 def occupancy_entropy(logodds):
     """(p, H(p)) of a log-odds value: occupancy probability and binary entropy in nats.
 
-    With a = |L| and e = exp(-a): H = log(1 + e) + a e / (1 + e), one exp and one log1p.
+    With a = |L| and e = exp(-a): H = log(1 + e) + a e / (1 + e), one exp and one log1p; a
+    voxel never measured (L = 0, most of a map) takes a shortcut.
     """
+    if logodds == 0.0:
+        return 0.5, LN2
     a = abs(logodds)
     e = math.exp(-a)
     tail = e / (1.0 + e)
