@@ -7,5 +7,8 @@ import os
 # rays on 2 cores). Parallelism comes from numba and torch instead. Takes effect when l2s_mj is
 # imported before numpy (the CLI, the workers, the tests); an explicit setting wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# Idle OpenMP workers sleep instead of spinning (on 2 shared cores spinning cost ~25 % of
+# integration wall time, eval/bench_map.py).
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
 __version__ = "0.1.0"

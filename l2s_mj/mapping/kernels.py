@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from l2s_mj.mapping.traversal import dda_init, dda_next_axes
+from l2s_mj.mapping.traversal import dda_init, dda_next_axes, strict_first_axis
 
 UNKNOWN = 0
 FREE = 1
@@ -83,9 +83,9 @@ def _mark_ray(mark, ox, oy, oz, dx, dy, dz, length, hit, gx, gy, gz, resolution,
     """Mark one ray's traversed voxels 1 (all but its end voxel).
 
     Returns (visits, end voxel flat index or -1 when the ray leaves the grid first, last voxel
-    inside the grid, voxels listed behind the hit). The classic nested comparisons handle a
-    strictly first crossing (branch prediction follows each ray's regular axis pattern); ties
-    (edges, corners) and a crossing exactly at the end go to ``dda_next_axes``.
+    inside the grid, voxels listed behind the hit). A crossing strictly first and before the end
+    steps directly (branch prediction follows each ray's regular axis pattern); ties (edges,
+    corners) and a crossing exactly at the end go to ``dda_next_axes``.
     """
     ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz = dda_init(
         ox, oy, oz, dx, dy, dz, gx, gy, gz, resolution
@@ -95,19 +95,7 @@ def _mark_ray(mark, ox, oy, oz, dx, dy, dz, length, hit, gx, gy, gz, resolution,
     flat = (ix * ny + iy) * nz + iz
     count = 1
     while True:
-        axes = 0
-        if tx < ty:
-            if tx < tz:
-                axes = 1
-            elif tz < tx:
-                axes = 4
-        elif ty < tx:
-            if ty < tz:
-                axes = 2
-            elif tz < ty:
-                axes = 4
-        elif tz < tx:
-            axes = 4
+        axes = strict_first_axis(tx, ty, tz)
         if axes == 1 and tx < length:
             mark[flat] = 1
             ix += sx

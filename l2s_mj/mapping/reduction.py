@@ -11,11 +11,12 @@ from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
 
 # Default ray reduction of the paper protocol (integration and the oracle alike): the authors'
-# 1 deg yaw/pitch binning. eval/bench_map.py measured a full 640x480 image (307,200 rays) at
-# 0.15-0.38 s wall (0.14-0.15 s CPU) on this shared 2-core machine, over the 100 ms target, and
-# the oracle's 9 candidates at 1.1-1.4 s CPU; 1 deg bins (~6,300 rays) integrate in 13-21 ms,
-# score the 9 candidates in 0.08 s CPU and keep 95.5 % of the full-resolution voxel states.
-# None = every pixel.
+# 1 deg yaw/pitch binning (~6,300 rays per 640x480 image). Full resolution (None) integrates one
+# image within the 100 ms target on a quiet 2-core machine (eval/bench_map.py: 45-51 ms), but an
+# episode step also scores candidates: the oracle's 9 candidates take 0.5 s of gains at full
+# resolution against 0.015 s binned, and the whole-step budgets of the exploration benchmark
+# (eval/bench_step.py) cannot be met with 307,200 rays per candidate. Binning keeps 95.4 % of
+# the full-resolution voxel states.
 DEFAULT_RAY_BIN_DEG = 1.0
 
 

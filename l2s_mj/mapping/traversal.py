@@ -13,6 +13,8 @@ Reusable pieces (grid geometry as ``grid_origin`` float64 [3], ``resolution``, `
 - ``dda_next_axes(tx, ty, tz, sx, sy, sz, length)`` -> ``(axes, t)``: a bit mask of the axes
   to step (1 x, 2 y, 4 z; 0 = the segment ends in the current voxel) and the entry distance of
   the next voxel;
+- ``strict_first_axis(tx, ty, tz)``: the fast path, the one axis crossing strictly first (0 on
+  a tie; then, or when that crossing is not before the end, use ``dda_next_axes``);
 - ``traverse_ray(origin, direction, length, grid_origin, resolution, shape, out_flat, out_t)``
   fills flat voxel indices and entry distances (metres from the origin) and returns their count.
 """
@@ -80,6 +82,24 @@ def dda_next_axes(tx, ty, tz, sx, sy, sz, length):
 
 
 @njit(cache=True)
+def strict_first_axis(tx, ty, tz):
+    """The axis (1 x, 2 y, 4 z) whose boundary comes strictly first, or 0 on a tie."""
+    if tx < ty:
+        if tx < tz:
+            return 1
+        if tz < tx:
+            return 4
+    elif ty < tx:
+        if ty < tz:
+            return 2
+        if tz < ty:
+            return 4
+    elif tz < tx:
+        return 4
+    return 0
+
+
+@njit(cache=True)
 def walk(ox, oy, oz, dx, dy, dz, length, gx, gy, gz, resolution, nx, ny, nz, out_flat, out_t):
     """Scalar-argument traversal; see ``traverse_ray``."""
     ix, iy, iz, sx, sy, sz, tx, ty, tz, dtx, dty, dtz = dda_init(
@@ -94,9 +114,14 @@ def walk(ox, oy, oz, dx, dy, dz, length, gx, gy, gz, resolution, nx, ny, nz, out
         out_flat[count] = (ix * ny + iy) * nz + iz
         out_t[count] = t_enter
         count += 1
-        axes, t = dda_next_axes(tx, ty, tz, sx, sy, sz, length)
-        if axes == 0:
-            break
+        # A single axis crossing strictly before the end steps directly; ties and a crossing
+        # exactly at the end follow the half-open rules of dda_next_axes.
+        axes = strict_first_axis(tx, ty, tz)
+        t = tx if axes == 1 else (ty if axes == 2 else tz)
+        if axes == 0 or t >= length:
+            axes, t = dda_next_axes(tx, ty, tz, sx, sy, sz, length)
+            if axes == 0:
+                break
         if axes & 1:
             ix += sx
             tx += dtx
