@@ -93,11 +93,12 @@ def build_map(scene, camera, frames: int, bin_deg, rng):
 
 
 def random_checkpoint(directory: Path, voxel_size: float) -> Path:
-    from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, make_input_layout, save_checkpoint
+    from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, multiscale_layout, save_checkpoint
+    from l2s_mj.mapping import MultiScaleConfig
 
     path = directory / "random_scorenet.pt"
     config = NetConfig()
-    meta = CheckpointMeta(net=config, input_layout=make_input_layout(3, config.grid, voxel_size))
+    meta = CheckpointMeta(net=config, input_layout=multiscale_layout(MultiScaleConfig(), voxel_size))
     save_checkpoint(path, ScoreNet(config), meta)
     return path
 

@@ -132,3 +132,16 @@ def test_procedural_cities_build_small(tmp_path, name):
     assert model.ngeom >= scene.meta["counts"]["parts"] + scene.meta["counts"]["hulls"]
     assert np.all(scene.bounds_min >= scene.grid_origin)
     assert np.all(scene.bounds_max <= scene.grid_origin + scene.grid_shape * scene.voxel_size)
+
+
+def test_cli_build_and_list(tmp_path, capsys):
+    from l2s_mj.cli import main
+
+    out = tmp_path / "cli_scene"
+    assert main(["scenes", "build", "default", "--size", "30", "--out", str(out)]) == 0
+    assert "default:" in capsys.readouterr().out and (out / "scene.xml").is_file()
+    assert main(["scenes", "build", "--all", "--out", str(out)]) == 2
+    assert "--out needs a single scene" in capsys.readouterr().err
+    assert main(["scenes", "build"]) == 2
+    assert main(["scenes", "list"]) == 0
+    assert "osm_munich" in capsys.readouterr().out

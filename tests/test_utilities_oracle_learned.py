@@ -6,8 +6,15 @@ import torch
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import Pose, Rays
-from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, make_input_layout, save_checkpoint
-from l2s_mj.mapping import Grid, VoxelMap, multiscale_input, obs_surf
+from l2s_mj.learning.model import (
+    CheckpointMeta,
+    NetConfig,
+    ScoreNet,
+    make_input_layout,
+    multiscale_layout,
+    save_checkpoint,
+)
+from l2s_mj.mapping import Grid, MultiScaleConfig, VoxelMap, multiscale_input, obs_surf
 from l2s_mj.utilities import make_utility
 
 GRID = Grid((0.0, 0.0, 0.0), (24, 24, 10), 0.4)
@@ -47,12 +54,12 @@ def test_oracle_needs_ground_truth():
         make_utility("oracle", surface_flat=np.arange(3), ray_source=5)
 
 
-def tiny_checkpoint(path, voxel_size=0.4, mean=10.0, std=2.0):
+def tiny_checkpoint(path, voxel_size=0.4, mean=10.0, std=2.0, layout=None):
     torch.manual_seed(0)
     config = NetConfig(blocks=1, units=1, features=2, hidden=(4,), dropout=0.0)
     model = ScoreNet(config)
     meta = CheckpointMeta(net=config, target_mean=mean, target_std=std,
-                          input_layout=make_input_layout(3, (8, 16, 16), voxel_size))
+                          input_layout=layout or make_input_layout(3, (8, 16, 16), voxel_size))
     save_checkpoint(path, model, meta)
     return model.eval()
 
@@ -78,6 +85,16 @@ def test_learned_scores_are_the_denormalised_network_output(tmp_path):
     np.testing.assert_array_equal(scores, utility.score(voxel_map, POSES))
     fast = make_utility("learned", checkpoint=tmp_path / "tiny.pt", bfloat16=True).score(voxel_map, POSES)
     np.testing.assert_allclose(fast, expected, rtol=0.05, atol=0.1 * float(np.abs(expected).max()))
+
+
+def test_learned_uses_the_checkpoints_input_layout(tmp_path):
+    shifted = MultiScaleConfig(forward_shift=0.375)
+    model = tiny_checkpoint(tmp_path / "shifted.pt", layout=multiscale_layout(shifted, 0.4))
+    voxel_map = observed_map()
+    scores = make_utility("learned", checkpoint=tmp_path / "shifted.pt").score(voxel_map, POSES)
+    with torch.inference_mode():
+        expected = model(multiscale_input(voxel_map, POSES, shifted)).numpy() * 2.0 + 10.0
+    np.testing.assert_allclose(scores, expected, rtol=1e-5, atol=1e-5)
 
 
 def test_learned_bad_checkpoints(tmp_path):

@@ -137,3 +137,11 @@ def test_bad_input():
         make_utility("frontier", free_below=0.9)
     with pytest.raises(L2SError, match="camera_spec"):
         make_utility("frontier", camera_spec=(640, 480))
+
+
+def test_frontier_batches_over_64_poses():
+    voxel_map = random_map(shape=(20, 20, 8))
+    poses = random_poses(voxel_map, 70)
+    utility = make_utility("frontier", camera_spec=CameraSpec(16, 12, 90.0), stride=4, max_range=5.0)
+    single = np.concatenate([utility.score(voxel_map, poses[i:i + 1]) for i in range(len(poses))])
+    np.testing.assert_array_equal(utility.score(voxel_map, poses), single)

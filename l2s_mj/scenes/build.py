@@ -23,7 +23,7 @@ from l2s_mj.scenes.hulls import collision_hulls
 from l2s_mj.scenes.mesh import Part, box_projection_uv, obj_text, validate_mesh
 from l2s_mj.scenes.textures import png_bytes, texture_image, tile_metres
 
-BUILDER_VERSION = 1
+BUILDER_VERSION = 2
 VOXEL_SIZE = 0.4
 VOXEL_BUDGET = 150_000_000
 TOP_MARGIN = 10.0

@@ -242,7 +242,8 @@ def neighborhood(seed: int = 5, size: float = 200.0) -> SceneRecipe:
                     tx = rng.uniform(lx0 + 3, lx1 - 3)
                     ty = rng.uniform(min(back_y, ly1 - 3 if front_low else ly0 + 3), max(back_y, ly1 - 3 if front_low else ly0 + 3))
                     trunk, crown = shapes.tree(rng, tx, ty)
-                    add("tree", "foliage", shapes.merge_pieces([trunk, crown]), "tree")
+                    add("tree", "bark", trunk, "trunk")
+                    add("tree", "foliage", crown, "crown")
                 for _ in range(int(rng.integers(2, 6))):
                     sx = rng.uniform(lx0 + 1, lx1 - 1)
                     sy = street_y + facing * rng.uniform(2.0, 5.0)

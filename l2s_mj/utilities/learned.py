@@ -4,7 +4,9 @@ score(p) = f(x(M, p)): the 3D ConvNet ``ScoreNet`` (``l2s_mj.learning.model``) a
 multi-scale input x(M, p) of the map around the pose (``l2s_mj.mapping.multiscale_input``:
 3 scales x (occupancy, uncertainty) on a camera-aligned 16 x 16 x 8 grid), its output mapped
 back to oracle-score units with the checkpoint's target normalisation. The network was trained
-to imitate the oracle; it needs no ground truth.
+to imitate the oracle; it needs no ground truth. The multi-scale configuration (levels, grid,
+forward shift, outside values) is read from the checkpoint's input layout and checked against
+the map's voxel size on the first score.
 
 Context: ``checkpoint`` (default ``l2s_mj/data/checkpoints/learned.pt``), ``device`` (torch
 device, default cpu), ``bfloat16`` (autocast to bfloat16 on CPU, default off).
@@ -47,17 +49,32 @@ class LearnedUtility(Utility):
         self.model, self.meta = load_checkpoint(path, self.device)
         self.checkpoint = path
         self.bfloat16 = bool(bfloat16)
-        self.multiscale = MultiScaleConfig()
+        self.multiscale = self._multiscale_config(MultiScaleConfig)
         self._checked_resolution = None
 
+    def _multiscale_config(self, config_type):
+        """The multi-scale input the checkpoint was trained on (its layout's fields; defaults otherwise)."""
+        layout = self.meta.input_layout
+        defaults = config_type()
+        up, left, forward = layout.get("grid", defaults.size[::-1])
+        try:
+            return config_type(
+                levels=tuple(int(level) for level in layout.get("levels", defaults.levels)),
+                size=(int(forward), int(left), int(up)),
+                forward_shift=float(layout.get("forward_shift", defaults.forward_shift)),
+                outside_occupancy=float(layout.get("outside_occupancy", defaults.outside_occupancy)),
+                outside_uncertainty=float(layout.get("outside_uncertainty", defaults.outside_uncertainty)),
+            )
+        except (TypeError, ValueError) as error:
+            raise L2SError(f"utility learned: checkpoint {self.checkpoint}: bad input layout ({error})") from None
+
     def _check_layout(self, voxel_map) -> None:
-        from l2s_mj.learning.model import check_input_layout, make_input_layout
+        from l2s_mj.learning.model import check_input_layout, multiscale_layout
 
         resolution = float(voxel_map.grid.resolution)
         if self._checked_resolution == resolution:
             return
-        forward, left, up = self.multiscale.size
-        expected = make_input_layout(len(self.multiscale.levels), (up, left, forward), resolution)
+        expected = multiscale_layout(self.multiscale, resolution)
         try:
             check_input_layout(self.meta, expected)
         except L2SError as error:

@@ -39,6 +39,7 @@ FREE_BELOW = 0.2
 OCCUPIED_ABOVE = 0.8
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 RAYS_PER_CHUNK = 128
+POSES_PER_BIT_SET_GROUP = 64
 LN2 = math.log(2.0)
 TARGET_RAYS_ACROSS = 80
 
@@ -266,12 +267,18 @@ def count_distinct(arrays: MapArrays, rays: CandidateRays, max_range: float, fre
     """Per pose, the number of distinct traversed voxels of ``wanted_class`` (int64 [K]).
 
     The per-pose bit sets come from ``np.zeros`` (calloc): only the pages around each pose's
-    rays are ever touched, so K grids' worth of bits costs little memory or time.
+    rays are ever touched, so a grid's worth of bits per pose costs little memory or time;
+    poses go in groups of ``POSES_PER_BIT_SET_GROUP`` to bound the address space reserved.
     """
-    marks = np.zeros((rays.poses, (arrays.size + 7) // 8), dtype=np.uint8)
-    return _count_class(rays.origins, rays.rotations, rays.directions, float(max_range), arrays.origin,
-                        arrays.resolution, arrays.shape, arrays.logodds, logit(free_below), logit(occupied_above),
-                        int(wanted_class), marks, max_steps(arrays, max_range))
+    counts = []
+    for start in range(0, rays.poses, POSES_PER_BIT_SET_GROUP):
+        group = slice(start, start + POSES_PER_BIT_SET_GROUP)
+        origins, rotations = rays.origins[group], rays.rotations[group]
+        marks = np.zeros((len(origins), (arrays.size + 7) // 8), dtype=np.uint8)
+        counts.append(_count_class(origins, rotations, rays.directions, float(max_range), arrays.origin,
+                                   arrays.resolution, arrays.shape, arrays.logodds, logit(free_below),
+                                   logit(occupied_above), int(wanted_class), marks, max_steps(arrays, max_range)))
+    return np.concatenate(counts)
 
 
 def kernel_args(arrays: MapArrays, rays: CandidateRays, max_range: float, free_below: float,
