@@ -265,8 +265,17 @@ def neighborhood(seed: int = 5, size: float = 200.0) -> SceneRecipe:
                    "garages, trees of several shapes (trunk and crown), shrubs, utility poles and wires.")
 
 
+def paris_small(seed: int = 3, size: float = 90.0) -> SceneRecipe:
+    recipe = paris(seed, size)
+    recipe.name = "paris_small"
+    recipe.description = ("A 90 m Paris-style scene (perimeter blocks, courtyards, a diagonal boulevard): "
+                          "the quick benchmark's held-out city, unlike the washington2 training style.")
+    return recipe
+
+
 GENERATORS = {
     "default": default,
+    "paris_small": paris_small,
     "washington2": washington2,
     "washington1": washington1,
     "paris": paris,

@@ -12,7 +12,7 @@ import numpy as np
 from l2s_mj.errors import L2SError
 
 SCENES_ROOT = Path(__file__).resolve().parents[2] / "scenes_mjcf"
-PROCEDURAL_NAMES = ("default", "washington2", "washington1", "paris", "sanfrancisco", "neighborhood")
+PROCEDURAL_NAMES = ("default", "paris_small", "washington2", "washington1", "paris", "sanfrancisco", "neighborhood")
 OSM_NAMES = ("osm_munich", "osm_paris", "osm_sanfrancisco")
 SCENE_NAMES = PROCEDURAL_NAMES + OSM_NAMES
 
