@@ -1,5 +1,6 @@
 """Time for the learned utility to score 64 candidates (multi-scale input extraction + forward
-pass), float32 vs bfloat16 autocast, and Spearman's rho of both precisions on a held-out set; JSON.
+pass), float32 vs bfloat16 autocast, each also with BatchNorm folded into the convs
+(``ScoreNet.folded()``), and Spearman's rho of both precisions on a held-out set; JSON.
 
     python eval/bench_learned.py [--checkpoint CKPT] [--data DIR] [--scene default] [--candidates 64]
                                  [--repeats 20] [--threads 2]
@@ -128,6 +129,7 @@ def main(argv=None) -> int:
         model, _ = load_checkpoint(args.checkpoint)
     else:
         model = ScoreNet().eval()
+    folded = model.folded()
     voxel_map, last_pose = explored_map(args.scene, args.map_steps, CameraSpec(160, 120, 90.0))
     poses = candidate_poses(voxel_map, last_pose, args.candidates)
     multiscale = MultiScaleConfig()
@@ -142,6 +144,8 @@ def main(argv=None) -> int:
                     "torch": torch.__version__},
         "float32": time_scoring(model, voxel_map, poses, multiscale, args.repeats, "float32"),
         "bfloat16": time_scoring(model, voxel_map, poses, multiscale, args.repeats, "bfloat16"),
+        "float32_bn_folded": time_scoring(folded, voxel_map, poses, multiscale, args.repeats, "float32"),
+        "bfloat16_bn_folded": time_scoring(folded, voxel_map, poses, multiscale, args.repeats, "bfloat16"),
         "note": "wall-clock under shared load; median of the repeats",
     }
     if args.data is not None and args.checkpoint is not None:

@@ -103,3 +103,17 @@ def test_layout_extra_fields_compared_where_both_have_them():
         check_input_layout(meta, make_input_layout(3, (8, 16, 16), 0.4, forward_shift=0.375))
     with pytest.raises(L2SError, match="missing from the checkpoint"):
         check_input_layout(CheckpointMeta(), make_input_layout(3, (8, 16, 16), 0.4))
+
+
+def test_folded_batchnorm_gives_the_same_scores():
+    torch.manual_seed(1)
+    model = ScoreNet()
+    model.train()
+    with torch.no_grad():
+        for _ in range(3):
+            model(torch.rand(8, 6, 8, 16, 16))  # moves the BatchNorm running statistics
+    model.eval()
+    x = torch.rand(5, 6, 8, 16, 16)
+    with torch.no_grad():
+        torch.testing.assert_close(model.folded()(x), model(x), rtol=1e-4, atol=1e-5)
+    assert model.folded().parameter_count() < model.parameter_count()

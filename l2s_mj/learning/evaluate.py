@@ -23,7 +23,7 @@ from l2s_mj.learning.train import layout_from_map_config, weight_penalty
 def predict(model: ScoreNet, meta: CheckpointMeta, subset: ShardSubset, batch_size: int = 512,
             device="cpu", autocast_dtype: torch.dtype | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(predicted scores, oracle scores) in oracle-score units for every sample of ``subset``."""
-    model = model.to(device).eval()
+    model = model.to(device).folded()
     device_type = torch.device(device).type
     predictions, targets = [], []
     for batch in subset.batches(batch_size, shuffle=False):
