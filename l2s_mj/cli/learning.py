@@ -41,6 +41,9 @@ def register(subparsers) -> None:
     train.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     train.add_argument("--fresh", action="store_true", help="ignore a resumable state beside --out")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.add_argument("--blocks", type=int, default=2, help="convolutional blocks N_c (paper: 2)")
+    train.add_argument("--units", type=int, default=4, help="units per block N_u (paper: 4)")
+    train.add_argument("--features", type=int, default=8, help="feature maps added per conv N_f (paper: 8)")
     train.set_defaults(func=run_train_command)
 
     evaluate = subparsers.add_parser("eval-model", help="Spearman's rho and loss of a checkpoint per dataset")
@@ -76,12 +79,18 @@ def run_datagen_command(args) -> int:
 def run_train_command(args) -> int:
     import torch
 
+    from l2s_mj.learning.model import NetConfig
     from l2s_mj.learning.train import TrainConfig, train
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    for name in ("blocks", "units", "features"):
+        if getattr(args, name) < 1:
+            raise L2SError(f"--{name} must be >= 1, got {getattr(args, name)}")
+    net = NetConfig(blocks=args.blocks, units=args.units, features=args.features)
     config = TrainConfig(lr=args.lr, batch_size=args.batch_size, weight_reg=args.weight_reg,
-                         max_epochs=args.epochs, patience=args.patience, seed=args.seed, device=args.device)
+                         max_epochs=args.epochs, patience=args.patience, seed=args.seed, device=args.device,
+                         net=net)
     _check_device(args.device)
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,

@@ -46,7 +46,8 @@ class LearnedUtility(Utility):
             raise L2SError(f"utility learned: unknown torch device {device!r}") from None
         if bfloat16 and self.device.type != "cpu":
             raise L2SError(f"utility learned: bfloat16 autocast is the CPU option, the device is {self.device}")
-        self.model, self.meta = load_checkpoint(path, self.device)
+        model, self.meta = load_checkpoint(path, self.device)
+        self.model = model.folded()
         self.checkpoint = path
         self.bfloat16 = bool(bfloat16)
         self.multiscale = self._multiscale_config(MultiScaleConfig)
