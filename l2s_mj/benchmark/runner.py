@@ -106,18 +106,29 @@ def _run_pool(jobs, config, out_dir, workers, progress):
 
 
 def _run_ray(jobs, config, out_dir, address, progress):
+    """Episodes as Ray tasks; a Ray session started here is shut down at the end."""
     import ray
 
-    if address == "local":
-        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
-    else:
-        ray.init(address=address, log_to_driver=False, ignore_reinit_error=True)
-    remote = ray.remote(execute_job)
-    pending = [remote.remote(job, config, str(out_dir)) for job in jobs]
-    while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(done[0])
-        progress.update()
+    started_here = not ray.is_initialized()
+    if started_here:
+        env = {"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}}
+        try:
+            if address == "local":
+                ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False, runtime_env=env)
+            else:
+                ray.init(address=address, log_to_driver=False, runtime_env=env)
+        except (ConnectionError, RuntimeError, ValueError) as error:
+            raise L2SError(f"bench: cannot connect to Ray at {address!r} ({error})") from None
+    try:
+        remote = ray.remote(execute_job)
+        pending = [remote.remote(job, config, str(out_dir)) for job in jobs]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+            progress.update()
+    finally:
+        if started_here:
+            ray.shutdown()
 
 
 def run_benchmark(
