@@ -15,7 +15,8 @@ from l2s_mj.mapping.traversal import max_voxels_per_ray
 
 UNKNOWN, FREE, OCCUPIED = kernels.UNKNOWN, kernels.FREE, kernels.OCCUPIED
 MAX_COUNT = np.iinfo(np.uint16).max
-DEFAULT_MEMORY_BUDGET = 1 << 30
+# 4 GiB: the tallest catalogue scene (sanfrancisco, 510 x 510 x 525 voxels) needs 1.7 GiB.
+DEFAULT_MEMORY_BUDGET = 4 << 30
 LEVEL_REDUCTIONS = ("mean", "max")
 
 
