@@ -52,8 +52,10 @@ def _spearman(config: BenchConfig) -> list[dict]:
     if not config.spearman_data:
         return []
     from l2s_mj.learning.evaluate import evaluate_checkpoint
+    from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
 
-    return evaluate_checkpoint(config.checkpoint, list(config.spearman_data))
+    result = evaluate_checkpoint(config.checkpoint or DEFAULT_CHECKPOINT, list(config.spearman_data))
+    return [row for row in result["rows"] if row["samples"]]
 
 
 def _fmt(value, digits=3):
@@ -70,7 +72,7 @@ def render_report(results: dict) -> str:
     lines += ["## Table 1: Spearman's rho of predicted vs oracle scores", ""]
     if results["spearman"]:
         lines += ["| dataset | samples | rho | loss |", "| --- | --- | --- | --- |"]
-        lines += [f"| {row['dataset']} | {row['samples']} | {_fmt(row['spearman'])} | {_fmt(row['loss'], 4)} |"
+        lines += [f"| {row['name']} | {row['samples']} | {_fmt(row['spearman'])} | {_fmt(row['loss'], 4)} |"
                   for row in results["spearman"]]
     else:
         lines += ["Not part of this config (see `l2s eval-model` and `spearman_data`)."]
