@@ -92,7 +92,8 @@ def render_report(results: dict) -> str:
         lines.append(f"| {utility} | " + " | ".join(cells) + " |")
     lines += ["", "## Table 3: time per step (s), this machine, same run", "",
               "| utility | step | render | integrate | score | select | paper |", "| --- " * 7 + "|"]
-    for utility, row in results["timing"].items():
+    for utility in (u for u in utilities if u in results["timing"]):
+        row = results["timing"][utility]
         lines.append(f"| {utility} | {row['step']:.3f} | {row['render']:.3f} | {row['integrate']:.3f} | "
                      f"{row['score']:.3f} | {row['select']:.4f} | {PAPER_STEP_SECONDS.get(utility, '')} |")
     lines += ["", "## Table 4: noisy depth, viewpoints replayed with true depth, efficiency / noise-free", ""]
