@@ -132,8 +132,6 @@ def _plots(results: dict, out_dir: Path) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
-    import io
-
     import matplotlib.pyplot as plt
     import numpy as np
 
@@ -147,7 +145,7 @@ def _plots(results: dict, out_dir: Path) -> list[str]:
             axes.fill_between(steps, mean - std, mean + std, alpha=0.15)
         axes.set(xlabel="step", ylabel="observed surface ObsSurf", title=f"{scene}")
         axes.legend(fontsize=7, ncol=2)
-        written.append(_save_figure(figure, out_dir / f"obs_surf_{Path(scene).name}.png", io, plt))
+        written.append(_save_figure(figure, out_dir / f"obs_surf_{Path(scene).name}.png"))
     efficiency = results["efficiency"]
     if efficiency:
         utilities = results["config"]["utilities"]
@@ -160,11 +158,16 @@ def _plots(results: dict, out_dir: Path) -> list[str]:
         axes.set_xticks(np.arange(len(utilities)) + 0.4 - width / 2, utilities, rotation=35, ha="right", fontsize=8)
         axes.set(ylabel="efficiency / oracle", title="normalised efficiency")
         axes.legend(fontsize=8)
-        written.append(_save_figure(figure, out_dir / "efficiency.png", io, plt))
+        written.append(_save_figure(figure, out_dir / "efficiency.png"))
     return written
 
 
-def _save_figure(figure, path: Path, io, plt) -> str:
+def _save_figure(figure, path: Path) -> str:
+    """Write a figure as PNG atomically and close it; returns the file name."""
+    import io
+
+    import matplotlib.pyplot as plt
+
     buffer = io.BytesIO()
     figure.tight_layout()
     figure.savefig(buffer, format="png", dpi=110)
