@@ -58,3 +58,18 @@ def test_obs_surf_curves_average_over_episodes():
 def test_bad_configs_name_the_problem(raw, message):
     with pytest.raises(L2SError, match=message):
         parse_config(raw)
+
+
+def test_a_new_learned_checkpoint_invalidates_only_learned_episodes(tmp_path):
+    from l2s_mj.benchmark.jobs import EpisodeJob
+
+    first, second, copy = tmp_path / "a.pt", tmp_path / "b.pt", tmp_path / "c.pt"
+    first.write_bytes(b"weights one")
+    second.write_bytes(b"weights two")
+    copy.write_bytes(b"weights one")
+    raw = {"name": "x", "scenes": ["default"], "utilities": ["oracle", "learned"]}
+    config_a, config_b, config_c = (parse_config(dict(raw, checkpoint=str(path))) for path in (first, second, copy))
+    learned, oracle = EpisodeJob("default", "learned", 0), EpisodeJob("default", "oracle", 0)
+    assert learned.key(config_a) != learned.key(config_b)
+    assert learned.key(config_a) == learned.key(config_c)
+    assert oracle.key(config_a) == oracle.key(config_b)

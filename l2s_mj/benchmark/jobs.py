@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from dataclasses import asdict, dataclass
@@ -10,7 +11,7 @@ from pathlib import Path
 import l2s_mj
 from l2s_mj.benchmark.config import BenchConfig
 
-EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint")
+EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy")
 
 
 @dataclass(frozen=True)
@@ -30,8 +31,25 @@ class EpisodeJob:
     def key(self, config: BenchConfig) -> str:
         """Hash of everything that changes this episode's result; a finished job with it is reused."""
         settings = {name: getattr(config, name) for name in EPISODE_KEYS}
+        if self.utility == "learned":
+            settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
         payload = {"job": asdict(self), "settings": settings, "version": l2s_mj.__version__}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def checkpoint_digest(checkpoint: str | None) -> str | None:
+    """Content hash of the learned utility's checkpoint (the shipped one when None)."""
+    from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
+
+    path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        return None
+    return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=8)
+def _file_digest(path: str, mtime_ns: int) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def plan_jobs(config: BenchConfig) -> list[EpisodeJob]:
