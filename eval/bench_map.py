@@ -225,7 +225,7 @@ def bench_multiscale(voxel_map, poses) -> dict:
 
 def bench_oracle(scene, camera, voxel_map, pose) -> dict:
     """Oracle scores of the 9 neighbours: rendering + rays, then gains, at full resolution and binned."""
-    from l2s_mj.mapping import oracle_gains, reduce_rays, surface_mask
+    from l2s_mj.mapping import frame_rays, oracle_gains, surface_mask
 
     mask = surface_mask(voxel_map, scene.surface_flat)
     candidates = neighbours(pose)
@@ -234,7 +234,7 @@ def bench_oracle(scene, camera, voxel_map, pose) -> dict:
         total, render, gains, gains_cpu = [], [], [], []
         for _ in range(3):
             with Timer() as render_timer:
-                rays_list = [reduce_rays(camera.render(candidate).to_rays(), bin_deg) for candidate in candidates]
+                rays_list = [frame_rays(camera.render(candidate), bin_deg) for candidate in candidates]
             with Timer() as gain_timer:
                 scores = oracle_gains(voxel_map, mask, rays_list)
             render.append(render_timer.wall)

@@ -74,7 +74,7 @@ def free_start(scene, rng, box_m: float = 6.0) -> np.ndarray:
 def build_map(scene, camera, frames: int, bin_deg, rng):
     """The scene's map after a short walk of ``frames`` integrated depth images; returns (map, last pose)."""
     from l2s_mj.geometry import Pose
-    from l2s_mj.mapping import Grid, VoxelMap, reduce_rays
+    from l2s_mj.mapping import Grid, VoxelMap, frame_rays
 
     voxel_map = VoxelMap(Grid.from_scene(scene))
     pose = np.zeros(6)
@@ -87,7 +87,7 @@ def build_map(scene, camera, frames: int, bin_deg, rng):
             options = [p for p in neighbours(pose)[:6] if not voxel_map.collides(p[None, :3])[0]]
             pose = options[rng.integers(len(options))] if options else pose
             pose[3] = (pose[3] + 5.0 * rng.integers(-10, 11)) % 360.0
-        rays = reduce_rays(camera.render(Pose(*pose)).to_rays(), bin_deg)
+        rays = frame_rays(camera.render(Pose(*pose)), bin_deg)
         voxel_map.integrate(rays)
     return voxel_map, pose
 
@@ -123,7 +123,7 @@ def main(argv=None) -> int:
 
     from l2s_mj import mapping
     from l2s_mj.geometry import CameraSpec
-    from l2s_mj.mapping import reduce_rays
+    from l2s_mj.mapping import frame_rays
     from l2s_mj.scenes import load_scene
     from l2s_mj.sensor import DepthCamera
     from l2s_mj.utilities import UTILITIES, make_utility
@@ -173,7 +173,7 @@ def main(argv=None) -> int:
     }
     context = {
         "camera_spec": spec, "surface_flat": scene.surface_flat, "seed": args.seed,
-        "ray_source": lambda pose: reduce_rays(camera.render(pose).to_rays(), bin_deg),
+        "ray_source": lambda pose: frame_rays(camera.render(pose), bin_deg),
     }
     with tempfile.TemporaryDirectory() as scratch:
         for name in [u for u in args.utilities.split(",") if u]:

@@ -355,9 +355,9 @@ class World:
 
     def reduce(self, frame):
         """The rays a depth frame inserts into the map (the configured ray reduction)."""
-        from l2s_mj.mapping import reduce_rays
+        from l2s_mj.mapping import frame_rays
 
-        return reduce_rays(frame.to_rays(), self.config.ray_bin_deg)
+        return frame_rays(frame, self.config.ray_bin_deg)
 
     def ground_truth_rays(self, pose):
         """Noise-free rays measured at ``pose`` (a Pose or [6]; the oracle's and datagen's ray source).

@@ -102,6 +102,20 @@ def test_training_lowers_loss_resumes_and_evaluates(tmp_path):
     assert "Spearman's rho" in markdown_table(result)
 
 
+def test_bfloat16_training_lowers_loss_and_is_recorded(tmp_path):
+    from l2s_mj.learning.model import load_checkpoint
+
+    torch.set_num_threads(1)
+    make_dataset(tmp_path / "train", episodes=6, count=64)
+    config = TrainConfig(lr=3e-3, batch_size=32, max_epochs=4, patience=10, bfloat16=True, net=SMALL_NET)
+    out = tmp_path / "model.pt"
+    history = train([tmp_path / "train"], out, config, progress=False).history
+    assert history[-1]["train_mse"] < history[0]["train_mse"]
+    _, meta = load_checkpoint(out)
+    assert meta.extra["train_config"]["bfloat16"] is True
+    assert next(load_checkpoint(out)[0].parameters()).dtype == torch.float32
+
+
 def test_eval_model_where_prediction_is_target(tmp_path):
     torch.manual_seed(0)
     model = ScoreNet(SMALL_NET).eval()

@@ -6,7 +6,7 @@ import pytest
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
 from l2s_mj.mapping import (FREE, OCCUPIED, UNKNOWN, Grid, SensorModel, VoxelMap, log_camera_frustum,
-                            log_map, map_nbytes, rays_from_depth, reduce_rays, stride_rays)
+                            frame_rays, log_map, map_nbytes, rays_from_depth, reduce_rays, stride_rays)
 
 GRID = Grid((0.0, 0.0, 0.0), (20, 12, 10), 0.5)
 X = np.array([1.0, 0.0, 0.0])
@@ -163,6 +163,26 @@ def test_ray_reduction_and_striding():
     strided = stride_rays(rays, (48, 64), 4)
     assert len(strided) == 12 * 16
     assert np.allclose(strided.directions[0], rays.directions[2 * 64 + 2])
+
+
+@pytest.mark.parametrize("pose", [Pose(5, 3, 2, 0.0), Pose(5, 3, 2, 235.0), Pose(5, 3, 2, -40.0),
+                                  Pose(5, 3, 2, 95.0, 12.0, 4.0)])
+def test_binned_frame_rays_equal_reducing_the_full_bundle(pose):
+    from l2s_mj.sensor.camera import DepthFrame
+
+    spec = CameraSpec(160, 120, 90.0)
+    rng = np.random.default_rng(3)
+    planar = rng.uniform(0.5, 30.0, (120, 160)).astype(np.float32)
+    no_return = rng.random((120, 160)) < 0.1
+    dropped = rng.random((120, 160)) < 0.1
+    planar[no_return | dropped] = np.nan
+    frame = DepthFrame(planar, no_return, dropped, pose, spec)
+    expected, binned = reduce_rays(frame.to_rays(), 1.0), frame_rays(frame, 1.0)
+    assert len(binned) == len(expected) > 0
+    assert np.array_equal(binned.ranges, expected.ranges)
+    assert np.array_equal(binned.no_return, expected.no_return)
+    assert np.allclose(binned.directions, expected.directions, atol=1e-6)
+    assert len(frame_rays(frame, None)) == 160 * 120
 
 
 def test_bad_input():

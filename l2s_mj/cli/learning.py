@@ -41,6 +41,8 @@ def register(subparsers) -> None:
     train.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     train.add_argument("--fresh", action="store_true", help="ignore a resumable state beside --out")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.add_argument("--bf16", action="store_true",
+                       help="bfloat16 autocast for forward and backward passes (float32 weights)")
     train.add_argument("--blocks", type=int, default=2, help="convolutional blocks N_c (paper: 2)")
     train.add_argument("--units", type=int, default=4, help="units per block N_u (paper: 4)")
     train.add_argument("--features", type=int, default=8, help="feature maps added per conv N_f (paper: 8)")
@@ -90,7 +92,7 @@ def run_train_command(args) -> int:
     net = NetConfig(blocks=args.blocks, units=args.units, features=args.features)
     config = TrainConfig(lr=args.lr, batch_size=args.batch_size, weight_reg=args.weight_reg,
                          max_epochs=args.epochs, patience=args.patience, seed=args.seed, device=args.device,
-                         net=net)
+                         bfloat16=args.bf16, net=net)
     _check_device(args.device)
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,

@@ -2,9 +2,10 @@
 
 Adam (lr 1e-4, default betas), batch 128, loss = mean squared error on normalised targets +
 lambda * ||theta||^2 over the conv and linear weights (lambda = 1e-4), an 80/20 split by episode,
-early stopping on the validation loss. Streams batches from disk. Outputs beside ``out``
-(``model.pt``): the best checkpoint ``model.pt``, the resumable state ``model.last.pt``, the
-metrics log ``model.metrics.jsonl`` and the loss plot ``model.loss.png``.
+early stopping on the validation loss. Streams batches from disk. ``bfloat16`` runs the forward
+and backward passes under bfloat16 autocast (weights, optimiser state and the loss stay float32).
+Outputs beside ``out`` (``model.pt``): the best checkpoint ``model.pt``, the resumable state
+``model.last.pt``, the metrics log ``model.metrics.jsonl`` and the loss plot ``model.loss.png``.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     buffer_samples: int = 8192
+    bfloat16: bool = False
     net: NetConfig = field(default_factory=NetConfig)
 
     def to_dict(self) -> dict:
@@ -198,7 +200,9 @@ def _train_epoch(model, optimiser, train_set, meta, config, epoch, device, progr
         targets = torch.from_numpy(meta.normalise(batch["targets"]).astype(np.float32)).to(device)
         if len(targets) < 2:
             continue
-        mse = torch.mean((model(inputs) - targets) ** 2)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bfloat16):
+            predictions = model(inputs)
+        mse = torch.mean((predictions.float() - targets) ** 2)
         loss = mse + config.weight_reg * weight_penalty(model)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
@@ -217,7 +221,9 @@ def _validate(model, subset, meta, config, device) -> dict:
     model.eval()
     predictions, targets = [], []
     for batch in subset.batches(max(config.batch_size, 512), shuffle=False, buffer_samples=config.buffer_samples):
-        predictions.append(model(torch.from_numpy(batch["inputs"]).to(device)).float().cpu().numpy())
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bfloat16):
+            output = model(torch.from_numpy(batch["inputs"]).to(device))
+        predictions.append(output.float().cpu().numpy())
         targets.append(meta.normalise(batch["targets"]).astype(np.float32))
     prediction, target = np.concatenate(predictions), np.concatenate(targets)
     mse = float(np.mean((prediction - target) ** 2))

@@ -4,7 +4,7 @@ multi-scale input.
 Modules: ``grid`` (Grid), ``sensor_model`` (SensorModel), ``traversal`` (the exact 3D DDA
 kernel, reusable: ``walk``/``traverse_ray``/``dda_init``/``dda_next_axes``), ``kernels`` (map
 update kernels), ``voxel_map`` (VoxelMap), ``reduction`` (reduce_rays, stride_rays,
-rays_from_depth), ``surface`` (obs_surf, oracle_gain, oracle_gains), ``multiscale``
+rays_from_depth, binned_depth_rays, frame_rays), ``surface`` (obs_surf, oracle_gain, oracle_gains), ``multiscale``
 (multiscale_input), ``rerun_log`` (log_map, log_camera_frustum).
 
 Stable ``VoxelMap`` attributes for other rooms (arrays shaped ``grid.shape`` = [nx, ny, nz],
@@ -21,7 +21,8 @@ C order, flat index ``(i * ny + j) * nz + k``):
 
 from l2s_mj.mapping.grid import Grid
 from l2s_mj.mapping.multiscale import MultiScaleConfig, multiscale_input
-from l2s_mj.mapping.reduction import DEFAULT_RAY_BIN_DEG, rays_from_depth, reduce_rays, stride_rays
+from l2s_mj.mapping.reduction import (DEFAULT_RAY_BIN_DEG, binned_depth_rays, frame_rays, rays_from_depth, reduce_rays,
+                                      stride_rays)
 from l2s_mj.mapping.rerun_log import log_camera_frustum, log_map
 from l2s_mj.mapping.sensor_model import SensorModel
 from l2s_mj.mapping.surface import obs_surf, oracle_gain, oracle_gains, surface_mask
@@ -32,5 +33,5 @@ __all__ = [
     "DEFAULT_RAY_BIN_DEG", "FREE", "OCCUPIED", "UNKNOWN", "Grid", "IntegrationResult", "MultiScaleConfig", "SensorModel",
     "VoxelMap", "log_camera_frustum", "log_map", "map_nbytes", "max_voxels_per_ray",
     "multiscale_input", "obs_surf", "oracle_gain", "oracle_gains", "rays_from_depth",
-    "reduce_rays", "stride_rays", "surface_mask", "traverse_ray", "walk",
+    "reduce_rays", "stride_rays", "binned_depth_rays", "frame_rays", "surface_mask", "traverse_ray", "walk",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -115,3 +116,94 @@ def reduce_rays(rays: Rays, bin_deg: float | None) -> Rays:
     bins, keys = _bin_keys(np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
                            np.ascontiguousarray(rays.no_return), float(bin_deg), n_yaw, n_pitch)
     return subset_rays(rays, _bin_minimum(bins, keys, n_yaw * n_pitch))
+
+
+@functools.lru_cache(maxsize=16)
+def _level_camera_bins(spec: CameraSpec, bin_deg: float):
+    """Per pixel of a level camera (pitch = roll = 0, yaw 0): unit camera directions [N, 3]
+    float32, planar-to-range factors [N] float32, world azimuth + 180 deg [N] float64 and the
+    pitch bin [N] int64. A yaw turn about the world's z axis shifts the azimuth and keeps the pitch.
+    """
+    camera = spec.pixel_directions().reshape(-1, 3)
+    norms = np.linalg.norm(camera, axis=1)
+    units = camera / norms[:, None]
+    world = units @ Pose(0, 0, 0).rotation().T
+    azimuth = np.degrees(np.arctan2(world[:, 1], world[:, 0])) + 180.0
+    pitch = np.degrees(np.arcsin(np.clip(world[:, 2], -1.0, 1.0))) + 90.0
+    n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
+    pitch_bins = np.minimum((pitch / bin_deg).astype(np.int64), n_pitch - 1)
+    return units.astype(np.float32), norms.astype(np.float32), azimuth, pitch_bins
+
+
+@njit(cache=True)
+def _level_bin_minimum(planar, no_return, dropped, norms, azimuth, pitch_bins, yaw_deg, bin_deg, n_yaw, n_bins):
+    """Sorted pixel indices of the minimum-range ray per world yaw/pitch bin, and their ranges
+    (``azimuth`` in [0, 360], ``yaw_deg`` in [0, 360))."""
+    best = np.full(n_bins, -1, np.int64)
+    best_range = np.full(n_bins, np.inf, np.float32)
+    for i in range(planar.shape[0]):
+        if dropped[i]:
+            continue
+        if no_return[i]:
+            r = np.float32(np.inf)
+        else:
+            r = np.float32(planar[i] * norms[i])
+            if not (math.isfinite(r) and r > 0.0):
+                continue
+        yaw = azimuth[i] + yaw_deg
+        if yaw >= 360.0:
+            yaw -= 360.0
+        b = pitch_bins[i] * n_yaw + min(int(yaw / bin_deg), n_yaw - 1)
+        if best[b] < 0 or r < best_range[b]:
+            best[b] = i
+            best_range[b] = r
+    chosen = best[best >= 0]
+    chosen.sort()
+    ranges = np.empty(chosen.shape[0], np.float32)
+    for k in range(chosen.shape[0]):
+        i = chosen[k]
+        ranges[k] = np.inf if no_return[i] else np.float32(planar[i] * norms[i])
+    return chosen, ranges
+
+
+def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, bin_deg: float) -> Rays:
+    """``reduce_rays(rays of the depth image, bin_deg)`` straight from the image [H, W].
+
+    For a level camera (pitch = roll = 0, all the planner's poses) the bins come from per-pixel
+    angles cached per camera, and only the kept rays get world directions: no per-pixel
+    trigonometry and no full-resolution ray bundle. Other poses take the general path. The kept
+    rays are the same (up to float rounding exactly on a bin boundary).
+    """
+    planar = np.asarray(planar)
+    if planar.shape != (spec.height, spec.width):
+        raise L2SError(f"depth: expected shape ({spec.height}, {spec.width}), got {planar.shape}")
+    if not (np.isfinite(bin_deg) and 0 < bin_deg <= 90):
+        raise L2SError(f"reduce_rays: bin_deg must be in (0, 90], got {bin_deg}")
+    no_return = np.asarray(no_return, dtype=bool).reshape(-1)
+    dropped = np.asarray(dropped, dtype=bool).reshape(-1)
+    units, norms, azimuth, pitch_bins = _level_camera_bins(spec, float(bin_deg))
+    if pose.pitch != 0.0 or pose.roll != 0.0:
+        free = no_return & ~dropped
+        ranges = planar.reshape(-1).astype(np.float32) * norms
+        ranges[free] = np.inf
+        ranges[dropped] = np.nan
+        rays = Rays(pose.position, units @ pose.rotation().T.astype(np.float32), ranges, free)
+        return reduce_rays(rays, bin_deg)
+    n_yaw = int(math.ceil(360.0 / bin_deg))
+    n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
+    chosen, ranges = _level_bin_minimum(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return,
+                                        dropped, norms, azimuth, pitch_bins, float(pose.yaw) % 360.0, float(bin_deg),
+                                        n_yaw, n_yaw * n_pitch)
+    directions = units[chosen] @ pose.rotation().T.astype(np.float32)
+    return Rays(pose.position, directions, ranges, no_return[chosen])
+
+
+def frame_rays(frame, bin_deg: float | None) -> Rays:
+    """The rays a depth frame inserts into the map under the ray reduction ``bin_deg``.
+
+    ``frame`` is the sensor's depth frame (planar, no_return, dropped, pose, spec and to_rays()):
+    its full-resolution rays for ``bin_deg=None``, else ``binned_depth_rays``.
+    """
+    if bin_deg is None:
+        return frame.to_rays()
+    return binned_depth_rays(frame.planar, frame.no_return, frame.dropped, frame.pose, frame.spec, bin_deg)
