@@ -13,7 +13,7 @@ from l2s_mj.geometry import CameraSpec, Pose, Rays
 
 # Default ray reduction of the paper protocol (integration and the oracle alike): the authors'
 # 1 deg yaw/pitch binning (~6,300 rays per 640x480 image). Full resolution (None) integrates one
-# image within the 100 ms target on a quiet 2-core machine (eval/bench_map.py: 45-51 ms), but an
+# image within the 100 ms target on a quiet 2-core machine (eval/bench_map.py: 38-51 ms), but an
 # episode step also scores candidates: the oracle's 9 candidates take 0.5 s of gains at full
 # resolution against 0.015 s binned, and the whole-step budgets of the exploration benchmark
 # (eval/bench_step.py) cannot be met with 307,200 rays per candidate. Binning keeps 95.4 % of
