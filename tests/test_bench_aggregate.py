@@ -53,6 +53,7 @@ def test_obs_surf_curves_average_over_episodes():
         ({"name": "x", "scenes": ["default"], "utilities": ["oracle", "magic"]}, "unknown utility 'magic'"),
         ({"name": "x", "scenes": ["default"], "utilities": ["frontier"]}, "must include 'oracle'"),
         ({"name": "x", "scenes": ["default"], "utilities": ["oracle"], "noise_levels": ["loud"]}, "unknown noise"),
+        ({"name": "x", "scenes": ["default"], "utilities": ["oracle"], "spearman_episodes": -1}, "spearman_episodes"),
     ],
 )
 def test_bad_configs_name_the_problem(raw, message):

@@ -56,6 +56,19 @@ def test_results_folder_of_another_config_is_refused(tiny_run):
         run_benchmark(parse_config(dict(TINY, name="other")), out, show_progress=False)
 
 
+def test_learned_run_generates_heldout_sets_for_table_1(tmp_path):
+    raw = dict(TINY, utilities=["oracle", "learned"], episodes=1, noise_levels=[], noise_utilities=[], rerun=False,
+               spearman_episodes=2)
+    out = tmp_path / "learned"
+    results = run_benchmark(parse_config(raw), out, workers=2, show_progress=False)
+    (row,) = results["spearman"]
+    assert row["name"] == "default" and row["samples"] > 0 and -1.0 <= row["spearman"] <= 1.0
+    assert len(list((out / "heldout").glob("default-*/shards/*.h5"))) == 2
+    assert "Held-out sets: 2 oracle-driven episodes" in (out / "report.md").read_text()
+    again = run_benchmark(parse_config(raw), out, workers=2, show_progress=False)
+    assert again["episodes_run"] == 0 and again["spearman"] == results["spearman"]
+
+
 def test_local_ray_gives_the_same_numbers(tiny_run, tmp_path):
     config, _, pooled = tiny_run
     raw = dict(TINY, noise_levels=[], noise_utilities=[], rerun=False)

@@ -29,6 +29,8 @@ class BenchConfig:
     noise_levels: tuple[str, ...] = ()
     noise_utilities: tuple[str, ...] = ()
     spearman_data: tuple[str, ...] = field(default=())
+    spearman_episodes: int = 0
+    spearman_seed: int = 100
     checkpoint: str | None = None
     lazy: bool = True
     rerun: bool = True
@@ -105,3 +107,5 @@ def _validate(config: BenchConfig, source: str) -> None:
     for key in ("episodes", "steps", "width", "height"):
         if int(getattr(config, key)) < 1:
             raise L2SError(f"config {source}: {key} must be >= 1")
+    if int(config.spearman_episodes) < 0:
+        raise L2SError(f"config {source}: spearman_episodes must be >= 0")

@@ -1,4 +1,4 @@
-"""Runs a benchmark's episodes (process pool or Ray), resumable from what lies on disk."""
+"""Runs a benchmark's episodes (process pool or Ray) and its held-out datagen, resumable from disk."""
 
 from __future__ import annotations
 
@@ -137,6 +137,7 @@ def run_benchmark(
     """Run every job of ``config`` not already finished in ``out_dir``; write and return the results."""
     from tqdm import tqdm
 
+    from l2s_mj.benchmark.heldout import generate_heldout
     from l2s_mj.benchmark.report import write_outputs
 
     out_dir = Path(out_dir)
@@ -155,5 +156,7 @@ def run_benchmark(
     for result in fresh:
         job = EpisodeJob(result["scene"], result["utility"], result["start_index"], result["noise"])
         results[job] = result
+    heldout = generate_heldout(config, out_dir, workers=workers, ray_address=ray_address, progress=show_progress)
     wall_time = time.perf_counter() - started
-    return write_outputs(config, out_dir, list(results.values()), wall_time=wall_time, episodes_run=len(todo))
+    return write_outputs(config, out_dir, list(results.values()), wall_time=wall_time, episodes_run=len(todo),
+                         heldout=heldout)

@@ -1,0 +1,46 @@
+"""Held-out datasets for the benchmark's Table 1: oracle-labelled episodes of each benchmark scene.
+
+With ``spearman_episodes > 0`` (and ``learned`` among the utilities) the benchmark runs the
+learning room's datagen on every scene, ``spearman_episodes`` oracle-driven episodes of the
+config's length and camera from seed ``spearman_seed`` (the shipped checkpoint's training set
+uses seed 0), into ``<out>/heldout/<scene>-<settings hash>/``. Datagen is resumable, so a rerun
+finds the finished episodes on disk; a changed setting gets a new folder.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from l2s_mj.benchmark.config import BenchConfig
+
+HELDOUT_DIR = "heldout"
+LEARNED = "learned"
+
+
+def heldout_folder(config: BenchConfig, scene: str, out_dir: Path) -> Path:
+    """Where the held-out set of ``scene`` under ``config``'s settings lives."""
+    settings = {"scene": scene, "episodes": config.spearman_episodes, "seed": config.spearman_seed,
+                "steps": config.steps, "camera": [config.width, config.height, config.hfov_deg]}
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+    return Path(out_dir) / HELDOUT_DIR / f"{Path(scene).name}-{digest}"
+
+
+def generate_heldout(config: BenchConfig, out_dir: Path, workers: int = 1, ray_address: str | None = None,
+                     progress: bool = True) -> list[Path]:
+    """The held-out dataset folders of the config's scenes, generating what is missing."""
+    if config.spearman_episodes < 1 or LEARNED not in config.utilities:
+        return []
+    from l2s_mj.geometry import CameraSpec
+    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+
+    folders = []
+    for scene in config.scenes:
+        folder = heldout_folder(config, scene, out_dir)
+        datagen = DatagenConfig(scene=scene, samples=10**9, steps=config.steps, seed=config.spearman_seed,
+                                camera=CameraSpec(config.width, config.height, config.hfov_deg),
+                                max_episodes=config.spearman_episodes)
+        run_datagen(datagen, folder, workers=workers, ray_address=ray_address, progress=progress)
+        folders.append(folder)
+    return folders
