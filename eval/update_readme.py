@@ -1,18 +1,22 @@
-"""Regenerate README.md's results table from a benchmark's results.json.
+"""Regenerate README.md's results table from a benchmark's results.json, and its step-time table
+from ``eval/results/bench_step.json`` (``python eval/bench_step.py`` output).
 
-    python eval/update_readme.py [results/quick/results.json]
+    python eval/update_readme.py [results/quick/results.json] [--step eval/results/bench_step.json]
 
-Rewrites the block between the RESULTS markers of README.md and prints the table as JSON.
+Rewrites the blocks between the RESULTS and STEP markers of README.md and prints the tables as JSON.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- RESULTS:BEGIN -->", "<!-- RESULTS:END -->"
+STEP_BEGIN, STEP_END = "<!-- STEP:BEGIN -->", "<!-- STEP:END -->"
+PHASES = ("render", "integrate", "score", "select")
 
 
 def results_table(results: dict) -> tuple[str, dict]:
@@ -41,19 +45,58 @@ def results_table(results: dict) -> tuple[str, dict]:
     return "\n".join(lines), table
 
 
+def step_table(bench: dict) -> tuple[str, dict]:
+    settings = bench["settings"]
+    lines = [
+        f"Whole exploration step (`python eval/bench_step.py`, `{settings['scene']}`, "
+        f"{settings['width']}x{settings['height']} depth, {settings['ray_reduction']}, r = {settings['voxel_size_m']} m, "
+        f"lazy evaluation {'on' if settings['lazy'] else 'off'}; load average "
+        f"{settings['machine']['load_average'][0]:.1f}; seconds):",
+        "",
+        "| utility | step | " + " | ".join(PHASES) + " | target |",
+        "| --- " * (len(PHASES) + 3) + "|",
+    ]
+    table = {}
+    for utility, row in bench["utilities"].items():
+        target = row.get("target_s")
+        phases = " | ".join(f"{row['phases_s'][phase]:.4f}" for phase in PHASES)
+        lines.append(f"| {utility} | {row['step_s']:.3f} | {phases} | {'-' if target is None else target} |")
+        table[utility] = row["step_s"]
+    episode = bench.get("frontier_episode")
+    if episode:
+        lines += ["", f"A {episode['steps']}-step frontier episode on `{episode['scene']}` takes {episode['wall_s']:.1f} s "
+                  f"(target {episode['target_s']:.0f} s); lazy evaluation scored {episode['lazy']['scored']} of "
+                  f"{episode['lazy']['exhaustive']} candidate evaluations."]
+        table["frontier_episode_s"] = episode["wall_s"]
+    return "\n".join(lines), table
+
+
+def replace_block(content: str, begin: str, end: str, text: str) -> str:
+    if begin not in content or end not in content:
+        raise ValueError(f"README.md: markers {begin} / {end} are missing")
+    head, rest = content.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    return f"{head}{begin}\n{text}\n{end}{tail}"
+
+
 def main(argv: list[str]) -> int:
-    path = Path(argv[0]) if argv else ROOT / "eval" / "results" / "quick" / "results.json"
-    results = json.loads(path.read_text())
-    text, table = results_table(results)
+    from l2s_mj.io import atomic_write_text
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("results", nargs="?", type=Path, default=ROOT / "eval" / "results" / "quick" / "results.json")
+    parser.add_argument("--step", type=Path, default=ROOT / "eval" / "results" / "bench_step.json")
+    args = parser.parse_args(argv)
     readme = ROOT / "README.md"
-    content = readme.read_text()
-    if BEGIN not in content or END not in content:
-        print(f"README.md: markers {BEGIN} / {END} are missing", file=sys.stderr)
+    try:
+        text, table = results_table(json.loads(args.results.read_text()))
+        step_text, steps = step_table(json.loads(args.step.read_text()))
+        content = replace_block(readme.read_text(), BEGIN, END, text)
+        content = replace_block(content, STEP_BEGIN, STEP_END, step_text)
+    except (OSError, ValueError, KeyError) as error:
+        print(f"update_readme: {error}", file=sys.stderr)
         return 2
-    head, rest = content.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    readme.write_text(f"{head}{BEGIN}\n{text}\n{END}{tail}")
-    print(json.dumps(table, indent=1))
+    atomic_write_text(readme, content)
+    print(json.dumps({"results": table, "step_s": steps}, indent=1))
     return 0
 
 
