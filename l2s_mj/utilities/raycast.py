@@ -18,7 +18,10 @@ no whole-grid array is computed per call.
 
 A utility kernel (numba, ``prange`` over chunks of poses x rays) calls ``cast`` for each ray
 into a per-chunk scratch buffer and reduces the traversed flat voxel indices; results are
-written per ray and summed per pose in a fixed order, so scores are deterministic. Counting
+written per ray and summed per pose in a fixed order, so scores are deterministic. Each metric
+keeps its own short ``prange`` loop around ``cast``: a shared driver taking the per-ray gain as a
+jitted-function argument would be recompiled in every process (numba's cache cannot key such a
+specialisation), seconds per utility at each worker's start. Counting
 distinct voxels (``count_distinct``) runs in parallel over poses instead, each pose with its own
 bit set.
 """
