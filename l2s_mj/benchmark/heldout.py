@@ -17,6 +17,7 @@ from l2s_mj.benchmark.config import BenchConfig
 
 HELDOUT_DIR = "heldout"
 LEARNED = "learned"
+MAX_NEIGHBOURS = 9
 
 
 def heldout_folder(config: BenchConfig, scene: str, out_dir: Path) -> Path:
@@ -38,7 +39,8 @@ def generate_heldout(config: BenchConfig, out_dir: Path, workers: int = 1, ray_a
     folders = []
     for scene in config.scenes:
         folder = heldout_folder(config, scene, out_dir)
-        datagen = DatagenConfig(scene=scene, samples=10**9, steps=config.steps, seed=config.spearman_seed,
+        most_samples = config.spearman_episodes * MAX_NEIGHBOURS * (config.steps + 1)
+        datagen = DatagenConfig(scene=scene, samples=most_samples, steps=config.steps, seed=config.spearman_seed,
                                 camera=CameraSpec(config.width, config.height, config.hfov_deg),
                                 max_episodes=config.spearman_episodes)
         run_datagen(datagen, folder, workers=workers, ray_address=ray_address, progress=progress)
