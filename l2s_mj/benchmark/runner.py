@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import sys
 import time
@@ -98,7 +99,8 @@ def _run_pool(jobs, config, out_dir, workers, progress):
             yield execute_job(job, config, str(out_dir))
             progress.update()
         return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # spawn, not fork: a forked child of a process that has used torch's OpenMP pool can deadlock
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [pool.submit(execute_job, job, config, str(out_dir)) for job in jobs]
         for future in as_completed(futures):
             yield future.result()
