@@ -17,7 +17,6 @@ from l2s_mj.benchmark.config import BenchConfig
 
 HELDOUT_DIR = "heldout"
 LEARNED = "learned"
-MAX_NEIGHBOURS = 9
 
 
 def heldout_folder(config: BenchConfig, scene: str, out_dir: Path) -> Path:
@@ -35,11 +34,12 @@ def generate_heldout(config: BenchConfig, out_dir: Path, workers: int = 1, ray_a
         return []
     from l2s_mj.geometry import CameraSpec
     from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+    from l2s_mj.planning import NEIGHBOUR_NAMES
 
     folders = []
     for scene in config.scenes:
         folder = heldout_folder(config, scene, out_dir)
-        most_samples = config.spearman_episodes * MAX_NEIGHBOURS * (config.steps + 1)
+        most_samples = config.spearman_episodes * len(NEIGHBOUR_NAMES) * (config.steps + 1)
         datagen = DatagenConfig(scene=scene, samples=most_samples, steps=config.steps, seed=config.spearman_seed,
                                 camera=CameraSpec(config.width, config.height, config.hfov_deg),
                                 max_episodes=config.spearman_episodes)
