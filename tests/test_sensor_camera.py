@@ -23,10 +23,12 @@ def rig_xml(spec: CameraSpec = CameraSpec()) -> str:
             '<geom name="rig_box" type="box" size="0.5 0.5 0.5" group="4" contype="2" conaffinity="1"/></body>')
 
 
-def scene_xml(geoms: str, textured: bool = False) -> str:
+def scene_xml(geoms: str, textured: bool = False, sky: bool = True) -> str:
+    skybox = ('<texture name="sky" type="skybox" builtin="gradient" mark="random" random="0.3" '
+              'rgb1="0.5 0.7 1" rgb2="0.9 0.9 1" markrgb="1 1 1" width="512" height="3072"/>') if sky else ""
     asset = ('<asset><texture name="noise" type="2d" builtin="flat" mark="random" random="0.5" '
              'rgb1="0.4 0.4 0.4" rgb2="1 1 1" width="128" height="128"/>'
-             '<material name="noise" texture="noise" texrepeat="2 1"/></asset>') if textured else ""
+             f'<material name="noise" texture="noise" texrepeat="2 1"/>{skybox}</asset>') if textured else ""
     return f"""<mujoco><option gravity="0 0 0"/><statistic extent="100" center="0 0 0"/>
     <visual><map znear="0.001" zfar="4"/><global offwidth="640" offheight="480"/>
     <quality shadowsize="0"/></visual>{asset}
@@ -183,7 +185,11 @@ def test_stereo_on_textured_wall():
             assert found.sum() >= 0.75 * near.sum()
             assert np.median(np.abs(frame.planar[found] - truth.planar[found])) <= 0.2
             assert (truth.no_return & frame.valid).sum() <= 0.05 * max(truth.no_return.sum(), 1)
+            assert (truth.no_return & frame.no_return).sum() >= 0.9 * truth.no_return.sum()
+            assert (frame.no_return & ~truth.no_return).sum() <= 0.02 * (~truth.no_return).sum()
         assert truth.no_return.mean() > 0.1
+    with DepthCamera(mujoco.MjModel.from_xml_string(scene_xml(geoms, textured=True, sky=False)), spec) as camera:
+        assert not StereoDepth(camera).render(Pose(0, 0, 0)).no_return.any()
     assert SGBMParameters().num_disparities(320.0) == 160
 
 
@@ -227,7 +233,9 @@ def test_ray_source_is_seeded_and_strided(blocks_model):
         np.testing.assert_allclose(np.linalg.norm(a.directions, axis=1), 1.0, rtol=1e-6)
         assert 0.35 < np.isnan(a.ranges).mean() < 0.45
     stereo = depth_rays(blocks_model, SMALL, noise="stereo", stride=4)(poses[0])
-    assert len(stereo) == 40 * 30 and not stereo.no_return.any()
+    truth = depth_rays(blocks_model, SMALL, stride=4)(poses[0])
+    far_or_sky = truth.no_return | (np.nan_to_num(truth.ranges, nan=np.inf) > 50.0)
+    assert len(stereo) == 40 * 30 and (stereo.no_return & ~far_or_sky).mean() <= 0.005
     with pytest.raises(L2SError, match="unknown noise"):
         depth_rays(blocks_model, SMALL, noise="fog")
     for source in (first, second, other):

@@ -21,9 +21,9 @@ from l2s_mj.io import atomic_dir
 from l2s_mj.scenes import mjcf, voxels
 from l2s_mj.scenes.hulls import collision_hulls
 from l2s_mj.scenes.mesh import Part, box_projection_uv, obj_text, validate_mesh
-from l2s_mj.scenes.textures import png_bytes, texture_image, tile_metres
+from l2s_mj.scenes.textures import png_bytes, sky_texture, texture_image, tile_metres
 
-BUILDER_VERSION = 2
+BUILDER_VERSION = 3
 VOXEL_SIZE = 0.4
 VOXEL_BUDGET = 150_000_000
 TOP_MARGIN = 10.0
@@ -239,6 +239,7 @@ def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = No
         assets.mkdir()
         for material in materials:
             (assets / f"{material}.png").write_bytes(png_bytes(texture_image(material, recipe.seed)))
+        (assets / f"{mjcf.SKY_TEXTURE}.png").write_bytes(png_bytes(sky_texture(recipe.seed)))
         for name, part, hulls in zip(names, recipe.parts, report.hulls):
             if part.uv is not None:
                 vertices, faces, uv = part.vertices, part.faces, part.uv

@@ -11,6 +11,7 @@ from l2s_mj.geometry import CameraSpec, Pose
 
 NEAR_M = 0.1
 FAR_M = 400.0
+SKY_TEXTURE = "sky"
 
 
 @dataclass
@@ -72,6 +73,7 @@ def scene_xml(name: str, materials: list[str], visuals: list[VisualGeom], hulls:
         '    <default class="hull"><geom type="mesh" group="3" contype="1" conaffinity="2" rgba="0.4 0.5 0.9 0.3"/></default>',
         "  </default>",
         "  <asset>",
+        f'    <texture name="{SKY_TEXTURE}" type="skybox" file="{SKY_TEXTURE}.png"/>',
     ]
     for material in materials:
         lines.append(f'    <texture name="{material}" type="2d" file="{material}.png"/>')

@@ -1,7 +1,9 @@
-"""Procedural textures (PNG): facades with windows and noise, ground, foliage, bark, metal.
+"""Procedural textures (PNG): facades with windows and noise, ground, foliage, bark, metal, sky.
 
 Every texture is a deterministic function of its name and the scene seed, so that stereo
-matching finds texture on every surface and rebuilds are byte-identical.
+matching finds texture on every surface and rebuilds are byte-identical. The sky (a skybox,
+drawn only in the stereo pair's RGB images) has clouds and grain, as a real sky seen by a
+photorealistic renderer does, so that matching finds it at zero disparity: beyond range.
 """
 
 from __future__ import annotations
@@ -80,6 +82,18 @@ def texture_image(material: str, seed: int) -> np.ndarray:
         "metal": ((140, 140, 145), 15.0, 20.0),
     }[material]
     return np.clip(_noisy(rng, base, fine, coarse), 0, 255).astype(np.uint8)
+
+
+def sky_texture(seed: int) -> np.ndarray:
+    """Blue sky with soft clouds and fine grain (RGB uint8, one skybox face, used for all six)."""
+    rng = _rng("sky", seed)
+    size = TEXTURE_SIZE
+    clouds = np.clip(0.5 * _smooth_noise(rng, size, 4) + 0.35 * _smooth_noise(rng, size, 16)
+                     + 0.15 * _smooth_noise(rng, size, 64) + 0.2, 0.0, 1.0)[..., None]
+    blue = np.array([110.0, 160.0, 225.0], dtype=np.float32)
+    white = np.array([235.0, 238.0, 245.0], dtype=np.float32)
+    image = blue * (1.0 - clouds) + white * clouds + 10.0 * rng.standard_normal((size, size, 1)).astype(np.float32)
+    return np.clip(image, 0, 255).astype(np.uint8)
 
 
 def png_bytes(image: np.ndarray) -> bytes:

@@ -300,16 +300,22 @@ class DepthCamera:
         return DepthFrame(planar, no_return, np.zeros_like(no_return), pose, self.spec)
 
     def render_stereo(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
-        """Left and right RGB images [H, W, 3] uint8 of the rig at ``pose`` (textures on, no shadows)."""
+        """Left and right RGB images [H, W, 3] uint8 of the rig at ``pose`` (textures and the
+        scene's skybox on, no shadows; depth and segmentation never draw the skybox)."""
         if self._renderer is None:
             raise L2SError("camera: stereo images need the render backend")
         self.set_pose(pose)
         self._renderer.disable_depth_rendering()
         self._renderer.disable_segmentation_rendering()
+        flags = self._renderer.scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = True
         images = []
-        for camera in self.camera_ids[1:]:
-            self._renderer.update_scene(self._data, camera, self._option)
-            images.append(self._renderer.render())
+        try:
+            for camera in self.camera_ids[1:]:
+                self._renderer.update_scene(self._data, camera, self._option)
+                images.append(self._renderer.render())
+        finally:
+            flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
         return images[0], images[1]
 
     def planar_at(self, pose: Pose, u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -164,13 +164,14 @@ def _frame_rates(model: mujoco.MjModel, poses: list[Pose], resolutions, frames: 
 
 def _stereo_accuracy(model: mujoco.MjModel, poses: list[Pose], truths: list[DepthFrame]) -> dict:
     """SGBM depth against true depth on pixels nearer than ``STEREO_RANGE``, pooled over poses."""
-    errors, near_pixels, valid_pixels, sky_pixels, sky_with_depth = [], 0, 0, 0, 0
+    errors, near_pixels, valid_pixels, sky_pixels, sky_with_depth, sky_cleared = [], 0, 0, 0, 0, 0
     with DepthCamera(model) as camera:
         stereo = StereoDepth(camera)
         for pose, truth in zip(poses, truths):
             frame = stereo.render(pose)
             sky_pixels += int(truth.no_return.sum())
             sky_with_depth += int((truth.no_return & frame.valid).sum())
+            sky_cleared += int((truth.no_return & frame.no_return).sum())
             near = truth.valid & (truth.planar < STEREO_RANGE)
             found = near & frame.valid
             near_pixels += int(near.sum())
@@ -185,6 +186,7 @@ def _stereo_accuracy(model: mujoco.MjModel, poses: list[Pose], truths: list[Dept
         "max_true_depth_m": STEREO_RANGE, "num_disparities": params.num_disparities(CameraSpec().fx),
         "sgbm": asdict(params),
         "sky_pixels_with_depth_fraction": sky_with_depth / sky_pixels if sky_pixels else 0.0,
+        "sky_pixels_no_return_fraction": sky_cleared / sky_pixels if sky_pixels else 0.0,
         "ok": bool(median is not None and valid is not None
                    and median <= TARGETS["stereo_median_abs_error_m"]
                    and valid >= TARGETS["stereo_valid_fraction"]),

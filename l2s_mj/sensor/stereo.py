@@ -9,7 +9,9 @@ u + d / 2; each image is splatted with a z-buffer (nearest surface wins) and the
 the mean where both have depth within ``fuse_tolerance`` of each other, the nearer one where
 they disagree, whichever exists where only one does. One-pixel gaps the splatting leaves on
 slanted surfaces are filled with the mean of their left and right neighbours when those agree.
-Pixels without any disparity are dropped.
+A pixel whose only match is farther than the camera's far plane (disparity at most
+fx * B / far, in practice the sky's zero disparity) is ``no_return``, as in rendered depth,
+so the map clears free space along it; pixels without any disparity are dropped.
 
 SGBM parameters (``SGBMParameters``): disparity range 0 .. num_disparities with
 num_disparities = fx * B / min_depth rounded up to a multiple of 16 (min_depth 1 m: 160 px at
@@ -32,7 +34,7 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import Pose
-from l2s_mj.sensor.camera import STEREO_BASELINE, DepthCamera, DepthFrame
+from l2s_mj.sensor.camera import FAR_FRACTION, STEREO_BASELINE, DepthCamera, DepthFrame
 
 SGBM_MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
               "hh": cv2.STEREO_SGBM_MODE_HH, "hh4": cv2.STEREO_SGBM_MODE_HH4}
@@ -160,6 +162,8 @@ class StereoDepth:
         """Depth in the depth camera's frame from a rendered stereo pair taken at ``pose``."""
         fx = self.camera.spec.fx
         left_ref, right_ref = self.disparities(left_rgb, right_rgb)
+        beyond_far = fx * STEREO_BASELINE / (FAR_FRACTION * self.camera.far)
+        sky = ((left_ref >= 0.0) & (left_ref <= beyond_far)) | ((right_ref >= 0.0) & (right_ref <= beyond_far))
         from_left = _splat(left_ref, fx, -1.0)
         from_right = _splat(right_ref, fx, +1.0)
         planar = np.minimum(from_left, from_right)
@@ -169,10 +173,11 @@ class StereoDepth:
                        <= self.params.fuse_tolerance * planar[both])
         planar[agree] = 0.5 * (from_left[agree] + from_right[agree])
         planar = _fill_splat_gaps(planar, self.params.fuse_tolerance)
-        dropped = ~np.isfinite(planar)
-        planar[dropped] = np.nan
-        return DepthFrame(planar.astype(np.float32), np.zeros_like(dropped), dropped, pose,
-                          self.camera.spec)
+        planar[planar >= FAR_FRACTION * self.camera.far] = np.inf
+        missing = ~np.isfinite(planar)
+        no_return = missing & sky
+        planar[missing] = np.nan
+        return DepthFrame(planar.astype(np.float32), no_return, missing & ~sky, pose, self.camera.spec)
 
     def render(self, pose: Pose) -> DepthFrame:
         """Render the rig's stereo pair at ``pose`` and compute its depth frame."""
