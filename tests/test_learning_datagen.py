@@ -115,3 +115,21 @@ def test_training_on_generated_samples_lowers_the_loss(pool_dataset, tmp_path):
     rows = evaluate_checkpoint(tmp_path / "model.pt", [pool_dataset])["rows"]
     assert [row["name"] for row in rows] == ["default train", "default test"]
     assert sum(row["samples"] for row in rows) == DatasetManifest.load(pool_dataset).samples
+
+
+def test_learned_policy_datagen_records_its_checkpoint(tmp_path):
+    from l2s_mj.errors import L2SError
+    from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
+
+    config = DatagenConfig(scene="default", samples=10**6, steps=STEPS, seed=7, camera=CAMERA, max_episodes=1,
+                           policy="learned", checkpoint=str(DEFAULT_CHECKPOINT))
+    result = run_datagen(config, tmp_path / "data", workers=1, progress=False)
+    assert result.samples > 0
+    generator = DatasetManifest.load(tmp_path / "data").generator
+    assert generator["utility"] == "learned" and len(generator["checkpoint_sha256"]) == 64
+    with pytest.raises(L2SError, match="needs --checkpoint"):
+        DatagenConfig(scene="default", samples=1, policy="learned")
+    with pytest.raises(L2SError, match="unknown --policy"):
+        DatagenConfig(scene="default", samples=1, policy="random")
+    with pytest.raises(L2SError):
+        run_datagen(tiny_config(1), tmp_path / "data", workers=1, progress=False)

@@ -167,3 +167,48 @@ def test_cli_bad_input_exits_with_2(tmp_path, capsys):
     assert main(["train", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "m.pt")]) == 2
     assert "empty" in capsys.readouterr().err
     assert main(["datagen", "--scene", "default", "--samples", "0", "--out", str(tmp_path / "d")]) == 2
+
+
+def test_each_dataset_folder_keeps_its_own_split(tmp_path):
+    make_dataset(tmp_path / "first", episodes=10)
+    make_dataset(tmp_path / "second", episodes=5)
+    alone_train, alone_val = ShardedDataset(tmp_path / "first").split(0.2, seed=3)
+    both = ShardedDataset([tmp_path / "first", tmp_path / "second"])
+    train_set, val_set = both.split(0.2, seed=3)
+    by_folder = {}
+    for shard in val_set.shards:
+        by_folder.setdefault(shard.dataset, set()).add(shard.episode)
+    assert by_folder[str(tmp_path / "first")] == {e for _, e in alone_val.episodes()}
+    assert len(by_folder[str(tmp_path / "second")]) == 1
+    assert len(train_set) + len(val_set) == len(both.all())
+
+
+def test_fine_tuning_starts_from_the_init_checkpoint(tmp_path):
+    from l2s_mj.learning.model import load_checkpoint
+
+    torch.set_num_threads(1)
+    make_dataset(tmp_path / "first", episodes=6, count=64)
+    make_dataset(tmp_path / "second", scene="other_city", episodes=5, count=64)
+    config = TrainConfig(lr=3e-3, batch_size=32, max_epochs=3, patience=10, net=SMALL_NET)
+    start = tmp_path / "start.pt"
+    base = train([tmp_path / "first"], start, config, progress=False)
+    _, start_meta = load_checkpoint(start)
+    tuned = tmp_path / "tuned.pt"
+    frozen = TrainConfig(**{**config.__dict__, "lr": 0.0, "weight_reg": 0.0, "max_epochs": 1,
+                            "init_checkpoint": str(start)})
+    train([tmp_path / "first", tmp_path / "second"], tuned, frozen, progress=False)
+    model, meta = load_checkpoint(tuned)
+    start_model, _ = load_checkpoint(start)
+    for (name, value), start_value in zip(model.named_parameters(), start_model.parameters()):
+        assert torch.equal(value, start_value), name
+    assert meta.extra["init_checkpoint"]["manifest_hash"] == start_meta.manifest_hash
+    assert (meta.target_mean, meta.target_std) == (start_meta.target_mean, start_meta.target_std)
+    assert base.epochs == 3
+    first_hash = DatasetManifest.load(tmp_path / "first").content_hash()
+    assert meta.extra["validation_episodes"][first_hash] == start_meta.extra["validation_episodes"][first_hash]
+    rows = {row["name"]: row for row in evaluate_checkpoint(tuned, [tmp_path / "first"])["rows"]}
+    assert rows["train_city test"]["samples"] == 64
+    other = TrainConfig(**{**config.__dict__, "init_checkpoint": str(start),
+                           "net": NetConfig(grid=GRID, blocks=1, units=1, features=4, hidden=(32, 16))})
+    with pytest.raises(L2SError, match="init"):
+        train([tmp_path / "first"], tmp_path / "other.pt", other, progress=False)

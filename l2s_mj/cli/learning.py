@@ -25,6 +25,9 @@ def register(subparsers) -> None:
     datagen.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view in degrees")
     datagen.add_argument("--ray-bin-deg", type=float, default=None,
                          help="bin depth rays on a yaw/pitch grid of this many degrees (default: the map's)")
+    datagen.add_argument("--policy", default="oracle", help="utility that drives the episodes: oracle "
+                         "(the paper) or learned (DAgger-style on-policy states; needs --checkpoint)")
+    datagen.add_argument("--checkpoint", default=None, help="weights of the learned policy")
     datagen.add_argument("--quiet", action="store_true", help="no progress bar")
     datagen.set_defaults(func=run_datagen_command)
 
@@ -40,6 +43,8 @@ def register(subparsers) -> None:
     train.add_argument("--device", default="cpu", help="torch device (default cpu)")
     train.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     train.add_argument("--fresh", action="store_true", help="ignore a resumable state beside --out")
+    train.add_argument("--init", default=None, metavar="CHECKPOINT",
+                       help="fine-tune: start from this checkpoint's weights and target normalisation")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.add_argument("--bf16", action="store_true",
                        help="bfloat16 autocast for forward and backward passes (float32 weights)")
@@ -66,7 +71,7 @@ def run_datagen_command(args) -> int:
         raise L2SError(f"datagen: --workers must be >= 1, got {args.workers}")
     config = DatagenConfig(scene=args.scene, samples=args.samples, steps=args.steps, seed=args.seed,
                            camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes,
-                           ray_bin_deg=args.ray_bin_deg)
+                           ray_bin_deg=args.ray_bin_deg, policy=args.policy, checkpoint=args.checkpoint)
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet)
     print(json.dumps({
         "out": str(result.out), "samples": result.samples, "episodes": result.episodes,
@@ -92,7 +97,7 @@ def run_train_command(args) -> int:
     net = NetConfig(blocks=args.blocks, units=args.units, features=args.features)
     config = TrainConfig(lr=args.lr, batch_size=args.batch_size, weight_reg=args.weight_reg,
                          max_epochs=args.epochs, patience=args.patience, seed=args.seed, device=args.device,
-                         bfloat16=args.bf16, net=net)
+                         bfloat16=args.bf16, init_checkpoint=args.init, net=net)
     _check_device(args.device)
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,

@@ -1,6 +1,8 @@
 """Oracle dataset generation (paper section 4.5): oracle-driven episodes through the episode loop.
 
-At each step t of an episode driven by the ``oracle`` utility, for every collision-free neighbour
+At each step t of an episode driven by the ``oracle`` utility (the paper; ``policy="learned"``
+drives the episodes by a checkpoint instead, so that the samples come from the states that
+policy visits, as in DAgger, while the labels stay the oracle's), for every collision-free neighbour
 p of the current pose, a ``SampleRecorder`` observer stores the multi-scale input x(M_t, p) and
 the oracle score s(M_t, p) = ObsSurf(M_t after measuring at p) - ObsSurf(M_t), measured with the
 ground-truth ray source of the episode's utility context. Episodes are the unit of work and of
@@ -12,6 +14,7 @@ samples.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
 import time
@@ -25,6 +28,16 @@ from l2s_mj.geometry import CameraSpec
 from l2s_mj.learning.dataset import DatasetManifest, EpisodeSamples, write_shard
 
 ORACLE = "oracle"
+LEARNED = "learned"
+POLICIES = (ORACLE, LEARNED)
+
+
+def file_sha256(path) -> str:
+    """Hex digest of a file (a policy checkpoint's identity in the manifest)."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError as error:
+        raise L2SError(f"datagen: checkpoint {path}: cannot read ({error.strerror})") from None
 
 
 @dataclass
@@ -40,10 +53,18 @@ class DatagenConfig:
     max_episodes: int | None = None
     render_backend: str = "render"
     ray_bin_deg: float | None = None
+    policy: str = ORACLE
+    checkpoint: str | None = None
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
             self.camera = CameraSpec(**self.camera)
+        if self.policy not in POLICIES:
+            raise L2SError(f"datagen: unknown --policy {self.policy!r}; choose one of {', '.join(POLICIES)}")
+        if self.policy == LEARNED and not self.checkpoint:
+            raise L2SError("datagen: --policy learned needs --checkpoint")
+        if self.policy == ORACLE and self.checkpoint:
+            raise L2SError("datagen: --checkpoint is only used with --policy learned")
         if self.samples <= 0:
             raise L2SError(f"datagen: --samples must be positive, got {self.samples}")
         if self.steps < 0:
@@ -64,10 +85,10 @@ class DatagenConfig:
             "steps": self.steps,
             "seed": self.seed,
             "camera": asdict(self.camera),
-            "utility": ORACLE,
+            "utility": self.policy,
             "utility_stride": self.utility_stride,
             "render_backend": self.render_backend,
-        }
+        } | ({"checkpoint_sha256": file_sha256(self.checkpoint)} if self.checkpoint else {})
 
 
 def episode_seed(base_seed: int, episode: int) -> int:
@@ -151,7 +172,7 @@ class SampleRecorder:
 
 
 def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
-    """Run episode ``episode`` of ``config`` with the oracle and return its samples."""
+    """Run episode ``episode`` of ``config`` with its policy and return its oracle-labelled samples."""
     import torch
 
     from l2s_mj.episode import EpisodeConfig, run_episode
@@ -162,7 +183,8 @@ def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
     recorder = SampleRecorder()
     episode_config = EpisodeConfig(
         scene=config.scene,
-        utility=ORACLE,
+        utility=config.policy,
+        checkpoint=config.checkpoint,
         steps=config.steps,
         seed=episode_seed(config.seed, episode),
         camera=config.camera,

@@ -301,14 +301,24 @@ class ShardedDataset:
         return hashlib.sha256(joined.encode()).hexdigest()
 
     def split(self, validation_fraction: float = 0.2, seed: int = 0) -> tuple["ShardSubset", "ShardSubset"]:
-        """(train, validation) split BY EPISODE: each episode's samples all go to one side."""
-        order = np.random.default_rng(seed).permutation(len(self.shards))
-        n_val = int(round(validation_fraction * len(self.shards)))
-        if len(self.shards) >= 2:
-            n_val = min(max(n_val, 1), len(self.shards) - 1)
-        val = sorted(order[:n_val].tolist())
-        train = sorted(order[n_val:].tolist())
-        return ShardSubset(self, train), ShardSubset(self, val)
+        """(train, validation) split BY EPISODE: each episode's samples all go to one side.
+
+        Each dataset folder is split on its own, so a folder's validation episodes stay the same
+        when other folders join it (a fine-tuned model is validated on the episodes its start
+        checkpoint never trained on).
+        """
+        groups: dict[str, list[int]] = {}
+        for index, shard in enumerate(self.shards):
+            groups.setdefault(shard.dataset, []).append(index)
+        train, val = [], []
+        for members in groups.values():
+            order = np.asarray(members)[np.random.default_rng(seed).permutation(len(members))]
+            n_val = int(round(validation_fraction * len(members)))
+            if len(members) >= 2:
+                n_val = min(max(n_val, 1), len(members) - 1)
+            val += order[:n_val].tolist()
+            train += order[n_val:].tolist()
+        return ShardSubset(self, sorted(train)), ShardSubset(self, sorted(val))
 
     def all(self) -> "ShardSubset":
         return ShardSubset(self, list(range(len(self.shards))))

@@ -52,11 +52,12 @@ def evaluate_checkpoint(checkpoint, data_dirs, device="cpu", batch_size: int = 5
     with torch.no_grad():
         penalty = weight_reg * float(weight_penalty(model))
     trained_on = set(meta.extra.get("dataset_hashes", []))
-    held_out = set(meta.extra.get("validation_episodes", []))
+    validation = meta.extra.get("validation_episodes", [])
     rows = []
     for root in data_dirs:
         dataset = ShardedDataset([root])
         check_input_layout(meta, layout_from_map_config(dataset.map_config))
+        held_out = set(validation.get(dataset.content_hash(), []) if isinstance(validation, dict) else validation)
         for name, subset in _row_subsets(dataset, trained_on, held_out):
             prediction, target = predict(model, meta, subset, batch_size, device, autocast_dtype)
             rows.append({"dataset": str(root), "name": name, **score_metrics(prediction, target, meta, penalty)})

@@ -24,7 +24,7 @@ import torch
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
 from l2s_mj.learning.dataset import ShardedDataset, episode_key
-from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, save_checkpoint
+from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, save_checkpoint
 
 STATE_FORMAT = "l2s-train-state"
 
@@ -43,6 +43,7 @@ class TrainConfig:
     device: str = "cpu"
     buffer_samples: int = 8192
     bfloat16: bool = False
+    init_checkpoint: str | None = None
     net: NetConfig = field(default_factory=NetConfig)
 
     def to_dict(self) -> dict:
@@ -119,7 +120,10 @@ def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = Tr
         code_version=code_version(),
         extra={
             "dataset_hashes": [m.content_hash() for m in dataset.manifests],
-            "validation_episodes": sorted(episode_key(s, e) for s, e in val_set.episodes()),
+            "validation_episodes": {
+                manifest.content_hash(): sorted(episode_key(s.scene, s.episode) for s in val_set.shards
+                                                if s.dataset == str(manifest.root))
+                for manifest in dataset.manifests},
             "train_samples": len(train_set),
             "validation_samples": len(val_set),
             "train_config": config.to_dict(),
@@ -128,7 +132,10 @@ def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = Tr
     )
     history: list[dict] = []
     best_val, best_epoch, bad_epochs, start_epoch = math.inf, -1, 0, 0
-    if resume and paths["state"].is_file():
+    resuming = resume and paths["state"].is_file()
+    if config.init_checkpoint and not resuming:
+        _initialise_from(model, meta, config)
+    if resuming:
         state = _load_state(paths["state"], meta, config)
         model.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
@@ -174,6 +181,21 @@ def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = Tr
             )
         stopped_early = bad_epochs >= config.patience
     return TrainResult(out, epoch + 1, best_epoch, best_val, history, stopped_early)
+
+
+def _initialise_from(model: ScoreNet, meta: CheckpointMeta, config: TrainConfig) -> None:
+    """Fine-tuning: start from a checkpoint's weights and keep its target normalisation."""
+    start, start_meta = load_checkpoint(config.init_checkpoint)
+    if start_meta.net != config.net:
+        raise L2SError(f"train: --init {config.init_checkpoint} is a {start_meta.net} network, "
+                       f"not the requested {config.net}")
+    if start_meta.input_layout and start_meta.input_layout != meta.input_layout:
+        raise L2SError(f"train: --init {config.init_checkpoint} was trained on another map input layout")
+    model.load_state_dict(start.state_dict())
+    meta.target_mean, meta.target_std = start_meta.target_mean, start_meta.target_std
+    meta.extra["init_checkpoint"] = {"path": str(config.init_checkpoint),
+                                     "manifest_hash": start_meta.manifest_hash,
+                                     "best_epoch": start_meta.extra.get("best_epoch")}
 
 
 def _output_paths(out: Path) -> dict[str, Path]:
