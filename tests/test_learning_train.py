@@ -212,3 +212,18 @@ def test_fine_tuning_starts_from_the_init_checkpoint(tmp_path):
                            "net": NetConfig(grid=GRID, blocks=1, units=1, features=4, hidden=(32, 16))})
     with pytest.raises(L2SError, match="init"):
         train([tmp_path / "first"], tmp_path / "other.pt", other, progress=False)
+
+
+def test_rho_is_undefined_when_every_oracle_score_is_equal(tmp_path):
+    model = ScoreNet(SMALL_NET).eval()
+    save_checkpoint(tmp_path / "model.pt", model, CheckpointMeta(net=SMALL_NET, input_layout=MAP_CONFIG["input_layout"]))
+    manifest = DatasetManifest.open_or_create(tmp_path / "data", MAP_CONFIG)
+    for episode in range(2):
+        samples = synthetic_episode("empty_city", episode)
+        samples.targets = np.zeros_like(samples.targets)
+        manifest.add(write_shard(tmp_path / "data", samples))
+    result = evaluate_checkpoint(tmp_path / "model.pt", [tmp_path / "data"])
+    (row,) = result["rows"]
+    assert row["spearman"] is None and row["constant_targets"] and row["samples"] == 96
+    assert "undefined" in markdown_table(result)
+    json.dumps(result, allow_nan=False)

@@ -36,12 +36,18 @@ def predict(model: ScoreNet, meta: CheckpointMeta, subset: ShardSubset, batch_si
 
 
 def score_metrics(prediction: np.ndarray, target: np.ndarray, meta: CheckpointMeta, penalty: float) -> dict:
-    """Spearman's rho and the paper's loss (normalised MSE + lambda ||theta||^2) of one dataset."""
+    """Spearman's rho and the paper's loss (normalised MSE + lambda ||theta||^2) of one dataset.
+
+    rho is None (undefined) when the oracle scores are all equal, e.g. episodes that never come
+    within sensor range of a surface; ``constant_targets`` says so.
+    """
     from scipy.stats import spearmanr
 
     mse = float(np.mean((meta.normalise(prediction) - meta.normalise(target)) ** 2))
-    rho = float(spearmanr(prediction, target).statistic) if len(target) > 1 else float("nan")
-    return {"spearman": rho, "mse": mse, "loss": mse + penalty, "samples": int(len(target))}
+    constant = len(target) < 2 or bool(np.all(target == target[0]))
+    rho = None if constant else float(spearmanr(prediction, target).statistic)
+    return {"spearman": rho, "constant_targets": constant, "mse": mse, "loss": mse + penalty,
+            "samples": int(len(target))}
 
 
 def evaluate_checkpoint(checkpoint, data_dirs, device="cpu", batch_size: int = 512,
@@ -82,6 +88,10 @@ def _row_subsets(dataset: ShardedDataset, trained_on: set, held_out: set):
         yield scene, ShardSubset(dataset, indices)
 
 
+def _rho_cell(row: dict) -> str:
+    return "undefined (all oracle scores equal)" if row["spearman"] is None else f"{row['spearman']:.3f}"
+
+
 def markdown_table(result: dict) -> str:
     """A table like the paper's Table 1: one column per dataset row, rows rho and loss."""
     rows = [r for r in result["rows"] if r["samples"]]
@@ -89,7 +99,7 @@ def markdown_table(result: dict) -> str:
         raise L2SError("eval-model: no samples to tabulate")
     header = "| | " + " | ".join(r["name"] for r in rows) + " |"
     rule = "| --- |" + " --- |" * len(rows)
-    rho = "| Spearman's rho | " + " | ".join(f"{r['spearman']:.3f}" for r in rows) + " |"
+    rho = "| Spearman's rho | " + " | ".join(_rho_cell(r) for r in rows) + " |"
     loss = "| Loss value | " + " | ".join(f"{r['loss']:.3f}" for r in rows) + " |"
     samples = "| Samples | " + " | ".join(str(r["samples"]) for r in rows) + " |"
     return "\n".join([header, rule, rho, loss, samples]) + "\n"
