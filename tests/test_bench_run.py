@@ -76,3 +76,20 @@ def test_local_ray_gives_the_same_numbers(tiny_run, tmp_path):
     for utility in ("oracle", "frontier"):
         assert via_ray["efficiency"]["default"][utility]["mean"] == pytest.approx(
             pooled["efficiency"]["default"][utility]["mean"], rel=1e-12)
+
+
+def test_a_rebuilt_scene_invalidates_its_episodes(tmp_path):
+    import shutil
+
+    from l2s_mj.benchmark.jobs import EpisodeJob
+    from l2s_mj.scenes import scene_directory
+
+    folder = tmp_path / "copy"
+    shutil.copytree(scene_directory("default"), folder)
+    config = parse_config(dict(TINY, scenes=[str(folder)]))
+    job = EpisodeJob(str(folder), "oracle", 0)
+    before = job.key(config)
+    assert job.key(config) == before
+    xml = folder / "scene.xml"
+    xml.write_text(xml.read_text().replace("</mujoco>", "<!-- rebuilt -->\n</mujoco>"))
+    assert job.key(config) != before

@@ -31,6 +31,7 @@ class EpisodeJob:
     def key(self, config: BenchConfig) -> str:
         """Hash of everything that changes this episode's result; a finished job with it is reused."""
         settings = {name: getattr(config, name) for name in EPISODE_KEYS}
+        settings["scene_xml_sha256"] = scene_digest(self.scene)
         if self.utility == "learned":
             settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
         payload = {"job": asdict(self), "settings": settings, "version": l2s_mj.__version__}
@@ -47,7 +48,15 @@ def checkpoint_digest(checkpoint: str | None) -> str | None:
     return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
 
 
-@functools.lru_cache(maxsize=8)
+def scene_digest(scene: str) -> str:
+    """Content hash of the scene's built ``scene.xml`` (a rebuilt scene invalidates its episodes)."""
+    from l2s_mj.scenes import scene_directory
+
+    path = scene_directory(scene) / "scene.xml"
+    return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=32)
 def _file_digest(path: str, mtime_ns: int) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 

@@ -127,9 +127,14 @@ def _is_current(directory: Path) -> bool:
 def load_scene(name_or_dir) -> Scene:
     """A scene by catalogue name (built on demand into scenes_mjcf/NAME, rebuilt when it was made by an
     older builder) or by folder path."""
+    return read_scene(scene_directory(name_or_dir))
+
+
+def scene_directory(name_or_dir) -> Path:
+    """The folder of a built scene (a catalogue scene is built or rebuilt there first, as ``load_scene``)."""
     path = Path(name_or_dir)
     if (path / "scene.json").is_file():
-        return read_scene(path)
+        return path
     name = str(name_or_dir)
     if name in SCENE_NAMES:
         directory = SCENES_ROOT / name
@@ -139,7 +144,7 @@ def load_scene(name_or_dir) -> Scene:
                 fcntl.flock(lock, fcntl.LOCK_EX)
                 if not _is_current(directory):
                     build_scene(name, directory)
-        return read_scene(directory)
+        return directory
     if path.exists() or "/" in name:
         raise L2SError(f"scene folder {path}: no scene.json (not a built scene)")
     raise L2SError(f"unknown scene {name!r}; known scenes: {', '.join(SCENE_NAMES)}")
