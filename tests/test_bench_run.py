@@ -93,3 +93,17 @@ def test_a_rebuilt_scene_invalidates_its_episodes(tmp_path):
     xml = folder / "scene.xml"
     xml.write_text(xml.read_text().replace("</mujoco>", "<!-- rebuilt -->\n</mujoco>"))
     assert job.key(config) != before
+
+
+def test_pose_heights_reads_every_trace(tiny_run):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("pose_heights", Path(__file__).parents[1] / "eval" / "pose_heights.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    config, out, _ = tiny_run
+    heights = module.pose_heights(out, ["oracle", "frontier"])
+    assert set(heights["default"]) == {"oracle", "frontier"}
+    assert all(len(values) == config.episodes and all(z > 0 for z in values) for values in heights["default"].values())
+    assert module.main([str(out / "missing")]) == 2
