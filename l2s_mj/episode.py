@@ -44,6 +44,7 @@ class EpisodeConfig:
     camera: CameraSpec = field(default_factory=CameraSpec)
     utility_stride: int = 8
     ray_bin_deg: float | None = None  # None: the mapping room's DEFAULT_RAY_BIN_DEG
+    ray_bin_statistic: str | None = None  # the ray kept per bin, "median" or "min"; None: the mapping room's default
     lazy: bool = True
     rerun_path: str | None = None
     rerun_every: int = 10
@@ -67,6 +68,13 @@ class EpisodeConfig:
             raise L2SError(f"episode: steps must be >= 0, got {self.steps}")
         if self.start_index < 0:
             raise L2SError(f"episode: start_index must be >= 0, got {self.start_index}")
+        from l2s_mj.mapping import DEFAULT_RAY_BIN_STATISTIC, RAY_BIN_STATISTICS
+
+        if self.ray_bin_statistic is None:
+            self.ray_bin_statistic = DEFAULT_RAY_BIN_STATISTIC
+        if self.ray_bin_statistic not in RAY_BIN_STATISTICS:
+            raise L2SError(f"episode: ray_bin_statistic {self.ray_bin_statistic!r} unknown "
+                           f"(choose from {', '.join(RAY_BIN_STATISTICS)})")
         if self.utility_stride < 1 or self.rerun_every < 1:
             raise L2SError("episode: utility_stride and rerun_every must be >= 1")
         from l2s_mj.sensor import SENSOR_NOISES
@@ -357,7 +365,7 @@ class World:
         """The rays a depth frame inserts into the map (the configured ray reduction)."""
         from l2s_mj.mapping import frame_rays
 
-        return frame_rays(frame, self.config.ray_bin_deg)
+        return frame_rays(frame, self.config.ray_bin_deg, self.config.ray_bin_statistic)
 
     def ground_truth_rays(self, pose):
         """Noise-free rays measured at ``pose`` (a Pose or [6]; the oracle's and datagen's ray source).

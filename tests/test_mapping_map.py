@@ -157,9 +157,37 @@ def test_ray_reduction_and_striding():
     depth = np.full((48, 64), 5.0)
     depth[10, 10] = 2.0
     rays = rays_from_depth(depth, Pose(5, 3, 2), spec)
-    reduced = reduce_rays(rays, 2.0)
+    reduced = reduce_rays(rays, 2.0, "min")
     assert 0 < len(reduced) < len(rays)
     assert reduced.ranges.min() == pytest.approx(rays.ranges[10 * 64 + 10])
+    median = reduce_rays(rays, 2.0, "median")
+    assert len(median) == len(reduced)
+    assert median.ranges.min() > 4.9
+    strided = stride_rays(rays, (48, 64), 4)
+    assert len(strided) == 12 * 16
+    assert np.allclose(strided.directions[0], rays.directions[2 * 64 + 2])
+
+
+def test_median_binning_keeps_the_middle_range_and_no_return_counts_as_farthest():
+    spec = CameraSpec(64, 48, 90.0)
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(4.0, 6.0, (48, 64))
+    no_return = np.zeros((48, 64), bool)
+    no_return[:6] = True
+    rays = rays_from_depth(depth, Pose(0, 0, 0), spec, no_return=no_return)
+    reduced = reduce_rays(rays, 5.0, "median")
+    yaw = np.floor((np.degrees(np.arctan2(rays.directions[:, 1], rays.directions[:, 0])) + 180.0) / 5.0)
+    pitch = np.floor((np.degrees(np.arcsin(np.clip(rays.directions[:, 2], -1, 1))) + 90.0) / 5.0)
+    keys = np.where(rays.no_return, np.inf, rays.ranges)
+    for kept in range(len(reduced)):
+        kept_yaw = np.floor((np.degrees(np.arctan2(reduced.directions[kept, 1], reduced.directions[kept, 0])) + 180.0) / 5.0)
+        kept_pitch = np.floor((np.degrees(np.arcsin(np.clip(reduced.directions[kept, 2], -1, 1))) + 90.0) / 5.0)
+        members = np.sort(keys[(yaw == kept_yaw) & (pitch == kept_pitch)])
+        kept_key = np.inf if reduced.no_return[kept] else reduced.ranges[kept]
+        assert kept_key == members[(len(members) - 1) // 2]
+    assert reduced.no_return.any() and not reduced.no_return.all()
+    with pytest.raises(L2SError, match="statistic"):
+        reduce_rays(rays, 5.0, "mean")
     strided = stride_rays(rays, (48, 64), 4)
     assert len(strided) == 12 * 16
     assert np.allclose(strided.directions[0], rays.directions[2 * 64 + 2])
@@ -167,7 +195,8 @@ def test_ray_reduction_and_striding():
 
 @pytest.mark.parametrize("pose", [Pose(5, 3, 2, 0.0), Pose(5, 3, 2, 235.0), Pose(5, 3, 2, -40.0),
                                   Pose(5, 3, 2, 95.0, 12.0, 4.0)])
-def test_binned_frame_rays_equal_reducing_the_full_bundle(pose):
+@pytest.mark.parametrize("statistic", ["median", "min"])
+def test_binned_frame_rays_equal_reducing_the_full_bundle(pose, statistic):
     from l2s_mj.sensor.camera import DepthFrame
 
     spec = CameraSpec(160, 120, 90.0)
@@ -177,7 +206,7 @@ def test_binned_frame_rays_equal_reducing_the_full_bundle(pose):
     dropped = rng.random((120, 160)) < 0.1
     planar[no_return | dropped] = np.nan
     frame = DepthFrame(planar, no_return, dropped, pose, spec)
-    expected, binned = reduce_rays(frame.to_rays(), 1.0), frame_rays(frame, 1.0)
+    expected, binned = reduce_rays(frame.to_rays(), 1.0, statistic), frame_rays(frame, 1.0, statistic)
     assert len(binned) == len(expected) > 0
     assert np.array_equal(binned.ranges, expected.ranges)
     assert np.array_equal(binned.no_return, expected.no_return)

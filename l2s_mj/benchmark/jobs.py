@@ -10,6 +10,7 @@ from pathlib import Path
 
 import l2s_mj
 from l2s_mj.benchmark.config import BenchConfig
+from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
 
 EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy")
 
@@ -32,6 +33,7 @@ class EpisodeJob:
         """Hash of everything that changes this episode's result; a finished job with it is reused."""
         settings = {name: getattr(config, name) for name in EPISODE_KEYS}
         settings["scene_xml_sha256"] = scene_digest(self.scene)
+        settings["ray_reduction"] = [DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC]
         if self.utility == "learned":
             settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
         payload = {"job": asdict(self), "settings": settings, "version": l2s_mj.__version__}

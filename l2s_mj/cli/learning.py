@@ -25,6 +25,8 @@ def register(subparsers) -> None:
     datagen.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view in degrees")
     datagen.add_argument("--ray-bin-deg", type=float, default=None,
                          help="bin depth rays on a yaw/pitch grid of this many degrees (default: the map's)")
+    datagen.add_argument("--ray-bin-statistic", default=None,
+                         help="the ray kept per bin: median range (default) or minimum range (the authors')")
     datagen.add_argument("--policy", default="oracle", help="utility that drives the episodes: oracle "
                          "(the paper) or learned (DAgger-style on-policy states; needs --checkpoint)")
     datagen.add_argument("--checkpoint", default=None, help="weights of the learned policy")
@@ -71,7 +73,8 @@ def run_datagen_command(args) -> int:
         raise L2SError(f"datagen: --workers must be >= 1, got {args.workers}")
     config = DatagenConfig(scene=args.scene, samples=args.samples, steps=args.steps, seed=args.seed,
                            camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes,
-                           ray_bin_deg=args.ray_bin_deg, policy=args.policy, checkpoint=args.checkpoint)
+                           ray_bin_deg=args.ray_bin_deg,
+                           ray_bin_statistic=args.ray_bin_statistic, policy=args.policy, checkpoint=args.checkpoint)
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet)
     print(json.dumps({
         "out": str(result.out), "samples": result.samples, "episodes": result.episodes,

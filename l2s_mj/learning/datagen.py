@@ -53,6 +53,7 @@ class DatagenConfig:
     max_episodes: int | None = None
     render_backend: str = "render"
     ray_bin_deg: float | None = None
+    ray_bin_statistic: str | None = None
     policy: str = ORACLE
     checkpoint: str | None = None
 
@@ -77,6 +78,13 @@ class DatagenConfig:
             self.ray_bin_deg = DEFAULT_RAY_BIN_DEG
         if self.ray_bin_deg is not None and not self.ray_bin_deg > 0:
             raise L2SError(f"datagen: --ray-bin-deg must be positive, got {self.ray_bin_deg}")
+        from l2s_mj.mapping import DEFAULT_RAY_BIN_STATISTIC, RAY_BIN_STATISTICS
+
+        if self.ray_bin_statistic is None:
+            self.ray_bin_statistic = DEFAULT_RAY_BIN_STATISTIC
+        if self.ray_bin_statistic not in RAY_BIN_STATISTICS:
+            raise L2SError(f"datagen: --ray-bin-statistic {self.ray_bin_statistic!r} unknown "
+                           f"(choose from {', '.join(RAY_BIN_STATISTICS)})")
 
     def generator_settings(self, scene_name: str) -> dict:
         """The settings recorded in the manifest; a resumed run must match them."""
@@ -96,7 +104,7 @@ def episode_seed(base_seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([int(base_seed), int(episode), 0x4C32]).generate_state(1)[0] >> 1)
 
 
-def map_configuration(voxel_size: float, ray_bin_deg: float | None) -> dict:
+def map_configuration(voxel_size: float, ray_bin_deg: float | None, ray_bin_statistic: str) -> dict:
     """The map configuration that datagen records in the manifest (and training in checkpoints)."""
     from l2s_mj.learning.model import multiscale_layout
     from l2s_mj.mapping import MultiScaleConfig, SensorModel
@@ -107,6 +115,7 @@ def map_configuration(voxel_size: float, ray_bin_deg: float | None) -> dict:
         "input_layout": multiscale_layout(multiscale, voxel_size),
         "sensor_model": _plain(asdict(SensorModel())),
         "ray_bin_deg": ray_bin_deg,
+        "ray_bin_statistic": ray_bin_statistic,
     }
 
 
@@ -191,6 +200,7 @@ def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
         utility_stride=config.utility_stride,
         render_backend=config.render_backend,
         ray_bin_deg=config.ray_bin_deg,
+        ray_bin_statistic=config.ray_bin_statistic,
     )
     run_episode(episode_config, observer=recorder)
     return recorder.samples(load_scene(config.scene).name, episode, time.perf_counter() - started)
@@ -318,7 +328,7 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
     out = Path(out)
     scene = load_scene(config.scene)
     scene_name = scene.name
-    manifest = DatasetManifest.open_or_create(out, map_configuration(scene.voxel_size, config.ray_bin_deg),
+    manifest = DatasetManifest.open_or_create(out, map_configuration(scene.voxel_size, config.ray_bin_deg, config.ray_bin_statistic),
                                               config.generator_settings(scene_name))
     finished = manifest.finished_episodes(scene_name)
     runner = _RayRunner(config, ray_address) if ray_address else _PoolRunner(config, max(1, workers or os.cpu_count() or 1))

@@ -19,6 +19,13 @@ from l2s_mj.geometry import CameraSpec, Pose, Rays
 # (eval/bench_step.py) cannot be met with 307,200 rays per candidate. Binning keeps 95.4 % of
 # the full-resolution voxel states.
 DEFAULT_RAY_BIN_DEG = 1.0
+# The ray kept per bin. The authors kept the minimum range; under the paper's depth noise (sigma up
+# to 1 m on 0.4 m voxels) the minimum of a bin's ~7 noisy pixels sits about 1.35 sigma in front of
+# the surface, and the learned utility lost efficiency on such maps (washington1, high noise, 6
+# episodes: 0.70 of noise-free with the minimum, 0.90 with the median). The median is unbiased,
+# and on noise-free depth it differs from the minimum only in bins across a depth edge.
+RAY_BIN_STATISTICS = ("median", "min")
+DEFAULT_RAY_BIN_STATISTIC = "median"
 
 
 def rays_from_depth(depth, pose: Pose, spec: CameraSpec, no_return=None) -> Rays:
@@ -88,25 +95,74 @@ def _bin_keys(directions, ranges, no_return, bin_deg, n_yaw, n_pitch):
 
 
 @njit(cache=True)
-def _bin_minimum(bins, keys, n_bins):
-    """Indices (sorted) of the first ray with the minimum key in each occupied bin."""
-    best = np.full(n_bins, -1, np.int64)
+def _bin_select(bins, keys, n_bins, median):
+    """Indices (sorted) of one ray per occupied bin: the median-key ray (the lower middle, ties
+    by index) when ``median``, else the first ray with the minimum key."""
+    starts = np.zeros(n_bins + 1, np.int64)
+    for i in range(bins.shape[0]):
+        if bins[i] >= 0:
+            starts[bins[i] + 1] += 1
+    occupied = 0
+    for b in range(n_bins):
+        occupied += starts[b + 1] > 0
+        starts[b + 1] += starts[b]
+    order = np.empty(starts[n_bins], np.int64)
+    fill = starts[:n_bins].copy()
     for i in range(bins.shape[0]):
         b = bins[i]
-        if b >= 0 and (best[b] < 0 or keys[i] < keys[best[b]]):
-            best[b] = i
-    chosen = best[best >= 0]
+        if b >= 0:
+            order[fill[b]] = i
+            fill[b] += 1
+    chosen = np.empty(occupied, np.int64)
+    largest = 0
+    for b in range(n_bins):
+        largest = max(largest, starts[b + 1] - starts[b])
+    ranked_keys = np.empty(largest, keys.dtype)
+    ranked = np.empty(largest, np.int64)
+    k = 0
+    for b in range(n_bins):
+        first, end = starts[b], starts[b + 1]
+        if first == end:
+            continue
+        if median:
+            count = 0
+            for j in range(first, end):
+                i = order[j]
+                slot = count
+                while slot > 0 and ranked_keys[slot - 1] > keys[i]:
+                    ranked_keys[slot] = ranked_keys[slot - 1]
+                    ranked[slot] = ranked[slot - 1]
+                    slot -= 1
+                ranked_keys[slot] = keys[i]
+                ranked[slot] = i
+                count += 1
+            chosen[k] = ranked[(count - 1) // 2]
+        else:
+            best = order[first]
+            for j in range(first + 1, end):
+                if keys[order[j]] < keys[best]:
+                    best = order[j]
+            chosen[k] = best
+        k += 1
     chosen.sort()
     return chosen
 
 
-def reduce_rays(rays: Rays, bin_deg: float | None) -> Rays:
-    """One ray per world yaw/pitch bin of ``bin_deg`` degrees: the one with the minimum range.
+def _check_statistic(statistic: str) -> bool:
+    """True for the median, False for the minimum; anything else is an error."""
+    if statistic not in RAY_BIN_STATISTICS:
+        raise L2SError(f"ray bin statistic {statistic!r}: unknown (choose from {', '.join(RAY_BIN_STATISTICS)})")
+    return statistic == "median"
+
+
+def reduce_rays(rays: Rays, bin_deg: float | None, statistic: str = DEFAULT_RAY_BIN_STATISTIC) -> Rays:
+    """One ray per world yaw/pitch bin of ``bin_deg`` degrees: the one with the median range
+    (``statistic="median"``; no return counts as the farthest) or the minimum range ("min").
 
     The kept ray is a real pixel (its own direction and range), so every hit stays on a measured
-    surface point; a bin of only no-return rays keeps its first one; dropped rays are ignored.
-    ``bin_deg=None`` keeps every ray (full resolution).
+    surface point; dropped rays are ignored. ``bin_deg=None`` keeps every ray (full resolution).
     """
+    median = _check_statistic(statistic)
     if bin_deg is None:
         return rays
     if not (np.isfinite(bin_deg) and 0 < bin_deg <= 90):
@@ -115,7 +171,7 @@ def reduce_rays(rays: Rays, bin_deg: float | None) -> Rays:
     n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
     bins, keys = _bin_keys(np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
                            np.ascontiguousarray(rays.no_return), float(bin_deg), n_yaw, n_pitch)
-    return subset_rays(rays, _bin_minimum(bins, keys, n_yaw * n_pitch))
+    return subset_rays(rays, _bin_select(bins, keys, n_yaw * n_pitch, median))
 
 
 @functools.lru_cache(maxsize=16)
@@ -136,38 +192,29 @@ def _level_camera_bins(spec: CameraSpec, bin_deg: float):
 
 
 @njit(cache=True)
-def _level_bin_minimum(planar, no_return, dropped, norms, azimuth, pitch_bins, yaw_deg, bin_deg, n_yaw, n_bins):
-    """Sorted pixel indices of the minimum-range ray per world yaw/pitch bin, and their ranges
-    (``azimuth`` in [0, 360], ``yaw_deg`` in [0, 360))."""
-    best = np.full(n_bins, -1, np.int64)
-    best_range = np.full(n_bins, np.inf, np.float32)
+def _level_bin_keys(planar, no_return, dropped, norms, azimuth, pitch_bins, yaw_deg, bin_deg, n_yaw):
+    """Per pixel of a level camera: its world yaw/pitch bin (-1 if dropped) and its range (+inf
+    for no return); ``azimuth`` in [0, 360], ``yaw_deg`` in [0, 360)."""
+    bins = np.full(planar.shape[0], -1, np.int64)
+    keys = np.full(planar.shape[0], np.inf, np.float32)
     for i in range(planar.shape[0]):
         if dropped[i]:
             continue
-        if no_return[i]:
-            r = np.float32(np.inf)
-        else:
+        if not no_return[i]:
             r = np.float32(planar[i] * norms[i])
             if not (math.isfinite(r) and r > 0.0):
                 continue
+            keys[i] = r
         yaw = azimuth[i] + yaw_deg
         if yaw >= 360.0:
             yaw -= 360.0
-        b = pitch_bins[i] * n_yaw + min(int(yaw / bin_deg), n_yaw - 1)
-        if best[b] < 0 or r < best_range[b]:
-            best[b] = i
-            best_range[b] = r
-    chosen = best[best >= 0]
-    chosen.sort()
-    ranges = np.empty(chosen.shape[0], np.float32)
-    for k in range(chosen.shape[0]):
-        i = chosen[k]
-        ranges[k] = np.inf if no_return[i] else np.float32(planar[i] * norms[i])
-    return chosen, ranges
+        bins[i] = pitch_bins[i] * n_yaw + min(int(yaw / bin_deg), n_yaw - 1)
+    return bins, keys
 
 
-def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, bin_deg: float) -> Rays:
-    """``reduce_rays(rays of the depth image, bin_deg)`` straight from the image [H, W].
+def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, bin_deg: float,
+                      statistic: str = DEFAULT_RAY_BIN_STATISTIC) -> Rays:
+    """``reduce_rays(rays of the depth image, bin_deg, statistic)`` straight from the image [H, W].
 
     For a level camera (pitch = roll = 0, all the planner's poses) the bins come from per-pixel
     angles cached per camera, and only the kept rays get world directions: no per-pixel
@@ -179,6 +226,7 @@ def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, 
         raise L2SError(f"depth: expected shape ({spec.height}, {spec.width}), got {planar.shape}")
     if not (np.isfinite(bin_deg) and 0 < bin_deg <= 90):
         raise L2SError(f"reduce_rays: bin_deg must be in (0, 90], got {bin_deg}")
+    median = _check_statistic(statistic)
     no_return = np.asarray(no_return, dtype=bool).reshape(-1)
     dropped = np.asarray(dropped, dtype=bool).reshape(-1)
     units, norms, azimuth, pitch_bins = _level_camera_bins(spec, float(bin_deg))
@@ -188,22 +236,23 @@ def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, 
         ranges[free] = np.inf
         ranges[dropped] = np.nan
         rays = Rays(pose.position, units @ pose.rotation().T.astype(np.float32), ranges, free)
-        return reduce_rays(rays, bin_deg)
+        return reduce_rays(rays, bin_deg, statistic)
     n_yaw = int(math.ceil(360.0 / bin_deg))
     n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
-    chosen, ranges = _level_bin_minimum(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return,
-                                        dropped, norms, azimuth, pitch_bins, float(pose.yaw) % 360.0, float(bin_deg),
-                                        n_yaw, n_yaw * n_pitch)
+    bins, keys = _level_bin_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return, dropped, norms,
+                                 azimuth, pitch_bins, float(pose.yaw) % 360.0, float(bin_deg), n_yaw)
+    chosen = _bin_select(bins, keys, n_yaw * n_pitch, median)
     directions = units[chosen] @ pose.rotation().T.astype(np.float32)
-    return Rays(pose.position, directions, ranges, no_return[chosen])
+    return Rays(pose.position, directions, keys[chosen], no_return[chosen])
 
 
-def frame_rays(frame, bin_deg: float | None) -> Rays:
-    """The rays a depth frame inserts into the map under the ray reduction ``bin_deg``.
+def frame_rays(frame, bin_deg: float | None, statistic: str = DEFAULT_RAY_BIN_STATISTIC) -> Rays:
+    """The rays a depth frame inserts into the map under the ray reduction ``bin_deg``/``statistic``.
 
     ``frame`` is the sensor's depth frame (planar, no_return, dropped, pose, spec and to_rays()):
     its full-resolution rays for ``bin_deg=None``, else ``binned_depth_rays``.
     """
     if bin_deg is None:
+        _check_statistic(statistic)
         return frame.to_rays()
-    return binned_depth_rays(frame.planar, frame.no_return, frame.dropped, frame.pose, frame.spec, bin_deg)
+    return binned_depth_rays(frame.planar, frame.no_return, frame.dropped, frame.pose, frame.spec, bin_deg, statistic)
