@@ -455,7 +455,7 @@ class Explorer:
         self.candidate_set = CandidateSet(self.lattice, self.scene.bounds_min, self.scene.bounds_max,
                                           self.config.max_visits)
         self.candidate_set.add(self.lattice.keys(self.start_pose))
-        self.selector = GreedySelector(self._score, lazy=self.config.lazy)
+        self.selector = GreedySelector(self._score, lazy=self.config.lazy, rescore_batch=self.utility.rescore_batch)
         self.t = 0
         self.poses: list[np.ndarray] = []
         self.obs_surf: list[float] = []

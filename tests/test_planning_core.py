@@ -87,7 +87,7 @@ def coverage_problem(seed=0, poses=40, items=300):
     return sees, weights
 
 
-def run_greedy(lazy, steps=15):
+def run_greedy(lazy, steps=15, rescore_batch=1):
     sees, weights = coverage_problem()
     lattice = PoseLattice()
     candidates = CandidateSet(lattice, [-1e3] * 3, [1e3] * 3, max_visits=2)
@@ -98,7 +98,7 @@ def run_greedy(lazy, steps=15):
         rows = np.rint(poses[:, 0] / 3.0).astype(int)
         return (sees[rows] & ~covered).astype(float) @ weights
 
-    selector = GreedySelector(score, lazy=lazy)
+    selector = GreedySelector(score, lazy=lazy, rescore_batch=rescore_batch)
     chosen = []
     for step in range(steps):
         index = selector.select(candidates, step)
@@ -115,6 +115,15 @@ def test_lazy_greedy_equals_exact_on_a_submodular_function_and_saves_scores():
     assert exact_stats.saved == 0
     assert lazy_stats.exhaustive == exact_stats.exhaustive
     assert 0 < lazy_stats.saved < lazy_stats.exhaustive
+
+
+def test_batched_lazy_rescoring_keeps_the_exact_choice():
+    batched_choice, batched_stats = run_greedy(True, rescore_batch=4)
+    lazy_choice, lazy_stats = run_greedy(True)
+    assert batched_choice == lazy_choice == run_greedy(False)[0]
+    assert lazy_stats.scored <= batched_stats.scored < batched_stats.exhaustive
+    with pytest.raises(L2SError, match="rescore_batch"):
+        GreedySelector(lambda poses: np.zeros(len(poses)), rescore_batch=0)
 
 
 def test_no_candidates_left_is_an_error():

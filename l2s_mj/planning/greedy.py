@@ -3,7 +3,9 @@
 Lazy evaluation treats each candidate's cached score as an upper bound on its current score
 (true for a submodular utility such as the oracle: a view never gains from a fuller map). The
 best candidate by cached score is re-scored until the best one is fresh, i.e. scored on the
-current map; new candidates are scored in one batch first. Ties go to the earliest candidate,
+current map; new candidates are scored in one batch first. ``rescore_batch`` > 1 re-scores the
+best stale candidates that many at a time (for a utility whose batch costs about one pose, as a
+ConvNet's on a CPU); tighter bounds never change the choice while the bound holds. Ties go to the earliest candidate,
 in both modes, so lazy and exact greedy choose the same pose whenever the bound holds.
 """
 
@@ -40,9 +42,12 @@ class SelectionStats:
 class GreedySelector:
     """Pick ``argmax_p u(M_t, p)`` over a ``CandidateSet``; ``lazy`` re-scores only as needed."""
 
-    def __init__(self, score: ScoreFn, lazy: bool = True):
+    def __init__(self, score: ScoreFn, lazy: bool = True, rescore_batch: int = 1):
+        if int(rescore_batch) != rescore_batch or rescore_batch < 1:
+            raise L2SError(f"planner: rescore_batch must be a positive integer, got {rescore_batch}")
         self._score = score
         self.lazy = bool(lazy)
+        self.rescore_batch = int(rescore_batch)
         self.stats = SelectionStats()
 
     def _evaluate(self, candidates: CandidateSet, indices: np.ndarray, step: int) -> None:
@@ -71,4 +76,9 @@ class GreedySelector:
             best = int(active[np.argmax(candidates.score[active])])
             if candidates.scored_at[best] == step:
                 return best
-            self._evaluate(candidates, np.array([best]), step)
+            if self.rescore_batch == 1:
+                self._evaluate(candidates, np.array([best]), step)
+                continue
+            stale = active[candidates.scored_at[active] != step]
+            ranked = stale[np.argsort(-candidates.score[stale], kind="stable")]
+            self._evaluate(candidates, ranked[:self.rescore_batch], step)

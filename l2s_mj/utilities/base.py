@@ -33,6 +33,7 @@ class Utility(ABC):
     """Scores candidate poses against the current map: ``score(map, poses [K, 6]) -> float64 [K]``."""
 
     name = ""
+    rescore_batch = 1  # poses the lazy planner re-scores at a time (more where a batch costs about one)
 
     def score(self, voxel_map, poses) -> np.ndarray:
         poses = check_poses(poses)
