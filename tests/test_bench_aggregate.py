@@ -54,11 +54,24 @@ def test_obs_surf_curves_average_over_episodes():
         ({"name": "x", "scenes": ["default"], "utilities": ["frontier"]}, "must include 'oracle'"),
         ({"name": "x", "scenes": ["default"], "utilities": ["oracle"], "noise_levels": ["loud"]}, "unknown noise"),
         ({"name": "x", "scenes": ["default"], "utilities": ["oracle"], "spearman_episodes": -1}, "spearman_episodes"),
+        ({"name": "x", "scenes": ["default"], "utilities": ["oracle"], "episodes": 2, "noise_episodes": 3},
+         "noise_episodes"),
     ],
 )
 def test_bad_configs_name_the_problem(raw, message):
     with pytest.raises(L2SError, match=message):
         parse_config(raw)
+
+
+def test_noise_cases_run_from_the_first_noise_episodes_starts():
+    from l2s_mj.benchmark.jobs import plan_jobs
+
+    config = parse_config({"name": "x", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 3,
+                           "noise_levels": ["medium", "stereo"], "noise_utilities": ["frontier"], "noise_episodes": 2})
+    jobs = plan_jobs(config)
+    assert sum(job.noise == "none" for job in jobs) == 6
+    assert sorted({job.start_index for job in jobs if job.noise != "none"}) == [0, 1]
+    assert sum(job.noise != "none" for job in jobs) == 4
 
 
 def test_a_new_learned_checkpoint_invalidates_only_learned_episodes(tmp_path):

@@ -28,6 +28,7 @@ class BenchConfig:
     hfov_deg: float = 90.0
     noise_levels: tuple[str, ...] = ()
     noise_utilities: tuple[str, ...] = ()
+    noise_episodes: int | None = None  # noise cases run from the first this many starts (None: all)
     spearman_data: tuple[str, ...] = field(default=())
     spearman_episodes: int = 0
     spearman_seed: int = 100
@@ -107,5 +108,7 @@ def _validate(config: BenchConfig, source: str) -> None:
     for key in ("episodes", "steps", "width", "height"):
         if int(getattr(config, key)) < 1:
             raise L2SError(f"config {source}: {key} must be >= 1")
+    if config.noise_episodes is not None and not 1 <= int(config.noise_episodes) <= int(config.episodes):
+        raise L2SError(f"config {source}: noise_episodes must be between 1 and episodes ({config.episodes})")
     if int(config.spearman_episodes) < 0:
         raise L2SError(f"config {source}: spearman_episodes must be >= 0")

@@ -64,11 +64,15 @@ def _file_digest(path: str, mtime_ns: int) -> str:
 
 
 def plan_jobs(config: BenchConfig) -> list[EpisodeJob]:
-    """Every episode of the config: all utilities noise-free, then the noise cases."""
+    """Every episode of the config: all utilities noise-free, then the noise cases (from the first
+    ``noise_episodes`` starts)."""
+    noise_episodes = config.episodes if config.noise_episodes is None else config.noise_episodes
     jobs = []
     for scene in config.scenes:
         for start in range(config.episodes):
             jobs += [EpisodeJob(scene, utility, start) for utility in config.utilities]
+            if start >= noise_episodes:
+                continue
             jobs += [
                 EpisodeJob(scene, utility, start, noise)
                 for noise in config.noise_levels
