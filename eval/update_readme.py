@@ -25,7 +25,8 @@ def results_table(results: dict) -> tuple[str, dict]:
     scenes = list(efficiency)
     lines = [
         f"Config `{config['name']}`: {config['episodes']} episodes x {config['steps']} steps per scene and utility, "
-        f"camera {config['width']}x{config['height']}, {results['machine']['cores']} cores, "
+        f"camera {config['width']}x{config['height']}, {results['machine']['cores']} cores "
+        f"({results['machine'].get('cpu') or 'unknown CPU'}), "
         f"wall time {results['wall_time_s']:.0f} s, commit `{(results['git_commit'] or '')[:10]}`. "
         "Efficiency normalised by the oracle (mean ± std over episodes); time per step in seconds.",
         "",
