@@ -68,13 +68,9 @@ class EpisodeConfig:
             raise L2SError(f"episode: steps must be >= 0, got {self.steps}")
         if self.start_index < 0:
             raise L2SError(f"episode: start_index must be >= 0, got {self.start_index}")
-        from l2s_mj.mapping import DEFAULT_RAY_BIN_STATISTIC, RAY_BIN_STATISTICS
+        from l2s_mj.mapping import resolve_ray_bin_statistic
 
-        if self.ray_bin_statistic is None:
-            self.ray_bin_statistic = DEFAULT_RAY_BIN_STATISTIC
-        if self.ray_bin_statistic not in RAY_BIN_STATISTICS:
-            raise L2SError(f"episode: ray_bin_statistic {self.ray_bin_statistic!r} unknown "
-                           f"(choose from {', '.join(RAY_BIN_STATISTICS)})")
+        self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
         if self.utility_stride < 1 or self.rerun_every < 1:
             raise L2SError("episode: utility_stride and rerun_every must be >= 1")
         from l2s_mj.sensor import SENSOR_NOISES

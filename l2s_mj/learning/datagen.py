@@ -78,13 +78,9 @@ class DatagenConfig:
             self.ray_bin_deg = DEFAULT_RAY_BIN_DEG
         if self.ray_bin_deg is not None and not self.ray_bin_deg > 0:
             raise L2SError(f"datagen: --ray-bin-deg must be positive, got {self.ray_bin_deg}")
-        from l2s_mj.mapping import DEFAULT_RAY_BIN_STATISTIC, RAY_BIN_STATISTICS
+        from l2s_mj.mapping import resolve_ray_bin_statistic
 
-        if self.ray_bin_statistic is None:
-            self.ray_bin_statistic = DEFAULT_RAY_BIN_STATISTIC
-        if self.ray_bin_statistic not in RAY_BIN_STATISTICS:
-            raise L2SError(f"datagen: --ray-bin-statistic {self.ray_bin_statistic!r} unknown "
-                           f"(choose from {', '.join(RAY_BIN_STATISTICS)})")
+        self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
 
     def generator_settings(self, scene_name: str) -> dict:
         """The settings recorded in the manifest; a resumed run must match them."""
@@ -328,8 +324,8 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
     out = Path(out)
     scene = load_scene(config.scene)
     scene_name = scene.name
-    manifest = DatasetManifest.open_or_create(out, map_configuration(scene.voxel_size, config.ray_bin_deg, config.ray_bin_statistic),
-                                              config.generator_settings(scene_name))
+    map_config = map_configuration(scene.voxel_size, config.ray_bin_deg, config.ray_bin_statistic)
+    manifest = DatasetManifest.open_or_create(out, map_config, config.generator_settings(scene_name))
     finished = manifest.finished_episodes(scene_name)
     runner = _RayRunner(config, ray_address) if ray_address else _PoolRunner(config, max(1, workers or os.cpu_count() or 1))
     cores = runner.slots

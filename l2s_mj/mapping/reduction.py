@@ -21,8 +21,9 @@ from l2s_mj.geometry import CameraSpec, Pose, Rays
 DEFAULT_RAY_BIN_DEG = 1.0
 # The ray kept per bin. The authors kept the minimum range; under the paper's depth noise (sigma up
 # to 1 m on 0.4 m voxels) the minimum of a bin's ~7 noisy pixels sits about 1.35 sigma in front of
-# the surface, and the learned utility lost efficiency on such maps (washington1, high noise, 6
-# episodes: 0.70 of noise-free with the minimum, 0.90 with the median). The median is unbiased,
+# the surface, and the learned utility lost efficiency on such maps (eval/bench_bin_statistic.py:
+# washington1, high noise, 6 starts: 0.70 of noise-free with the minimum, 0.92 with the median,
+# eval/results/bench_bin_statistic.json). The median is unbiased,
 # and on noise-free depth it differs from the minimum only in bins across a depth edge.
 RAY_BIN_STATISTICS = ("median", "min")
 DEFAULT_RAY_BIN_STATISTIC = "median"
@@ -95,16 +96,31 @@ def _bin_keys(directions, ranges, no_return, bin_deg, n_yaw, n_pitch):
 
 
 @njit(cache=True)
-def _bin_select(bins, keys, n_bins, median):
-    """Indices (sorted) of one ray per occupied bin: the median-key ray (the lower middle, ties
-    by index) when ``median``, else the first ray with the minimum key."""
+def _bin_minimum(bins, keys, n_bins):
+    """Indices (sorted) of the first ray with the minimum key in each occupied bin."""
+    best = np.full(n_bins, -1, np.int64)
+    for i in range(bins.shape[0]):
+        b = bins[i]
+        if b >= 0 and (best[b] < 0 or keys[i] < keys[best[b]]):
+            best[b] = i
+    chosen = best[best >= 0]
+    chosen.sort()
+    return chosen
+
+
+@njit(cache=True)
+def _bin_median(bins, keys, n_bins):
+    """Indices (sorted) of the median-key ray (the lower middle, ties by index) of each occupied
+    bin: a counting sort of the rays by bin, then an insertion sort of each bin's few keys."""
     starts = np.zeros(n_bins + 1, np.int64)
     for i in range(bins.shape[0]):
         if bins[i] >= 0:
             starts[bins[i] + 1] += 1
     occupied = 0
+    largest = 0
     for b in range(n_bins):
         occupied += starts[b + 1] > 0
+        largest = max(largest, starts[b + 1])
         starts[b + 1] += starts[b]
     order = np.empty(starts[n_bins], np.int64)
     fill = starts[:n_bins].copy()
@@ -114,9 +130,6 @@ def _bin_select(bins, keys, n_bins, median):
             order[fill[b]] = i
             fill[b] += 1
     chosen = np.empty(occupied, np.int64)
-    largest = 0
-    for b in range(n_bins):
-        largest = max(largest, starts[b + 1] - starts[b])
     ranked_keys = np.empty(largest, keys.dtype)
     ranked = np.empty(largest, np.int64)
     k = 0
@@ -124,35 +137,38 @@ def _bin_select(bins, keys, n_bins, median):
         first, end = starts[b], starts[b + 1]
         if first == end:
             continue
-        if median:
-            count = 0
-            for j in range(first, end):
-                i = order[j]
-                slot = count
-                while slot > 0 and ranked_keys[slot - 1] > keys[i]:
-                    ranked_keys[slot] = ranked_keys[slot - 1]
-                    ranked[slot] = ranked[slot - 1]
-                    slot -= 1
-                ranked_keys[slot] = keys[i]
-                ranked[slot] = i
-                count += 1
-            chosen[k] = ranked[(count - 1) // 2]
-        else:
-            best = order[first]
-            for j in range(first + 1, end):
-                if keys[order[j]] < keys[best]:
-                    best = order[j]
-            chosen[k] = best
+        count = 0
+        for j in range(first, end):
+            i = order[j]
+            slot = count
+            while slot > 0 and ranked_keys[slot - 1] > keys[i]:
+                ranked_keys[slot] = ranked_keys[slot - 1]
+                ranked[slot] = ranked[slot - 1]
+                slot -= 1
+            ranked_keys[slot] = keys[i]
+            ranked[slot] = i
+            count += 1
+        chosen[k] = ranked[(count - 1) // 2]
         k += 1
     chosen.sort()
     return chosen
 
 
-def _check_statistic(statistic: str) -> bool:
-    """True for the median, False for the minimum; anything else is an error."""
+def _bin_select(bins, keys, n_bins: int, statistic: str):
+    """Sorted indices of the ray each occupied bin keeps under ``statistic``."""
+    if resolve_ray_bin_statistic(statistic) == "median":
+        return _bin_median(bins, keys, n_bins)
+    return _bin_minimum(bins, keys, n_bins)
+
+
+def resolve_ray_bin_statistic(statistic: str | None) -> str:
+    """``statistic``, or the default for None; an unknown one is an error."""
+    if statistic is None:
+        return DEFAULT_RAY_BIN_STATISTIC
     if statistic not in RAY_BIN_STATISTICS:
         raise L2SError(f"ray bin statistic {statistic!r}: unknown (choose from {', '.join(RAY_BIN_STATISTICS)})")
-    return statistic == "median"
+    return statistic
+
 
 
 def reduce_rays(rays: Rays, bin_deg: float | None, statistic: str = DEFAULT_RAY_BIN_STATISTIC) -> Rays:
@@ -162,7 +178,7 @@ def reduce_rays(rays: Rays, bin_deg: float | None, statistic: str = DEFAULT_RAY_
     The kept ray is a real pixel (its own direction and range), so every hit stays on a measured
     surface point; dropped rays are ignored. ``bin_deg=None`` keeps every ray (full resolution).
     """
-    median = _check_statistic(statistic)
+    resolve_ray_bin_statistic(statistic)
     if bin_deg is None:
         return rays
     if not (np.isfinite(bin_deg) and 0 < bin_deg <= 90):
@@ -171,7 +187,7 @@ def reduce_rays(rays: Rays, bin_deg: float | None, statistic: str = DEFAULT_RAY_
     n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
     bins, keys = _bin_keys(np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
                            np.ascontiguousarray(rays.no_return), float(bin_deg), n_yaw, n_pitch)
-    return subset_rays(rays, _bin_select(bins, keys, n_yaw * n_pitch, median))
+    return subset_rays(rays, _bin_select(bins, keys, n_yaw * n_pitch, statistic))
 
 
 @functools.lru_cache(maxsize=16)
@@ -226,7 +242,6 @@ def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, 
         raise L2SError(f"depth: expected shape ({spec.height}, {spec.width}), got {planar.shape}")
     if not (np.isfinite(bin_deg) and 0 < bin_deg <= 90):
         raise L2SError(f"reduce_rays: bin_deg must be in (0, 90], got {bin_deg}")
-    median = _check_statistic(statistic)
     no_return = np.asarray(no_return, dtype=bool).reshape(-1)
     dropped = np.asarray(dropped, dtype=bool).reshape(-1)
     units, norms, azimuth, pitch_bins = _level_camera_bins(spec, float(bin_deg))
@@ -241,7 +256,7 @@ def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, 
     n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
     bins, keys = _level_bin_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return, dropped, norms,
                                  azimuth, pitch_bins, float(pose.yaw) % 360.0, float(bin_deg), n_yaw)
-    chosen = _bin_select(bins, keys, n_yaw * n_pitch, median)
+    chosen = _bin_select(bins, keys, n_yaw * n_pitch, statistic)
     directions = units[chosen] @ pose.rotation().T.astype(np.float32)
     return Rays(pose.position, directions, keys[chosen], no_return[chosen])
 
@@ -253,6 +268,6 @@ def frame_rays(frame, bin_deg: float | None, statistic: str = DEFAULT_RAY_BIN_ST
     its full-resolution rays for ``bin_deg=None``, else ``binned_depth_rays``.
     """
     if bin_deg is None:
-        _check_statistic(statistic)
+        resolve_ray_bin_statistic(statistic)
         return frame.to_rays()
     return binned_depth_rays(frame.planar, frame.no_return, frame.dropped, frame.pose, frame.spec, bin_deg, statistic)

@@ -5,8 +5,9 @@ Lazy evaluation treats each candidate's cached score as an upper bound on its cu
 best candidate by cached score is re-scored until the best one is fresh, i.e. scored on the
 current map; new candidates are scored in one batch first. ``rescore_batch`` > 1 re-scores the
 best stale candidates that many at a time (for a utility whose batch costs about one pose, as a
-ConvNet's on a CPU); tighter bounds never change the choice while the bound holds. Ties go to the earliest candidate,
-in both modes, so lazy and exact greedy choose the same pose whenever the bound holds.
+ConvNet's on a CPU); tighter bounds never change the choice while the bound holds. Ties go to
+the earliest candidate, in both modes, so lazy and exact greedy choose the same pose whenever
+the bound holds.
 """
 
 from __future__ import annotations
