@@ -10,7 +10,6 @@ noise-free depth (the paper's noise protocol).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from collections import OrderedDict
@@ -22,14 +21,16 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose
-from l2s_mj.planning import CandidateSet, GreedySelector, PoseLattice, within_bounds
+from l2s_mj.planning import CandidateSet, GreedySelector, PoseLattice
+from l2s_mj.starts import DEFAULT_START_POLICY, scene_fingerprint, start_pose
 
 PHASES = ("render", "integrate", "score", "select")
 RIG_GEOM = "rig_box"
 RIG_JOINT = "rig_joint"
 HULL_GROUP = 3
-TRACE_VERSION = 1
+TRACE_VERSION = 2
 GROUND_TRUTH_CACHE = 1024
+TIE_BREAK_UTILITY = "unobserved_voxel"
 
 
 @dataclass
@@ -51,6 +52,7 @@ class EpisodeConfig:
     checkpoint: str | None = None
     device: str = "cpu"
     start_index: int = 0
+    starts: str = DEFAULT_START_POLICY  # start policy: "manifest", "informative" or "uniform" (l2s_mj.starts)
     clear_box_m: float = 6.0
     collision_box_m: float = 1.0
     max_visits: int = 2
@@ -109,16 +111,6 @@ class Observer(Protocol):
     def on_step(self, state: StepState) -> None: ...
 
 
-def scene_fingerprint(scene) -> str:
-    """Short hash of a scene's grid and ground-truth surface (tells traces of another scene apart)."""
-    digest = hashlib.sha256()
-    digest.update(np.asarray(scene.grid_shape, dtype=np.int64).tobytes())
-    digest.update(np.round(np.asarray(scene.grid_origin, dtype=np.float64), 6).tobytes())
-    digest.update(np.float64(scene.voxel_size).tobytes())
-    digest.update(np.ascontiguousarray(scene.surface_voxels, dtype=np.int32).tobytes())
-    return digest.hexdigest()[:16]
-
-
 @dataclass
 class Trace:
     """A finished episode: per step t = 0..T the pose, ObsSurf(M_t), candidate count, phase times."""
@@ -136,12 +128,23 @@ class Trace:
     phase_times: dict
     collision_steps: list
     lazy: dict
+    surface_voxels: int
     wall_seconds: float = 0.0
 
     @property
     def efficiency(self) -> float:
         """sum_t ObsSurf(M_t), the paper's (unnormalised) exploration efficiency."""
         return float(np.sum(self.obs_surf))
+
+    @property
+    def coverage(self) -> np.ndarray:
+        """C_t = ObsSurf(M_t) / |Surf|, the fraction of the ground-truth surface observed (0-1)."""
+        return np.asarray(self.obs_surf, dtype=np.float64) / max(int(self.surface_voxels), 1)
+
+    @property
+    def plateau_steps(self) -> list:
+        """Steps on which every active candidate had the same score (the planner's tie-break chose)."""
+        return list(self.lazy.get("plateau_steps", []))
 
     @property
     def collisions(self) -> int:
@@ -170,6 +173,7 @@ class Trace:
             "collisions": self.collisions,
             "collision_steps": list(self.collision_steps),
             "lazy": self.lazy,
+            "surface_voxels": int(self.surface_voxels),
             "wall_seconds": self.wall_seconds,
         }, indent=1)
 
@@ -187,7 +191,7 @@ class Trace:
                 candidate_counts=np.asarray(data["candidate_counts"], dtype=np.int64),
                 phase_times={k: list(v) for k, v in data["phase_times"].items()},
                 collision_steps=list(data["collision_steps"]), lazy=dict(data["lazy"]),
-                wall_seconds=float(data.get("wall_seconds", 0.0)),
+                surface_voxels=int(data["surface_voxels"]), wall_seconds=float(data.get("wall_seconds", 0.0)),
             )
             steps = int(data["steps"])
         except (ValueError, KeyError, TypeError, AttributeError) as error:
@@ -203,70 +207,6 @@ class Trace:
         except OSError as error:
             raise L2SError(f"trace {path}: cannot read ({error.strerror})") from None
         return cls.from_json(text, source=f"trace {path}")
-
-
-def _random_poses(rng, scene, count: int) -> np.ndarray:
-    low, high = np.asarray(scene.bounds_min, float), np.asarray(scene.bounds_max, float)
-    poses = np.zeros((count, 6))
-    poses[:, :3] = rng.uniform(low, high, size=(count, 3))
-    poses[:, 3] = rng.integers(0, 72, size=count) * 5.0
-    return poses
-
-
-class GroundTruthOccupancy:
-    """Box queries against a scene's solid ground-truth occupancy (``Scene.occupied``)."""
-
-    def __init__(self, scene):
-        self.occupied = np.asarray(scene.occupied, dtype=bool)
-        self.shape = np.asarray(self.occupied.shape)
-        self.origin = np.asarray(scene.grid_origin, dtype=np.float64)
-        self.voxel_size = float(scene.voxel_size)
-
-    def collides(self, positions, size: float = 1.0) -> np.ndarray:
-        """bool [K]: a cube of edge ``size`` centred at each position overlaps an occupied voxel
-        (or leaves the grid)."""
-        rel = (np.atleast_2d(np.asarray(positions, dtype=np.float64)) - self.origin) / self.voxel_size
-        half = 0.5 * size / self.voxel_size
-        lo = np.floor(rel - half).astype(np.int64)
-        hi = np.ceil(rel + half).astype(np.int64)
-        outside = np.any((lo < 0) | (hi > self.shape), axis=1)
-        span = int(np.ceil(2.0 * half)) + 1
-        steps = np.arange(span)
-        offsets = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), axis=-1).reshape(-1, 3)
-        cells = lo[:, None, :] + offsets[None, :, :]
-        inside = np.all(cells < hi[:, None, :], axis=2)
-        cells = np.clip(cells, 0, self.shape - 1)
-        hit = self.occupied[cells[..., 0], cells[..., 1], cells[..., 2]] & inside
-        return outside | hit.any(axis=1)
-
-
-def start_poses(scene, count: int, seed: int, lattice: PoseLattice | None = None,
-                collision_box_m: float = 1.0, max_samples: int = 200_000) -> np.ndarray:
-    """``count`` random lattice poses in ground-truth free space whose 9 neighbours are free too.
-
-    They depend only on the scene, ``seed`` and ``count``'s prefix (never on the utility), so
-    every utility starts from the same poses.
-    """
-    lattice = lattice or PoseLattice()
-    truth = GroundTruthOccupancy(scene)
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5747]))
-    found: list[np.ndarray] = []
-    drawn = 0
-    while len(found) < count and drawn < max_samples:
-        poses = lattice.snap(_random_poses(rng, scene, 1024))
-        drawn += len(poses)
-        keys = lattice.keys(poses)
-        everything = np.concatenate([keys[:, None, :], lattice.neighbours(keys)], axis=1)
-        all_poses = lattice.poses(everything.reshape(-1, 4))
-        ok = within_bounds(all_poses, scene.bounds_min, scene.bounds_max)
-        ok &= ~truth.collides(all_poses[:, :3], collision_box_m)
-        good = ok.reshape(len(poses), 10).all(axis=1)
-        found.extend(poses[good])
-    if len(found) < count:
-        raise L2SError(
-            f"seed {seed}: found {len(found)} of {count} collision-free start poses in scene "
-            f"{scene.name!r} after {drawn} samples")
-    return np.stack(found[:count])
 
 
 class RigCollision:
@@ -416,10 +356,11 @@ class Explorer:
         try:
             self.scene = self.world.scene
             self.lattice = PoseLattice()
-            self.start_pose = start_poses(self.scene, config.start_index + 1, config.seed, self.lattice,
-                                          config.collision_box_m)[config.start_index]
+            self.start_pose = start_pose(self.scene, config.starts, config.start_index, config.seed,
+                                         config.collision_box_m)
             self.context = self._utility_context()
             self.utility = make_utility(config.utility, **self.context)
+            self.tie_break = make_utility(TIE_BREAK_UTILITY, **self.context)
         except BaseException:
             self.world.close()
             raise
@@ -451,7 +392,8 @@ class Explorer:
         self.candidate_set = CandidateSet(self.lattice, self.scene.bounds_min, self.scene.bounds_max,
                                           self.config.max_visits)
         self.candidate_set.add(self.lattice.keys(self.start_pose))
-        self.selector = GreedySelector(self._score, lazy=self.config.lazy, rescore_batch=self.utility.rescore_batch)
+        self.selector = GreedySelector(self._score, lazy=self.config.lazy, rescore_batch=self.utility.rescore_batch,
+                                       tie_break=self._tie_break_score, score_floor=self.utility.score_floor)
         self.t = 0
         self.poses: list[np.ndarray] = []
         self.obs_surf: list[float] = []
@@ -463,6 +405,9 @@ class Explorer:
 
     def _score(self, poses: np.ndarray) -> np.ndarray:
         return self.utility.score(self.world.map, poses)
+
+    def _tie_break_score(self, poses: np.ndarray) -> np.ndarray:
+        return self.tie_break.score(self.world.map, poses)
 
     def candidates(self) -> np.ndarray:
         """Poses [K, 6] of the current candidates (insertion order; ``step`` takes an index into it)."""
@@ -537,7 +482,7 @@ class Explorer:
             candidate_counts=np.asarray(self.candidate_counts, dtype=np.int64),
             phase_times={k: list(v) for k, v in self.phase_times.items()},
             collision_steps=list(self.collision_steps), lazy=self.selector.stats.as_dict(),
-            wall_seconds=time.perf_counter() - self.wall_start,
+            surface_voxels=len(self.world.surface_flat), wall_seconds=time.perf_counter() - self.wall_start,
         )
 
     def close(self) -> None:

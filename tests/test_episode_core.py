@@ -7,7 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from l2s_mj.episode import EpisodeConfig, Explorer, GroundTruthOccupancy, Trace, replay_efficiency, run_episode, start_poses
+from l2s_mj.episode import EpisodeConfig, Explorer, Trace, replay_efficiency, run_episode
+from l2s_mj.starts import GroundTruthOccupancy, start_poses
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.planning import PoseLattice

@@ -1,4 +1,10 @@
-"""The paper's tables from episode results: efficiency (Table 2), time per step (Table 3), noise (Table 4)."""
+"""The tables from episode results: efficiency (Table 2), time per step (Table 3), noise (Table 4),
+oracle-free coverage metrics, paired differences against the best baseline and the oracle check.
+
+Every cell carries the episodes behind it and a 95 % bootstrap interval over starts
+(``statistics``). Coverage C_t = ObsSurf(M_t) / |Surf|; its AUC is the mean of C_t over
+t = 0..T (0-1).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +12,11 @@ from collections import defaultdict
 
 import numpy as np
 
+from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, paired_difference, ratio_of_means
+
 PHASES = ("render", "integrate", "score", "select")
+NOT_BASELINES = ("oracle", "learned", "random")
+COVERAGE_MILESTONES = (0.5, 0.8)
 
 
 def _by(results, *keys):
@@ -16,28 +26,139 @@ def _by(results, *keys):
     return groups
 
 
+def _clean_by_start(results: list[dict]) -> dict:
+    """{scene: {utility: {start_index: result}}} of the noise-free episodes."""
+    table = defaultdict(lambda: defaultdict(dict))
+    for result in results:
+        if result["noise"] == "none":
+            table[result["scene"]][result["utility"]][result["start_index"]] = result
+    return table
+
+
+def coverage(result: dict) -> np.ndarray:
+    """C_t of one episode (ObsSurf / |Surf|)."""
+    return np.asarray(result["obs_surf"], dtype=np.float64) / max(int(result["surface_voxels"]), 1)
+
+
 def efficiency_table(results: list[dict]) -> dict:
-    """Per scene and utility: mean and std of efficiency over episodes, normalised by the oracle's mean."""
-    clean = [r for r in results if r["noise"] == "none"]
-    table = defaultdict(dict)
-    for (scene, utility), group in sorted(_by(clean, "scene", "utility").items()):
-        values = np.array([r["efficiency"] for r in group])
-        table[scene][utility] = {"mean": float(values.mean()), "std": float(values.std()), "episodes": len(values)}
-    for scene, row in table.items():
-        oracle = row.get("oracle", {}).get("mean")
-        for cell in row.values():
-            cell["normalised"] = float(cell["mean"] / oracle) if oracle else None
-            cell["normalised_std"] = float(cell["std"] / oracle) if oracle else None
-    return dict(table)
+    """Per scene and utility: efficiency over episodes normalised by the oracle, both as the paper's
+    ratio of means (``normalised``, with a paired bootstrap interval) and per start (utility / oracle
+    on the same start, ``per_start``)."""
+    table = {}
+    for scene, row in sorted(_clean_by_start(results).items()):
+        oracle = row.get("oracle", {})
+        table[scene] = {}
+        for utility, runs in sorted(row.items()):
+            values = np.array([runs[s]["efficiency"] for s in sorted(runs)])
+            cell = {"mean": float(values.mean()), "std": float(values.std()), "episodes": len(values)}
+            paired = np.array([[runs[s]["efficiency"], oracle[s]["efficiency"]] for s in sorted(runs) if s in oracle])
+            oracle_mean = float(paired[:, 1].mean()) if len(paired) else 0.0
+            cell["normalised"] = ratio_of_means(paired) if oracle_mean else None
+            cell["normalised_std"] = float(paired[:, 0].std() / oracle_mean) if oracle_mean else None
+            cell["normalised_ci95"] = bootstrap_ci(paired, ratio_of_means) if oracle_mean else None
+            ratios = [a / b for a, b in paired if b > 0]
+            cell["per_start"] = mean_cell(ratios)
+            table[scene][utility] = cell
+    return table
+
+
+def _steps_to(curve: np.ndarray, target: float) -> int | None:
+    reached = np.flatnonzero(curve >= target)
+    return int(reached[0]) if len(reached) else None
+
+
+def coverage_table(results: list[dict]) -> dict:
+    """Per scene and utility: coverage AUC, final coverage, steps to 50 % / 80 % of the oracle's final
+    coverage on the same start (mean over the starts that reach it, and how many do), and the
+    share of steps on plateaus."""
+    table = {}
+    for scene, row in sorted(_clean_by_start(results).items()):
+        oracle = row.get("oracle", {})
+        table[scene] = {}
+        for utility, runs in sorted(row.items()):
+            curves = {start: coverage(result) for start, result in runs.items()}
+            cell = {
+                "auc": mean_cell([curve.mean() for curve in curves.values()]),
+                "final": mean_cell([curve[-1] for curve in curves.values()]),
+                "plateau_fraction": mean_cell([len(r.get("plateau_steps", [])) / len(r["obs_surf"]) for r in runs.values()]),
+            }
+            for milestone in COVERAGE_MILESTONES:
+                steps = [_steps_to(curve, milestone * coverage(oracle[start])[-1])
+                         for start, curve in curves.items() if start in oracle]
+                reached = [s for s in steps if s is not None]
+                cell[f"steps_to_{round(100 * milestone)}pct_oracle"] = {
+                    "mean": float(np.mean(reached)) if reached else None, "reached": len(reached),
+                    "episodes": len(steps)}
+            table[scene][utility] = cell
+    return table
+
+
+def best_baseline(efficiency_row: dict) -> str | None:
+    """The hand-crafted utility with the highest mean per-start normalised efficiency."""
+    baselines = {u: c["per_start"]["mean"] for u, c in efficiency_row.items()
+                 if u not in NOT_BASELINES and c["per_start"]["mean"] is not None}
+    return max(baselines, key=baselines.get) if baselines else None
+
+
+def paired_table(results: list[dict], efficiency: dict) -> dict:
+    """Per scene: each utility minus the best baseline over the starts both ran, in per-start
+    normalised efficiency and in coverage AUC, with intervals, ``resolved`` and starts needed."""
+    table = {}
+    for scene, row in sorted(_clean_by_start(results).items()):
+        best = best_baseline(efficiency.get(scene, {}))
+        oracle = row.get("oracle", {})
+        if best is None or not oracle:
+            continue
+        table[scene] = {"best_baseline": best, "differences": {}}
+        for utility, runs in sorted(row.items()):
+            if utility in ("oracle", best):
+                continue
+            starts = sorted(s for s in runs if s in row[best] and s in oracle and oracle[s]["efficiency"] > 0)
+            if not starts:
+                continue
+            ratio = {u: [row[u][s]["efficiency"] / oracle[s]["efficiency"] for s in starts] for u in (utility, best)}
+            auc = {u: [coverage(row[u][s]).mean() for s in starts] for u in (utility, best)}
+            table[scene]["differences"][utility] = {
+                "per_start_normalised": paired_difference(ratio[utility], ratio[best]),
+                "coverage_auc": paired_difference(auc[utility], auc[best]),
+            }
+    return table
+
+
+def oracle_check(results: list[dict]) -> dict:
+    """Per scene: starts whose oracle efficiency is 0, and the starts on which another utility's
+    coverage AUC beats the oracle's (with both runs' plateau fractions)."""
+    table = {}
+    for scene, row in sorted(_clean_by_start(results).items()):
+        oracle = row.get("oracle", {})
+        exceptions = []
+        for start, run in sorted(oracle.items()):
+            oracle_auc = coverage(run).mean()
+            for utility, runs in sorted(row.items()):
+                if utility == "oracle" or start not in runs or coverage(runs[start]).mean() <= oracle_auc:
+                    continue
+                exceptions.append({
+                    "start_index": start, "utility": utility, "auc": float(coverage(runs[start]).mean()),
+                    "oracle_auc": float(oracle_auc),
+                    "plateau_fraction": len(runs[start].get("plateau_steps", [])) / len(runs[start]["obs_surf"]),
+                    "oracle_plateau_fraction": len(run.get("plateau_steps", [])) / len(run["obs_surf"])})
+        beaten = {e["start_index"] for e in exceptions}
+        table[scene] = {"starts": len(oracle), "oracle_zero_efficiency": sum(r["efficiency"] == 0 for r in oracle.values()),
+                        "oracle_auc_best_share": (1.0 - len(beaten) / len(oracle)) if oracle else None,
+                        "exceptions": exceptions}
+    return table
 
 
 def timing_table(results: list[dict]) -> dict:
-    """Per utility: mean seconds per step, total and per phase, over all noise-free episodes."""
+    """Per utility: mean seconds per step, total and per phase, over all noise-free episodes (the
+    step's interval over episodes)."""
     clean = [r for r in results if r["noise"] == "none"]
     table = {}
     for (utility,), group in sorted(_by(clean, "utility").items()):
         phases = {phase: float(np.mean([r["phase_times"].get(phase, 0.0) for r in group])) for phase in PHASES}
-        table[utility] = {"step": float(sum(phases.values())), **phases}
+        steps = [sum(r["phase_times"].get(phase, 0.0) for phase in PHASES) for r in group]
+        table[utility] = {"step": float(sum(phases.values())), **phases, "step_ci95": bootstrap_ci(steps),
+                          "episodes": len(group)}
     return table
 
 
@@ -55,6 +176,7 @@ def noise_table(results: list[dict]) -> dict:
         table[noise][utility] = {
             "ratio_mean": float(np.mean(ratios)) if ratios else None,
             "ratio_std": float(np.std(ratios)) if ratios else None,
+            "ratio_ci95": bootstrap_ci(ratios),
             "episodes": len(ratios),
             "collisions": int(sum(r["collisions"] for r in group)),
         }

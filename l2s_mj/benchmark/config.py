@@ -35,6 +35,7 @@ class BenchConfig:
     checkpoint: str | None = None
     lazy: bool = True
     rerun: bool = True
+    starts: str = "manifest"  # start policy (l2s_mj.starts): "manifest", "informative" or "uniform"
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -112,3 +113,7 @@ def _validate(config: BenchConfig, source: str) -> None:
         raise L2SError(f"config {source}: noise_episodes must be between 1 and episodes ({config.episodes})")
     if int(config.spearman_episodes) < 0:
         raise L2SError(f"config {source}: spearman_episodes must be >= 0")
+    from l2s_mj.starts import START_POLICIES
+
+    if config.starts not in START_POLICIES:
+        raise L2SError(f"config {source}: unknown start policy {config.starts!r} (known: {', '.join(START_POLICIES)})")

@@ -12,7 +12,7 @@ import l2s_mj
 from l2s_mj.benchmark.config import BenchConfig
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
 
-EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy")
+EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "starts")
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,8 @@ class EpisodeJob:
         settings = {name: getattr(config, name) for name in EPISODE_KEYS}
         settings["scene_xml_sha256"] = scene_digest(self.scene)
         settings["ray_reduction"] = [DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC]
+        if config.starts == "manifest":
+            settings["start_manifest_sha256"] = manifest_digest(self.scene)
         if self.utility == "learned":
             settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
         payload = {"job": asdict(self), "settings": settings, "version": l2s_mj.__version__}
@@ -55,6 +57,17 @@ def scene_digest(scene: str) -> str:
     from l2s_mj.scenes import scene_directory
 
     path = scene_directory(scene) / "scene.xml"
+    return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
+
+
+def manifest_digest(scene: str) -> str | None:
+    """Content hash of the scene's start manifest (None before its first use makes it)."""
+    from l2s_mj.scenes import scene_directory
+    from l2s_mj.starts import MANIFEST_FILE
+
+    path = scene_directory(scene) / MANIFEST_FILE
+    if not path.is_file():
+        return None
     return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
 
 

@@ -74,7 +74,8 @@ def render_report(results: dict) -> str:
     config = results["config"]
     lines = [f"# Benchmark `{config['name']}`", "",
              f"{len(config['scenes'])} scenes x {len(config['utilities'])} utilities x {config['episodes']} episodes "
-             f"of {config['steps']} steps, camera {config['width']}x{config['height']}, seed {config['seed']}; "
+             f"of {config['steps']} steps, camera {config['width']}x{config['height']}, seed {config['seed']}, "
+             f"starts from the {config.get('starts', 'uniform')} policy; "
              f"wall time {results['wall_time_s']:.0f} s on {results['machine']['cores']} cores "
              f"({results['machine']['cpu']}), commit {results['git_commit']}.", ""]
     lines += ["## Table 1: Spearman's rho of predicted vs oracle scores", ""]
@@ -90,24 +91,34 @@ def render_report(results: dict) -> str:
         lines += ["Not part of this config (see `spearman_episodes`, `spearman_data` and `l2s eval-model`)."]
     efficiency = results["efficiency"]
     utilities = config["utilities"]
-    lines += ["", "## Table 2: efficiency (sum over steps of ObsSurf) normalised by the oracle, mean ± std", ""]
+    lines += ["", "## Table 2: efficiency (sum over steps of ObsSurf) normalised by the oracle", "",
+              "The paper's ratio of means (utility mean / oracle mean over the same starts) with its 95 % "
+              "paired bootstrap interval over starts, and the number of starts (n).", ""]
     lines += ["| utility | " + " | ".join(efficiency) + " | paper |", "| --- " * (len(efficiency) + 2) + "|"]
     for utility in utilities:
-        cells = [f"{_fmt(row[utility]['normalised'], 2)} ± {_fmt(row[utility]['normalised_std'], 2)}"
-                 if utility in row else "-" for row in efficiency.values()]
+        cells = [_ratio_cell(row[utility]) if utility in row else "-" for row in efficiency.values()]
         lines.append(f"| {utility} | " + " | ".join(cells) + f" | {PAPER_NORMALISED.get(utility, '')} |")
+    lines += ["", "Per start (utility / oracle on the same start), mean [95 % CI]:", "",
+              "| utility | " + " | ".join(efficiency) + " |", "| --- " * (len(efficiency) + 1) + "|"]
+    for utility in utilities:
+        cells = [_mean_cell(row[utility]["per_start"]) if utility in row else "-" for row in efficiency.values()]
+        lines.append(f"| {utility} | " + " | ".join(cells) + " |")
     lines += ["", "Raw efficiency (mean ± std):", "",
               "| utility | " + " | ".join(efficiency) + " |", "| --- " * (len(efficiency) + 1) + "|"]
     for utility in utilities:
         cells = [f"{row[utility]['mean']:.0f} ± {row[utility]['std']:.0f}" if utility in row else "-"
                  for row in efficiency.values()]
         lines.append(f"| {utility} | " + " | ".join(cells) + " |")
+    lines += _coverage_section(results, utilities)
+    lines += _paired_section(results)
+    lines += _oracle_section(results)
     lines += ["", "## Table 3: time per step (s), this machine, same run", "",
-              "| utility | step | render | integrate | score | select | paper |", "| --- " * 7 + "|"]
+              "| utility | step [95 % CI] | render | integrate | score | select | episodes | paper |", "| --- " * 8 + "|"]
     for utility in (u for u in utilities if u in results["timing"]):
         row = results["timing"][utility]
-        lines.append(f"| {utility} | {row['step']:.3f} | {row['render']:.3f} | {row['integrate']:.3f} | "
-                     f"{row['score']:.3f} | {row['select']:.4f} | {PAPER_STEP_SECONDS.get(utility, '')} |")
+        lines.append(f"| {utility} | {row['step']:.3f} {_interval(row.get('step_ci95'))} | {row['render']:.3f} | "
+                     f"{row['integrate']:.3f} | {row['score']:.3f} | {row['select']:.4f} | {row.get('episodes', '')} | "
+                     f"{PAPER_STEP_SECONDS.get(utility, '')} |")
     lines += ["", "## Table 4: noisy depth, viewpoints replayed with true depth, efficiency / noise-free", ""]
     if results["noise"]:
         noise_utilities = sorted({u for row in results["noise"].values() for u in row})
@@ -116,7 +127,7 @@ def render_report(results: dict) -> str:
             cells = [_noise_cell(row[u]) if u in row else "-" for u in noise_utilities]
             collisions = sum(cell["collisions"] for cell in row.values())
             lines.append(f"| {noise} | " + " | ".join(cells) + f" | {collisions} |")
-        lines += ["", "Mean ± std of the per-episode ratios (episodes); the standard error of a mean is std / sqrt(episodes).",
+        lines += ["", "Mean of the per-episode ratios [95 % bootstrap CI] (episodes).",
                   "Paper: 0.99-1.02 for every noise level and stereo."]
     else:
         lines += ["No noise cases in this config."]
@@ -128,7 +139,87 @@ def render_report(results: dict) -> str:
 def _noise_cell(cell: dict) -> str:
     if cell["ratio_mean"] is None:
         return "-"
-    return f"{_fmt(cell['ratio_mean'])} ± {_fmt(cell['ratio_std'])} ({cell['episodes']})"
+    return f"{_fmt(cell['ratio_mean'])} {_interval(cell.get('ratio_ci95'))} (n={cell['episodes']})"
+
+
+def _interval(interval, digits=3) -> str:
+    return "[-]" if not interval else f"[{interval[0]:.{digits}f}, {interval[1]:.{digits}f}]"
+
+
+def _ratio_cell(cell: dict) -> str:
+    if cell["normalised"] is None:
+        return "-"
+    return f"{cell['normalised']:.2f} {_interval(cell['normalised_ci95'], 2)} (n={cell['episodes']})"
+
+
+def _mean_cell(cell: dict, digits=2) -> str:
+    if cell["mean"] is None:
+        return "-"
+    return f"{cell['mean']:.{digits}f} {_interval(cell['ci95'], digits)} (n={cell['episodes']})"
+
+
+def _coverage_section(results: dict, utilities) -> list[str]:
+    table = results["coverage"]
+    scenes = list(table)
+    lines = ["", "## Coverage (oracle-free): C_t = ObsSurf_t / |Surf|", "",
+             "AUC = mean of C_t over the episode (0-1), final = C_T, each mean [95 % CI] (n); steps to 50 % / 80 % "
+             "of the oracle's final coverage on the same start: mean over the starts that reach it (reached/n); "
+             "plateau = share of steps on which every candidate had the same score (the planner's tie-break chose).",
+             ""]
+    lines += ["| utility | scene | AUC | final | steps to 50 % | steps to 80 % | plateau |", "| --- " * 7 + "|"]
+    for utility in utilities:
+        for scene in scenes:
+            cell = table[scene].get(utility)
+            if cell is None:
+                continue
+            milestones = [cell[f"steps_to_{p}pct_oracle"] for p in (50, 80)]
+            steps = [f"{_fmt(m['mean'], 1)} ({m['reached']}/{m['episodes']})" for m in milestones]
+            lines.append(f"| {utility} | {scene} | {_mean_cell(cell['auc'], 3)} | {_mean_cell(cell['final'], 3)} | "
+                         f"{steps[0]} | {steps[1]} | {_fmt(cell['plateau_fraction']['mean'], 2)} |")
+    return lines
+
+
+def _paired_section(results: dict) -> list[str]:
+    lines = ["", "## Paired differences against the best baseline", "",
+             "Per scene, each utility minus the best hand-crafted utility (highest mean per-start normalised "
+             "efficiency) over the same starts: mean [95 % bootstrap CI] (n). **resolved**: the interval excludes 0; "
+             "otherwise the starts a 95 % interval would need to exclude 0 at the measured spread, "
+             "n = (1.96 sd / |mean|)^2.", ""]
+    if not results["paired"]:
+        return lines + ["No baseline in this config."]
+    lines += ["| scene | utility | vs | per-start normalised efficiency | | coverage AUC | |", "| --- " * 7 + "|"]
+    for scene, row in results["paired"].items():
+        for utility, cells in row["differences"].items():
+            parts = []
+            for key in ("per_start_normalised", "coverage_auc"):
+                cell = cells[key]
+                parts += [f"{cell['mean']:+.3f} {_interval(cell['ci95'])} (n={cell['episodes']})", _verdict(cell)]
+            lines.append(f"| {scene} | {utility} | {row['best_baseline']} | " + " | ".join(parts) + " |")
+    return lines
+
+
+def _verdict(cell: dict) -> str:
+    if cell["resolved"]:
+        return "**resolved**"
+    needed = cell["starts_needed"]
+    return "not resolved" + (f"; needs ~{needed} starts" if needed else "")
+
+
+def _oracle_section(results: dict) -> list[str]:
+    lines = ["", "## Is the oracle an upper bound?", "",
+             "Per scene: starts, starts whose oracle efficiency is 0, and the share of starts on which the oracle's "
+             "coverage AUC is at least every other utility's; exceptions below with plateau fractions.", "",
+             "| scene | starts | oracle efficiency 0 | oracle AUC best |", "| --- " * 4 + "|"]
+    exceptions = []
+    for scene, row in results["oracle_check"].items():
+        lines.append(f"| {scene} | {row['starts']} | {row['oracle_zero_efficiency']} | "
+                     f"{_fmt(row['oracle_auc_best_share'], 2)} |")
+        exceptions += [(scene, e) for e in row["exceptions"]]
+    if exceptions:
+        lines += ["", "Exceptions (scene, start, utility: its AUC vs the oracle's; plateau fractions utility / oracle):", ""]
+        lines += [f"- {scene} start {e['start_index']}, {e['utility']}: {e['auc']:.4f} vs {e['oracle_auc']:.4f}; "
+                  f"plateaus {e['plateau_fraction']:.2f} / {e['oracle_plateau_fraction']:.2f}" for scene, e in exceptions]
+    return lines
 
 
 def _discussion(results: dict) -> list[str]:
@@ -216,11 +307,14 @@ def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict
         "episodes_total": len(episode_results),
         "spearman": _spearman(config, list(heldout)),
         "efficiency": aggregate.efficiency_table(episode_results),
+        "coverage": aggregate.coverage_table(episode_results),
         "timing": aggregate.timing_table(episode_results),
         "noise": aggregate.noise_table(episode_results),
         "curves": aggregate.obs_surf_curves(episode_results),
         "episodes": sorted(episode_results, key=lambda r: (r["scene"], r["utility"], r["noise"], r["start_index"])),
     }
+    results["paired"] = aggregate.paired_table(episode_results, results["efficiency"])
+    results["oracle_check"] = aggregate.oracle_check(episode_results)
     results["plots"] = _plots(results, out_dir)
     atomic_write_text(out_dir / "report.md", render_report(results))
     atomic_write_text(out_dir / "results.json", json.dumps(results, indent=1))

@@ -45,6 +45,7 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         lazy=config.lazy,
         checkpoint=config.checkpoint,
         start_index=job.start_index,
+        starts=config.starts,
         rerun_path=str(folder / "run.rrd") if config.rerun else None,
     )
     trace = run_episode(episode_config)
@@ -57,6 +58,9 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         "start_index": job.start_index,
         "efficiency": float(trace.efficiency),
         "obs_surf": [float(v) for v in trace.obs_surf],
+        "surface_voxels": int(trace.surface_voxels),
+        "start_pose": [float(v) for v in trace.poses[0]],
+        "plateau_steps": trace.plateau_steps,
         "phase_times": {phase: float(sum(times) / max(len(times), 1)) for phase, times in trace.phase_times.items()},
         "collisions": int(trace.collisions),
         "lazy_savings": int(trace.lazy_savings),
@@ -91,6 +95,20 @@ def _check_compatible(config: BenchConfig, out_dir: Path) -> None:
             f"results folder {out_dir}: holds results of config {previous.get('name')!r}, not {config.name!r}; "
             "choose another --out"
         )
+
+
+def _prepare_starts(config: BenchConfig) -> None:
+    """Check (or make, on first use) each scene's start manifest before the job keys hash it."""
+    if config.starts != "manifest":
+        return
+    from l2s_mj.scenes import load_scene
+    from l2s_mj.starts import scene_manifest
+
+    for scene in config.scenes:
+        manifest = scene_manifest(load_scene(scene))
+        if len(manifest) < config.episodes:
+            raise L2SError(f"bench: scene {scene!r}'s start manifest has {len(manifest)} starts, fewer than the "
+                           f"config's {config.episodes} episodes (make a longer one with `l2s starts make --count`)")
 
 
 def _run_pool(jobs, config, out_dir, workers, progress):
@@ -145,6 +163,7 @@ def run_benchmark(
     out_dir = Path(out_dir)
     _check_writable(out_dir)
     _check_compatible(config, out_dir)
+    _prepare_starts(config)
     jobs = plan_jobs(config)
     results = {job: finished_result(job, config, out_dir) for job in jobs}
     todo = [job for job, result in results.items() if result is None]

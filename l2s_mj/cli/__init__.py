@@ -17,6 +17,7 @@ from l2s_mj.errors import L2SError
 COMMAND_MODULES = (
     "l2s_mj.cli.scenes",
     "l2s_mj.cli.sensor",
+    "l2s_mj.cli.starts",
     "l2s_mj.cli.explore",
     "l2s_mj.cli.learning",
     "l2s_mj.cli.bench",

@@ -12,7 +12,10 @@ def register(subparsers) -> None:
     explore.add_argument("--utility", required=True, help="utility name (see l2s_mj.utilities.UTILITIES)")
     explore.add_argument("--steps", type=int, default=200, help="episode length t_e (default 200)")
     explore.add_argument("--seed", type=int, default=0, help="seed of the start poses and noise (default 0)")
-    explore.add_argument("--start-index", type=int, default=0, help="which of the seed's start poses (default 0)")
+    explore.add_argument("--start-index", type=int, default=0,
+                         help="which start pose: of the scene's manifest, or of the seed's draws (default 0)")
+    explore.add_argument("--starts", default=None,
+                         help="start policy: manifest (default), informative or uniform (the paper's)")
     explore.add_argument("--noise", default="none", help="depth noise level (default none)")
     explore.add_argument("--out", default=None, help="output folder (default runs/SCENE-UTILITY-sSEED)")
     explore.add_argument("--no-lazy", action="store_true", help="score every candidate every step")
@@ -43,6 +46,7 @@ def explore_command(args) -> int:
         camera=CameraSpec(args.width, args.height, args.hfov), lazy=not args.no_lazy,
         rerun_every=args.rerun_every, checkpoint=args.checkpoint, device=args.device,
         start_index=args.start_index, rerun_mesh=not args.no_mesh,
+        **({"starts": args.starts} if args.starts else {}),
     )
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scene).name}-{args.utility}-s{args.seed}"
     with atomic_dir(out) as tmp:

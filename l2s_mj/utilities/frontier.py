@@ -19,6 +19,7 @@ class FrontierUtility(RayUtility):
     """Distinct unknown voxels visible from the pose."""
 
     name = "frontier"
+    score_floor = 0.0
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         counts = count_distinct(arrays, rays, max_range, self.free_below, self.occupied_above, UNKNOWN)

@@ -20,6 +20,7 @@ class OracleUtility(Utility):
     """Ground-truth ObsSurf gain of each pose's measurement."""
 
     name = "oracle"
+    score_floor = 0.0
 
     def __init__(self, surface_flat=None, ray_source=None):
         if surface_flat is None or ray_source is None:

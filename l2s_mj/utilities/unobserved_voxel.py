@@ -48,6 +48,7 @@ class UnobservedVoxelUtility(RayUtility):
     """Visibility-weighted entropy of the traversed unknown voxels."""
 
     name = "unobserved_voxel"
+    score_floor = 0.0
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         args, steps = self._kernel_inputs(arrays, rays, max_range)

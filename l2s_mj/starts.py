@@ -1,0 +1,329 @@
+"""Start poses of episodes: the paper's uniform sampling, informative starts and start manifests.
+
+A start is *admissible* when it is collision-free (the rig's box and its 9 neighbours lie in
+ground-truth free space, as the paper's sampler asks) and *informative*: the first noise-free
+measurement from it, by the reference sensor ``CRITERION_CAMERA`` with the default ray
+reduction and the map's 20 m range, observes at least ``MIN_FIRST_VIEW_SURFACE`` ground-truth
+surface voxels. ``eval/start_admissibility.py`` gives the data behind that threshold.
+
+Policies (``START_POLICIES``):
+- ``manifest`` (the default): pose ``start_index`` of the scene's committed manifest
+  ``<scene>/starts.json``, which lists informative starts with their criterion, seed and the
+  digest of the scene contents that decide admissibility. A scene without one gets one made on
+  first use (as a catalogue scene is built on first use).
+- ``informative``: the first ``start_index + 1`` informative starts of the episode's seed,
+  drawn on the fly (datagen: every episode has its own seed).
+- ``uniform``: the paper's sampling (uniform over the explorable bounds, collision-free only).
+
+Informative starts are the collision-free uniform draws of the same seed that pass the
+criterion, in draw order, so a manifest is reproducible from its seed.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec, Pose
+from l2s_mj.io import atomic_write_text
+from l2s_mj.planning import YAW_STEP_DEG, PoseLattice, within_bounds
+from l2s_mj.planning.lattice import YAW_STEPS
+
+START_POLICIES = ("manifest", "informative", "uniform")
+DEFAULT_START_POLICY = "manifest"
+MANIFEST_FILE = "starts.json"
+MANIFEST_VERSION = 1
+MANIFEST_STARTS = 50
+MANIFEST_SEED = 0
+MIN_FIRST_VIEW_SURFACE = 200
+CRITERION_CAMERA = CameraSpec(320, 240, 90.0)
+COLLISION_BOX_M = 1.0
+MAX_SAMPLES = 200_000
+DRAW_BATCH = 1024
+
+
+def check_start_policy(policy: str) -> str:
+    if policy not in START_POLICIES:
+        raise L2SError(f"start policy {policy!r}: unknown (choose from {', '.join(START_POLICIES)})")
+    return policy
+
+
+def _random_poses(rng, scene, count: int) -> np.ndarray:
+    low, high = np.asarray(scene.bounds_min, float), np.asarray(scene.bounds_max, float)
+    poses = np.zeros((count, 6))
+    poses[:, :3] = rng.uniform(low, high, size=(count, 3))
+    poses[:, 3] = rng.integers(0, YAW_STEPS, size=count) * float(YAW_STEP_DEG)
+    return poses
+
+
+class GroundTruthOccupancy:
+    """Box queries against a scene's solid ground-truth occupancy (``Scene.occupied``)."""
+
+    def __init__(self, scene):
+        self.occupied = np.asarray(scene.occupied, dtype=bool)
+        self.shape = np.asarray(self.occupied.shape)
+        self.origin = np.asarray(scene.grid_origin, dtype=np.float64)
+        self.voxel_size = float(scene.voxel_size)
+
+    def collides(self, positions, size: float = 1.0) -> np.ndarray:
+        """bool [K]: a cube of edge ``size`` centred at each position overlaps an occupied voxel
+        (or leaves the grid)."""
+        rel = (np.atleast_2d(np.asarray(positions, dtype=np.float64)) - self.origin) / self.voxel_size
+        half = 0.5 * size / self.voxel_size
+        lo = np.floor(rel - half).astype(np.int64)
+        hi = np.ceil(rel + half).astype(np.int64)
+        outside = np.any((lo < 0) | (hi > self.shape), axis=1)
+        span = int(np.ceil(2.0 * half)) + 1
+        steps = np.arange(span)
+        offsets = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), axis=-1).reshape(-1, 3)
+        cells = lo[:, None, :] + offsets[None, :, :]
+        inside = np.all(cells < hi[:, None, :], axis=2)
+        cells = np.clip(cells, 0, self.shape - 1)
+        hit = self.occupied[cells[..., 0], cells[..., 1], cells[..., 2]] & inside
+        return outside | hit.any(axis=1)
+
+
+def collision_free_draws(scene, seed: int, lattice: PoseLattice | None = None,
+                         collision_box_m: float = COLLISION_BOX_M, max_samples: int = MAX_SAMPLES):
+    """Yield, in draw order, the uniform lattice poses of ``seed`` whose 9 neighbours are free too."""
+    lattice = lattice or PoseLattice()
+    truth = GroundTruthOccupancy(scene)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5747]))
+    drawn = 0
+    while drawn < max_samples:
+        poses = lattice.snap(_random_poses(rng, scene, DRAW_BATCH))
+        drawn += len(poses)
+        keys = lattice.keys(poses)
+        everything = np.concatenate([keys[:, None, :], lattice.neighbours(keys)], axis=1)
+        all_poses = lattice.poses(everything.reshape(-1, 4))
+        ok = within_bounds(all_poses, scene.bounds_min, scene.bounds_max)
+        ok &= ~truth.collides(all_poses[:, :3], collision_box_m)
+        yield from poses[ok.reshape(len(poses), 10).all(axis=1)]
+
+
+def start_poses(scene, count: int, seed: int, lattice: PoseLattice | None = None,
+                collision_box_m: float = COLLISION_BOX_M, max_samples: int = MAX_SAMPLES) -> np.ndarray:
+    """The paper's starts: ``count`` uniform lattice poses in ground-truth free space whose 9
+    neighbours are free too (they depend only on the scene, ``seed`` and ``count``'s prefix)."""
+    found = []
+    for pose in collision_free_draws(scene, seed, lattice, collision_box_m, max_samples):
+        found.append(pose)
+        if len(found) == count:
+            return np.stack(found)
+    raise L2SError(f"seed {seed}: found {len(found)} of {count} collision-free start poses in scene "
+                   f"{scene.name!r} after {max_samples} samples")
+
+
+class FirstView:
+    """Counts the ground-truth surface voxels that one noise-free measurement observes."""
+
+    def __init__(self, scene, camera: CameraSpec = CRITERION_CAMERA):
+        import mujoco
+
+        from l2s_mj.mapping import Grid, VoxelMap
+        from l2s_mj.sensor import DepthCamera
+
+        model = mujoco.MjModel.from_xml_path(str(scene.xml_path))
+        self.camera = DepthCamera(model, camera)
+        grid = Grid.from_scene(scene)
+        self.map = VoxelMap(grid, n_levels=1)
+        self.surface = np.zeros(grid.size, dtype=bool)
+        self.surface[scene.surface_flat] = True
+
+    def surface_voxels(self, pose) -> int:
+        from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, frame_rays
+
+        frame = self.camera.render(Pose.from_array(pose))
+        rays = frame_rays(frame, DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC)
+        return int(self.surface[self.map.observed_voxels(rays).flat].sum())
+
+    def close(self) -> None:
+        self.camera.close()
+
+
+@dataclass
+class Draw:
+    """Informative starts of one seed and what the draw cost."""
+
+    poses: np.ndarray
+    first_view: np.ndarray
+    collision_free: int
+    uninformative: int
+
+
+def informative_starts(scene, count: int, seed: int, min_surface: int = MIN_FIRST_VIEW_SURFACE,
+                       max_samples: int = MAX_SAMPLES) -> Draw:
+    """The first ``count`` collision-free draws of ``seed`` whose first view sees >= ``min_surface``
+    surface voxels; fewer than ``count`` -> L2SError."""
+    view = FirstView(scene)
+    poses, seen, rejected, tried = [], [], 0, 0
+    try:
+        for pose in collision_free_draws(scene, seed, max_samples=max_samples):
+            tried += 1
+            surface = view.surface_voxels(pose)
+            if surface < min_surface:
+                rejected += 1
+                continue
+            poses.append(pose)
+            seen.append(surface)
+            if len(poses) == count:
+                return Draw(np.stack(poses), np.asarray(seen, dtype=np.int64), tried, rejected)
+    finally:
+        view.close()
+    raise L2SError(f"scene {scene.name!r}: found {len(poses)} of {count} informative start poses (first view "
+                   f">= {min_surface} surface voxels) among {tried} collision-free draws of seed {seed}")
+
+
+def scene_fingerprint(scene) -> str:
+    """Short hash of a scene's grid and ground-truth surface (tells traces of another scene apart)."""
+    digest = hashlib.sha256()
+    digest.update(np.asarray(scene.grid_shape, dtype=np.int64).tobytes())
+    digest.update(np.round(np.asarray(scene.grid_origin, dtype=np.float64), 6).tobytes())
+    digest.update(np.float64(scene.voxel_size).tobytes())
+    digest.update(np.ascontiguousarray(scene.surface_voxels, dtype=np.int32).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def scene_contents_digest(scene) -> str:
+    """Hash of what decides a start's admissibility: the fingerprint, the explorable bounds and the
+    solid occupancy."""
+    digest = hashlib.sha256(scene_fingerprint(scene).encode())
+    digest.update(np.round(np.concatenate([scene.bounds_min, scene.bounds_max]).astype(np.float64), 6).tobytes())
+    digest.update(np.packbits(np.asarray(scene.occupied, dtype=bool).reshape(-1)).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def criterion(min_surface: int) -> dict:
+    """The admissibility criterion as a manifest records it."""
+    from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, SensorModel
+
+    return {
+        "collision_box_m": COLLISION_BOX_M,
+        "neighbours_free": True,
+        "min_first_view_surface_voxels": int(min_surface),
+        "camera": {"width": CRITERION_CAMERA.width, "height": CRITERION_CAMERA.height,
+                   "hfov_deg": CRITERION_CAMERA.hfov_deg},
+        "ray_bin_deg": DEFAULT_RAY_BIN_DEG,
+        "ray_bin_statistic": DEFAULT_RAY_BIN_STATISTIC,
+        "max_range_m": SensorModel().max_range,
+    }
+
+
+@dataclass
+class StartManifest:
+    """Informative start poses of one scene version, shared by every method that runs on it."""
+
+    scene: str
+    scene_digest: str
+    seed: int
+    min_surface: int
+    poses: np.ndarray
+    first_view: np.ndarray
+    collision_free: int
+    uninformative: int
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def pose(self, index: int) -> np.ndarray:
+        if not 0 <= index < len(self.poses):
+            raise L2SError(f"start manifest of scene {self.scene!r}: start index {index} is past its end "
+                           f"({len(self.poses)} starts; make a longer one with `l2s starts make --count`)")
+        return self.poses[index].copy()
+
+    def to_json(self) -> str:
+        return json.dumps({
+            "version": MANIFEST_VERSION, "scene": self.scene, "scene_digest": self.scene_digest,
+            "seed": self.seed, "count": len(self.poses), "criterion": criterion(self.min_surface),
+            "draws": {"collision_free": self.collision_free, "uninformative": self.uninformative},
+            "poses": self.poses.tolist(), "first_view_surface_voxels": self.first_view.tolist(),
+        }, indent=1)
+
+    @classmethod
+    def from_json(cls, text: str, source: str) -> "StartManifest":
+        try:
+            data = json.loads(text)
+            if data["version"] != MANIFEST_VERSION:
+                raise ValueError(f"version {data['version']}, expected {MANIFEST_VERSION}")
+            manifest = cls(
+                scene=str(data["scene"]), scene_digest=str(data["scene_digest"]), seed=int(data["seed"]),
+                min_surface=int(data["criterion"]["min_first_view_surface_voxels"]),
+                poses=np.asarray(data["poses"], dtype=np.float64),
+                first_view=np.asarray(data["first_view_surface_voxels"], dtype=np.int64),
+                collision_free=int(data["draws"]["collision_free"]),
+                uninformative=int(data["draws"]["uninformative"]))
+        except (ValueError, KeyError, TypeError, AttributeError) as error:
+            raise L2SError(f"start manifest {source}: corrupt ({type(error).__name__}: {error})") from None
+        if (manifest.poses.ndim != 2 or manifest.poses.shape[1] != 6 or len(manifest.poses) == 0
+                or manifest.first_view.shape != (len(manifest.poses),) or not np.all(np.isfinite(manifest.poses))):
+            raise L2SError(f"start manifest {source}: corrupt (poses must be a non-empty finite [N, 6] list "
+                           "with one first-view count each)")
+        return manifest
+
+    def check_scene(self, scene, source: str) -> None:
+        """The manifest was made on this version of ``scene`` (else L2SError naming both digests)."""
+        digest = scene_contents_digest(scene)
+        if digest != self.scene_digest:
+            raise L2SError(f"start manifest {source}: made for another version of scene {self.scene!r} "
+                           f"(digest {self.scene_digest}, the scene now {digest}); remake it with "
+                           f"`l2s starts make --scene {scene.name} --force`")
+
+
+def make_manifest(scene, count: int = MANIFEST_STARTS, seed: int = MANIFEST_SEED,
+                  min_surface: int = MIN_FIRST_VIEW_SURFACE) -> StartManifest:
+    if int(count) != count or count < 1:
+        raise L2SError(f"start manifest: count must be a positive integer, got {count}")
+    if int(seed) != seed or seed < 0:
+        raise L2SError(f"start manifest: seed must be a non-negative integer, got {seed}")
+    if int(min_surface) != min_surface or min_surface < 1:
+        raise L2SError(f"start manifest: min surface must be a positive integer, got {min_surface}")
+    draw = informative_starts(scene, int(count), int(seed), int(min_surface))
+    return StartManifest(scene.name, scene_contents_digest(scene), int(seed), int(min_surface), draw.poses,
+                         draw.first_view, draw.collision_free, draw.uninformative)
+
+
+def manifest_path(scene) -> Path:
+    return Path(scene.dir) / MANIFEST_FILE
+
+
+def read_manifest(path) -> StartManifest:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise L2SError(f"start manifest {path}: cannot read ({error.strerror})") from None
+    return StartManifest.from_json(text, str(path))
+
+
+def scene_manifest(scene) -> StartManifest:
+    """The scene's start manifest, checked against the scene; made and saved on first use."""
+    path = manifest_path(scene)
+    if not path.exists():
+        try:
+            with open(path.with_name(f".{MANIFEST_FILE}.lock"), "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                if not path.exists():
+                    atomic_write_text(path, make_manifest(scene).to_json())
+        except OSError as error:
+            raise L2SError(f"scene {scene.name!r}: has no start manifest and cannot save one in {path.parent} "
+                           f"({error.strerror}); make one with `l2s starts make --scene {scene.name}`") from None
+    manifest = read_manifest(path)
+    manifest.check_scene(scene, str(path))
+    return manifest
+
+
+def start_pose(scene, policy: str, index: int, seed: int, collision_box_m: float = COLLISION_BOX_M) -> np.ndarray:
+    """The start pose ``index`` of ``scene`` under ``policy`` (seed: the episode's; the collision
+    box applies to the uniform policy, the others use the criterion's)."""
+    check_start_policy(policy)
+    if policy == "manifest":
+        return scene_manifest(scene).pose(index)
+    if policy == "informative":
+        return informative_starts(scene, index + 1, seed).poses[index]
+    return start_poses(scene, index + 1, seed, collision_box_m=collision_box_m)[index]
