@@ -1,5 +1,6 @@
 """Aggregation of episode results into the paper's tables (synthetic results, no episodes run)."""
 
+import numpy as np
 import pytest
 
 from l2s_mj.benchmark import aggregate
@@ -87,3 +88,61 @@ def test_a_new_learned_checkpoint_invalidates_only_learned_episodes(tmp_path):
     assert learned.key(config_a) != learned.key(config_b)
     assert learned.key(config_a) == learned.key(config_c)
     assert oracle.key(config_a) == oracle.key(config_b)
+
+
+def _covering(utility, start, curve, surface=100, plateaus=()):
+    return {"scene": "s", "utility": utility, "noise": "none", "start_index": start, "efficiency": float(sum(curve)),
+            "obs_surf": list(curve), "surface_voxels": surface, "plateau_steps": list(plateaus), "collisions": 0,
+            "phase_times": {"render": 0.0, "integrate": 0.0, "score": 0.0, "select": 0.0}}
+
+
+def test_coverage_metrics_on_hand_made_curves():
+    results = [_covering("oracle", 0, [10, 40, 80, 100]), _covering("frontier", 0, [10, 20, 50, 60], plateaus=[1, 2])]
+    table = aggregate.coverage_table(results)
+    frontier = table["s"]["frontier"]
+    assert frontier["auc"]["mean"] == pytest.approx((0.1 + 0.2 + 0.5 + 0.6) / 4)
+    assert frontier["final"]["mean"] == pytest.approx(0.6)
+    assert frontier["steps_to_50pct_oracle"] == {"mean": 2.0, "reached": 1, "episodes": 1}
+    assert frontier["steps_to_80pct_oracle"] == {"mean": None, "reached": 0, "episodes": 1}
+    assert frontier["plateau_fraction"]["mean"] == pytest.approx(0.5)
+    assert table["s"]["oracle"]["steps_to_80pct_oracle"]["mean"] == 2.0
+
+
+def test_oracle_check_lists_starts_where_another_utility_covers_more():
+    results = [_covering("oracle", 0, [10, 40, 80]), _covering("oracle", 1, [0, 0, 0]),
+               _covering("learned", 0, [10, 20, 30]), _covering("learned", 1, [5, 10, 20], plateaus=[2])]
+    check = aggregate.oracle_check(results)["s"]
+    assert check["starts"] == 2 and check["oracle_zero_efficiency"] == 1
+    assert check["oracle_auc_best_share"] == pytest.approx(0.5)
+    assert [(e["start_index"], e["utility"]) for e in check["exceptions"]] == [(1, "learned")]
+
+
+def test_bootstrap_interval_on_known_data():
+    from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, paired_difference, starts_needed
+
+    rng = np.random.default_rng(1)
+    sample = rng.normal(5.0, 2.0, size=400)
+    low, high = bootstrap_ci(sample)
+    half = 1.96 * 2.0 / np.sqrt(400)
+    assert low < 5.0 < high and (high - low) / 2 == pytest.approx(half, rel=0.15)
+    assert bootstrap_ci(sample) == (low, high), "same data, same interval"
+    assert bootstrap_ci([1.0]) is None
+    assert mean_cell([2.0, 2.0, 2.0])["ci95"] == (2.0, 2.0)
+    clear = paired_difference(sample + 1.0, sample)
+    assert clear["resolved"] and clear["mean"] == pytest.approx(1.0)
+    noisy = paired_difference(rng.normal(0.05, 1.0, 10), rng.normal(0.0, 1.0, 10))
+    assert not noisy["resolved"] and noisy["starts_needed"] > 10
+    assert starts_needed([0.1, 0.3]) == int(np.ceil((1.959963984540054 * np.std([0.1, 0.3], ddof=1) / 0.2) ** 2))
+
+
+def test_paired_differences_against_the_best_baseline():
+    results = []
+    for start in range(6):
+        results += [_covering("oracle", start, [10, 50, 100]), _covering("frontier", start, [10, 30, 40 + start]),
+                    _covering("proximity_count", start, [10, 20, 30]), _covering("learned", start, [10, 45, 90])]
+    efficiency = aggregate.efficiency_table(results)
+    assert aggregate.best_baseline(efficiency["s"]) == "frontier"
+    paired = aggregate.paired_table(results, efficiency)["s"]
+    learned = paired["differences"]["learned"]["per_start_normalised"]
+    assert paired["best_baseline"] == "frontier" and learned["resolved"] and learned["mean"] > 0
+    assert learned["episodes"] == 6

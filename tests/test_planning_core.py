@@ -134,3 +134,52 @@ def test_no_candidates_left_is_an_error():
     candidates.visit(selector.select(candidates, 0))
     with pytest.raises(L2SError, match="no candidate"):
         selector.select(candidates, 1)
+
+
+def plateau_candidates(count=6):
+    lattice = PoseLattice()
+    candidates = CandidateSet(lattice, [-1e3] * 3, [1e3] * 3, max_visits=2)
+    candidates.add(lattice.keys(np.c_[np.arange(count) * 3.0, np.zeros((count, 5))]))
+    return candidates
+
+
+def tie_break(poses):
+    """Prefers the candidate at x = 9 (an unknown-space gain stand-in)."""
+    return -np.abs(poses[:, 0] - 9.0)
+
+
+@pytest.mark.parametrize("level", [0.0, 0.7])
+def test_a_plateau_goes_to_the_tie_break_for_every_utility_and_lazy_equals_exact(level):
+    chosen = []
+    for lazy in (True, False):
+        for floor in (0.0, None):
+            candidates = plateau_candidates()
+            selector = GreedySelector(lambda poses: np.full(len(poses), level), lazy=lazy, tie_break=tie_break,
+                                      score_floor=floor)
+            chosen.append([selector.select(candidates, step) for step in range(3)])
+            assert selector.stats.plateau_steps == [0, 1, 2]
+    assert all(choice == [3, 3, 3] for choice in chosen)
+
+
+def test_a_single_best_candidate_is_no_plateau():
+    candidates = plateau_candidates()
+    selector = GreedySelector(lambda poses: (poses[:, 0] == 6.0).astype(float), tie_break=tie_break, score_floor=0.0)
+    assert selector.select(candidates, 0) == 2
+    assert selector.stats.plateau_steps == []
+
+
+def test_lazy_rescores_stale_bounds_above_the_floor_before_declaring_a_plateau():
+    candidates = plateau_candidates()
+    values = {"now": np.full(6, 1.0)}
+    selector = GreedySelector(lambda poses: values["now"][np.rint(poses[:, 0] / 3.0).astype(int)],
+                              tie_break=tie_break, score_floor=0.0)
+    selector.select(candidates, 0)
+    values["now"] = np.array([1.0, 0.5, 0.5, 0.5, 0.5, 0.5])
+    assert selector.select(candidates, 1) == 0
+    assert selector.stats.plateau_steps == [0]
+
+
+def test_without_a_tie_break_the_earliest_candidate_wins():
+    candidates = plateau_candidates()
+    selector = GreedySelector(lambda poses: np.zeros(len(poses)))
+    assert selector.select(candidates, 0) == 0

@@ -22,7 +22,8 @@ LEARNED = "learned"
 def heldout_folder(config: BenchConfig, scene: str, out_dir: Path) -> Path:
     """Where the held-out set of ``scene`` under ``config``'s settings lives."""
     settings = {"scene": scene, "episodes": config.spearman_episodes, "seed": config.spearman_seed,
-                "steps": config.steps, "camera": [config.width, config.height, config.hfov_deg]}
+                "steps": config.steps, "camera": [config.width, config.height, config.hfov_deg],
+                "starts": "informative"}
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return Path(out_dir) / HELDOUT_DIR / f"{Path(scene).name}-{digest}"
 

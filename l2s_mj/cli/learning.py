@@ -30,6 +30,8 @@ def register(subparsers) -> None:
     datagen.add_argument("--policy", default="oracle", help="utility that drives the episodes: oracle "
                          "(the paper) or learned (DAgger-style on-policy states; needs --checkpoint)")
     datagen.add_argument("--checkpoint", default=None, help="weights of the learned policy")
+    datagen.add_argument("--starts", default="informative",
+                         help="start policy: informative (default; each episode's seed draws its start) or uniform")
     datagen.add_argument("--quiet", action="store_true", help="no progress bar")
     datagen.set_defaults(func=run_datagen_command)
 
@@ -74,7 +76,8 @@ def run_datagen_command(args) -> int:
     config = DatagenConfig(scene=args.scene, samples=args.samples, steps=args.steps, seed=args.seed,
                            camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes,
                            ray_bin_deg=args.ray_bin_deg,
-                           ray_bin_statistic=args.ray_bin_statistic, policy=args.policy, checkpoint=args.checkpoint)
+                           ray_bin_statistic=args.ray_bin_statistic, policy=args.policy, checkpoint=args.checkpoint,
+                           starts=args.starts)
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet)
     print(json.dumps({
         "out": str(result.out), "samples": result.samples, "episodes": result.episodes,

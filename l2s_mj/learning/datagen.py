@@ -56,6 +56,7 @@ class DatagenConfig:
     ray_bin_statistic: str | None = None
     policy: str = ORACLE
     checkpoint: str | None = None
+    starts: str = "informative"  # start policy (l2s_mj.starts): each episode's seed draws its own start
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
@@ -68,6 +69,9 @@ class DatagenConfig:
             raise L2SError("datagen: --checkpoint is only used with --policy learned")
         if self.samples <= 0:
             raise L2SError(f"datagen: --samples must be positive, got {self.samples}")
+        if self.starts not in ("informative", "uniform"):
+            raise L2SError(f"datagen: --starts must be informative or uniform, got {self.starts!r} (a manifest "
+                           "holds too few starts for a dataset's episodes)")
         if self.steps < 0:
             raise L2SError(f"datagen: --steps must be >= 0, got {self.steps}")
         if self.max_episodes is not None and self.max_episodes <= 0:
@@ -92,6 +96,7 @@ class DatagenConfig:
             "utility": self.policy,
             "utility_stride": self.utility_stride,
             "render_backend": self.render_backend,
+            "starts": self.starts,
         } | ({"checkpoint_sha256": file_sha256(self.checkpoint)} if self.checkpoint else {})
 
 
@@ -197,6 +202,7 @@ def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
         render_backend=config.render_backend,
         ray_bin_deg=config.ray_bin_deg,
         ray_bin_statistic=config.ray_bin_statistic,
+        starts=config.starts,
     )
     run_episode(episode_config, observer=recorder)
     return recorder.samples(load_scene(config.scene).name, episode, time.perf_counter() - started)
