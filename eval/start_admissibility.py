@@ -1,12 +1,12 @@
 """The data behind the informative-start threshold (``l2s_mj.starts.MIN_FIRST_VIEW_SURFACE``).
 
-    python eval/start_admissibility.py [--scenes default,...] [--draws 300] [--per-band 3]
-                                       [--steps 40] [--out eval/results/start_admissibility.json]
+    python eval/start_admissibility.py [--scenes default,...] [--draws 300] [--oracle-scenes default,...]
+                                       [--per-band 2] [--steps 30] [--out eval/results/start_admissibility.json]
 
 For every scene: the first-view surface counts (ground-truth surface voxels that one noise-free
 measurement by the criterion camera observes) of the first ``--draws`` collision-free uniform
 starts of seed 0 (the paper's sampler), as quantiles and as the share of starts in each band.
-Then, from ``--per-band`` starts of each band, a short oracle episode (160 x 120, the planner's
+Then, on the ``--oracle-scenes``, from ``--per-band`` starts of each band, a short oracle episode (160 x 120, the planner's
 plateau tie-break on): its final coverage and the share of its steps spent on plateaus (every
 candidate with the same score). Prints JSON and writes it to ``--out``.
 """
@@ -56,6 +56,8 @@ def oracle_episode(scene: str, start_index: int, steps: int) -> dict:
 
 
 def scene_report(scene: str, draws: int, per_band: int, steps: int) -> dict:
+    print(f"{scene}: first views of {draws} draws, oracle runs from {per_band} starts per band", file=sys.stderr,
+          flush=True)
     counts = first_view_counts(scene, draws)
     bands = {}
     for band in BANDS:
@@ -80,12 +82,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", default=",".join(SCENE_NAMES))
     parser.add_argument("--draws", type=int, default=300)
-    parser.add_argument("--per-band", type=int, default=3)
-    parser.add_argument("--steps", type=int, default=40)
+    parser.add_argument("--oracle-scenes", default="default,washington1,osm_munich,osm_sanfrancisco")
+    parser.add_argument("--per-band", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--out", type=Path, default=Path("eval/results/start_admissibility.json"))
     args = parser.parse_args(argv)
     report = {"draws_per_scene": args.draws, "oracle_steps": args.steps,
-              "scenes": {scene: scene_report(scene, args.draws, args.per_band, args.steps)
+              "scenes": {scene: scene_report(scene, args.draws,
+                                             args.per_band if scene in args.oracle_scenes.split(",") else 0, args.steps)
                          for scene in args.scenes.split(",")}}
     text = json.dumps(report, indent=1)
     atomic_write_text(args.out, text + "\n")

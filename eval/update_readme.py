@@ -27,23 +27,34 @@ def results_table(results: dict) -> tuple[str, dict]:
         f"Config `{config['name']}`: {config['episodes']} episodes x {config['steps']} steps per scene and utility, "
         f"camera {config['width']}x{config['height']}, {results['machine']['cores']} cores "
         f"({results['machine'].get('cpu') or 'unknown CPU'}), "
-        f"wall time {results['wall_time_s']:.0f} s, commit `{(results['git_commit'] or '')[:10]}`. "
-        "Efficiency normalised by the oracle (mean ± std over episodes); time per step in seconds.",
+        f"wall time {results['wall_time_s']:.0f} s, commit `{(results['git_commit'] or '')[:10]}`, starts from the "
+        f"`{config.get('starts', 'uniform')}` policy. Efficiency normalised by the oracle (the paper's ratio of means "
+        "over the same starts) with its 95 % bootstrap interval over starts and the starts behind it (n); coverage "
+        "AUC (mean of ObsSurf_t / |Surf| over the episode) beside it; time per step in seconds.",
         "",
-        "| utility | " + " | ".join(scenes) + " | s/step |",
-        "| --- " * (len(scenes) + 2) + "|",
+        "| utility | " + " | ".join(f"{scene} | {scene} AUC" for scene in scenes) + " | s/step |",
+        "| --- " * (2 * len(scenes) + 2) + "|",
     ]
     table = {}
     for utility in config["utilities"]:
         cells = []
         for scene in scenes:
             cell = efficiency[scene].get(utility)
-            cells.append("-" if not cell else f"{cell['normalised']:.2f} ± {cell['normalised_std']:.2f}")
-            table.setdefault(utility, {})[scene] = None if not cell else cell["normalised"]
+            auc = results["coverage"][scene].get(utility, {}).get("auc")
+            cells.append("-" if not cell else f"{cell['normalised']:.2f} {_interval(cell['normalised_ci95'])} "
+                         f"(n={cell['episodes']})")
+            cells.append("-" if not auc else f"{auc['mean']:.3f} {_interval(auc['ci95'], 3)}")
+            table.setdefault(utility, {})[scene] = None if not cell else {
+                "normalised": cell["normalised"], "ci95": cell["normalised_ci95"], "episodes": cell["episodes"],
+                "coverage_auc": None if not auc else auc["mean"]}
         step = timing.get(utility, {}).get("step")
         table[utility]["s_per_step"] = step
         lines.append(f"| {utility} | " + " | ".join(cells) + f" | {'-' if step is None else f'{step:.3f}'} |")
     return "\n".join(lines), table
+
+
+def _interval(interval, digits=2) -> str:
+    return "[-]" if not interval else f"[{interval[0]:.{digits}f}, {interval[1]:.{digits}f}]"
 
 
 def step_table(bench: dict) -> tuple[str, dict]:

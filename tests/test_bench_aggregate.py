@@ -132,7 +132,13 @@ def test_bootstrap_interval_on_known_data():
     assert clear["resolved"] and clear["mean"] == pytest.approx(1.0)
     noisy = paired_difference(rng.normal(0.05, 1.0, 10), rng.normal(0.0, 1.0, 10))
     assert not noisy["resolved"] and noisy["starts_needed"] > 10
-    assert starts_needed([0.1, 0.3]) == int(np.ceil((1.959963984540054 * np.std([0.1, 0.3], ddof=1) / 0.2) ** 2))
+    from scipy import stats
+
+    needed = starts_needed([0.1, 0.3])
+    sd = np.std([0.1, 0.3], ddof=1)
+    assert stats.t.ppf(0.975, needed - 1) * sd / np.sqrt(needed) < 0.2 <= stats.t.ppf(0.975, needed - 2) * sd / np.sqrt(needed - 1)
+    few = paired_difference([0.9, 0.8, 0.7, 0.95], [0.6, 0.7, 0.72, 0.5])
+    assert few["resolved"] == (few["starts_needed"] <= 4), "the interval and the starts needed agree"
 
 
 def test_paired_differences_against_the_best_baseline():

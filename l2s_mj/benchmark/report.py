@@ -183,8 +183,9 @@ def _paired_section(results: dict) -> list[str]:
     lines = ["", "## Paired differences against the best baseline", "",
              "Per scene, each utility minus the best hand-crafted utility (highest mean per-start normalised "
              "efficiency) over the same starts: mean [95 % bootstrap CI] (n). **resolved**: the interval excludes 0; "
-             "otherwise the starts a 95 % interval would need to exclude 0 at the measured spread, "
-             "n = (1.96 sd / |mean|)^2.", ""]
+             "otherwise the fewest starts at which a 95 % t interval would exclude 0 at the measured mean and spread. "
+             "Intervals of means are studentized bootstrap intervals (they stay near 95 % coverage with few starts).",
+             ""]
     if not results["paired"]:
         return lines + ["No baseline in this config."]
     lines += ["| scene | utility | vs | per-start normalised efficiency | | coverage AUC | |", "| --- " * 7 + "|"]
