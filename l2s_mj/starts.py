@@ -4,7 +4,10 @@ A start is *admissible* when it is collision-free (the rig's box and its 9 neigh
 ground-truth free space, as the paper's sampler asks) and *informative*: the first noise-free
 measurement from it, by the reference sensor ``CRITERION_CAMERA`` with the default ray
 reduction and the map's 20 m range, observes at least ``MIN_FIRST_VIEW_SURFACE`` ground-truth
-surface voxels. ``eval/start_admissibility.py`` gives the data behind that threshold.
+surface voxels (50, 8 m^2 at 0.4 m). ``eval/start_admissibility.py`` gives the data behind it:
+from starts that see no surface the oracle stalls on plateaus (97 % of a 30-step episode, coverage
+0 in 7 of 8 runs), from any start that sees some it does not, and starts seeing fewer than 50
+voxels still end with clearly less coverage, while above 50 the first view matters little.
 
 Policies (``START_POLICIES``):
 - ``manifest`` (the default): pose ``start_index`` of the scene's committed manifest
