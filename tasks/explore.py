@@ -19,10 +19,24 @@ from dm_control.suite import base
 from dm_env import specs
 
 from l2s_mj.episode import EpisodeConfig, Explorer
-from l2s_mj.errors import L2SError
+from l2s_mj.errors import L2SError, check_bool, check_int
 from l2s_mj.geometry import CameraSpec
 
 INPUT_SHAPE = (6, 8, 16, 16)
+MAX_OBSERVATION_BYTES = 4 * 2**30  # the padded candidate observations are allocated at every step
+
+
+def action_index(action) -> int:
+    """The candidate index an action names: an integer scalar (or 0-d integer array), nothing else."""
+    if isinstance(action, np.ndarray) and action.shape == ():
+        action = action[()]
+    return check_int(action, "explore task: action")
+
+
+def observation_bytes(max_candidates: int, multiscale: bool) -> int:
+    """Bytes of the padded per-candidate observations (poses, mask, scores, multi-scale inputs)."""
+    per_candidate = 6 * 8 + 1 + 8 + (int(np.prod(INPUT_SHAPE)) * 4 if multiscale else 0)
+    return max_candidates * per_candidate
 
 
 class Physics(mujoco.Physics):
@@ -43,11 +57,16 @@ class Explore(base.Task):
                  scores: bool = True, random=None):
         super().__init__(random=random)
         self.config = config
-        self.max_candidates = int(max_candidates or 1 + 9 * config.steps)
-        if self.max_candidates < 1:
-            raise L2SError(f"explore task: max_candidates must be >= 1, got {max_candidates}")
-        self.multiscale = bool(multiscale)
-        self.scores = bool(scores)
+        self.max_candidates = 1 + 9 * config.steps if max_candidates is None else \
+            check_int(max_candidates, "explore task: max_candidates", 1)
+        self.multiscale = check_bool(multiscale, "explore task: multiscale")
+        self.scores = check_bool(scores, "explore task: scores")
+        size = observation_bytes(self.max_candidates, self.multiscale)
+        if size > MAX_OBSERVATION_BYTES:
+            raise L2SError(
+                f"explore task: {self.max_candidates} candidate slots (steps {config.steps}) need "
+                f"{size / 2**30:.1f} GiB of observations per step, more than {MAX_OBSERVATION_BYTES // 2**30} GiB; "
+                "use fewer steps, a smaller max_candidates or multiscale=False")
         self.explorer: Explorer | None = None
         self._reward = 0.0
         self._obs_surf = 0.0
@@ -81,7 +100,7 @@ class Explore(base.Task):
                            f"{self.max_candidates}")
 
     def before_step(self, action, physics):
-        index = int(np.asarray(action).reshape(()))
+        index = action_index(action)
         count = len(self.explorer.candidates())
         if not 0 <= index < count:
             raise L2SError(f"explore task: action {index} is not a candidate (0..{count - 1})")
@@ -155,9 +174,18 @@ def make(scene: str, utility: str = "oracle", noise: str = "none", steps: int = 
          start_index: int = 0, camera: CameraSpec | None = None, max_candidates: int | None = None,
          multiscale: bool = True, scores: bool = True, lazy: bool = True, **episode) -> control.Environment:
     """The exploration environment of ``scene`` (episode settings as ``EpisodeConfig``)."""
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(EpisodeConfig)} - {"scene", "utility", "steps", "seed", "noise"}
+    unknown = sorted(set(episode) - known)
+    if unknown:
+        raise L2SError(f"explore task: unknown argument {unknown[0]!r}")
     config = EpisodeConfig(scene=scene, utility=utility, steps=steps, seed=seed, noise=noise,
                            camera=camera or CameraSpec(), start_index=start_index, lazy=lazy, **episode)
     from l2s_mj.scenes import load_scene
+    from l2s_mj.utilities.registry import utility_class
+
+    utility_class(config.utility)
 
     physics = Physics.from_scene(load_scene(config.scene))
     task = Explore(config, max_candidates=max_candidates, multiscale=multiscale, scores=scores, random=seed)

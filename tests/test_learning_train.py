@@ -139,15 +139,23 @@ def test_eval_model_where_prediction_is_target(tmp_path):
 
 def test_open_adopts_renamed_shards_and_drops_partial_ones(tmp_path):
     root = tmp_path / "data"
-    make_dataset(root, episodes=2)
+    manifest = make_dataset(root, episodes=2)
+    manifest.begin("train_city-000002.h5")
     write_shard(root, synthetic_episode("train_city", 2))  # killed after the rename, before the manifest
     partial = root / "shards" / ".train_city-000003.h5.abc.tmp"
     partial.write_bytes(b"half a shard")
+    manifest.begin("train_city-000004.h5")
     broken = root / "shards" / "train_city-000004.h5"
     broken.write_bytes(b"not hdf5")
+    foreign = [root / "shards" / "mine.h5", root / "shards" / "train_city-000005.h5"]
+    for path in foreign:
+        path.write_bytes(b"the user's")
     manifest = DatasetManifest.open_or_create(root, MAP_CONFIG)
     assert manifest.finished_episodes("train_city") == {0, 1, 2}
     assert not partial.exists() and not broken.exists()
+    assert all(path.read_bytes() == b"the user's" for path in foreign)
+    with pytest.raises(L2SError, match="not written by this dataset"):
+        manifest.begin("train_city-000005.h5")
     assert DatasetManifest.load(root).samples == 3 * 48
     with pytest.raises(L2SError, match="other settings"):
         DatasetManifest.open_or_create(tmp_path / "gen", MAP_CONFIG, {"steps": 5}).save()

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from l2s_mj.errors import L2SError
+from l2s_mj.errors import L2SError, check_bool, check_float, check_int, check_str
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
 NOISE_LEVELS = ("none", "low", "medium", "high", "very_high", "stereo")
@@ -67,6 +70,45 @@ def load_config(name_or_path: str, **overrides) -> BenchConfig:
     return parse_config(raw, source=str(path))
 
 
+LIST_KEYS = ("scenes", "utilities", "noise_levels", "noise_utilities", "spearman_data")
+MAX_EPISODES = 10_000
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
+# the settings that change an episode's numbers: a results folder holds results of one value of each
+NUMBER_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint", "spearman_seed")
+
+
+def _check_value(key: str, value, what: str):
+    """One config value, type- and range-checked (the episode room's bounds for steps, seed, image)."""
+    from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
+
+    if key == "name":
+        check_str(value, what)
+        if not NAME_PATTERN.match(value):
+            raise L2SError(f"{what} must be letters, digits, '_', '-' or '.' (at most 100), got {value!r}")
+        return value
+    if key in LIST_KEYS:
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) and v for v in value):
+            raise L2SError(f"{what} must be a list of strings, got {value!r}"[:200])
+        if key in ("scenes", "utilities") and not value:
+            raise L2SError(f"{what} must not be empty")
+        return tuple(check_str(v, what) for v in value)
+    bounds = {"episodes": (1, MAX_EPISODES), "steps": (1, MAX_STEPS), "seed": (0, MAX_SEED),
+              "width": (1, MAX_IMAGE_SIDE), "height": (1, MAX_IMAGE_SIDE), "noise_episodes": (1, MAX_EPISODES),
+              "spearman_episodes": (0, MAX_EPISODES), "spearman_seed": (0, MAX_SEED)}
+    if key in bounds:
+        return check_int(value, what, *bounds[key])
+    if key == "hfov_deg":
+        value = check_float(value, what, 0.0, 180.0, open_low=True)
+        if value == 180.0:
+            raise L2SError(f"{what} must be below 180, got {value}")
+        return value
+    if key in ("lazy", "rerun"):
+        return check_bool(value, what)
+    if key == "checkpoint":
+        return check_str(value, what)
+    raise L2SError(f"{what}: no check for this key")
+
+
 def parse_config(raw: dict, source: str = "config") -> BenchConfig:
     fields = {f.name: f for f in dataclasses.fields(BenchConfig)}
     unknown = sorted(set(raw) - set(fields))
@@ -75,16 +117,32 @@ def parse_config(raw: dict, source: str = "config") -> BenchConfig:
     for key in ("name", "scenes", "utilities"):
         if key not in raw:
             raise L2SError(f"config {source}: missing key {key!r}")
-    values = {}
-    for key, value in raw.items():
-        if key in ("scenes", "utilities", "noise_levels", "noise_utilities", "spearman_data"):
-            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
-                raise L2SError(f"config {source}: {key} must be a list of strings")
-            value = tuple(value)
-        values[key] = value
+    values = {key: _check_value(key, value, f"config {source}: {key}") for key, value in raw.items()}
     config = BenchConfig(**values)
     _validate(config, source)
     return config
+
+
+def number_settings(config: BenchConfig) -> dict:
+    """The config's settings that change numbers (the checkpoint by content, when ``learned`` runs)."""
+    settings = {key: getattr(config, key) for key in NUMBER_SETTINGS}
+    if "learned" in config.utilities:
+        from l2s_mj.benchmark.jobs import checkpoint_digest
+
+        settings["checkpoint"] = checkpoint_digest(config.checkpoint)
+    else:
+        settings["checkpoint"] = None
+    return settings
+
+
+def settings_digest(settings: dict) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def settings_difference(stored: dict, settings: dict) -> list[str]:
+    """'key: stored -> now' for each stored number-changing setting that differs from ``settings``."""
+    return [f"{key} {stored[key]!r} -> {settings.get(key)!r}" for key in sorted(stored)
+            if json.dumps(stored[key]) != json.dumps(settings.get(key))]
 
 
 def _validate(config: BenchConfig, source: str) -> None:
@@ -105,10 +163,5 @@ def _validate(config: BenchConfig, source: str) -> None:
             raise L2SError(f"config {source}: unknown noise level {level!r}")
     if "oracle" not in config.utilities:
         raise L2SError(f"config {source}: utilities must include 'oracle' (efficiency is normalised by it)")
-    for key in ("episodes", "steps", "width", "height"):
-        if int(getattr(config, key)) < 1:
-            raise L2SError(f"config {source}: {key} must be >= 1")
-    if config.noise_episodes is not None and not 1 <= int(config.noise_episodes) <= int(config.episodes):
+    if config.noise_episodes is not None and not config.noise_episodes <= config.episodes:
         raise L2SError(f"config {source}: noise_episodes must be between 1 and episodes ({config.episodes})")
-    if int(config.spearman_episodes) < 0:
-        raise L2SError(f"config {source}: spearman_episodes must be >= 0")

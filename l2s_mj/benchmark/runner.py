@@ -8,14 +8,20 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from l2s_mj.benchmark.config import BenchConfig
+from l2s_mj.benchmark.config import (NUMBER_SETTINGS, BenchConfig, number_settings, settings_difference,
+                                     settings_digest)
 from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs
 from l2s_mj.errors import L2SError
-from l2s_mj.io import atomic_write_text
+from l2s_mj.io import atomic_write_text, clean_stale_temps, die_with_parent, output_dir, stop_pool
 
 RESULT_FILE = "result.json"
+RESULTS_FILE = "results.json"
+SETTINGS_FILE = "settings.json"
+OUTPUT_FILES = (RESULTS_FILE, SETTINGS_FILE, "report.md", "*.png")  # written at the top of a results folder
+EPISODE_FILES = ("trace.json", "run.rrd", RESULT_FILE)
 
 
 def finished_result(job: EpisodeJob, config: BenchConfig, out_dir: Path) -> dict | None:
@@ -35,6 +41,7 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
 
     folder = job.folder(Path(out_dir))
     folder.mkdir(parents=True, exist_ok=True)
+    clean_stale_temps(folder, EPISODE_FILES)
     episode_config = EpisodeConfig(
         scene=job.scene,
         utility=job.utility,
@@ -67,30 +74,48 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
     return result
 
 
-def _check_writable(out_dir: Path) -> None:
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        probe = out_dir / f".write-test-{os.getpid()}"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as error:
-        raise L2SError(f"output folder {out_dir}: not writable ({error.strerror})") from None
+def _is_bench_output(folder: Path) -> bool:
+    """A results folder written before output folders were marked."""
+    return (folder / RESULTS_FILE).is_file() or (folder / SETTINGS_FILE).is_file()
 
 
-def _check_compatible(config: BenchConfig, out_dir: Path) -> None:
-    """A results folder belongs to one config name; reusing it for another is an error."""
-    path = out_dir / "results.json"
-    if not path.exists():
-        return
-    try:
-        previous = json.loads(path.read_text()).get("config", {})
-    except ValueError:
-        raise L2SError(f"results folder {out_dir}: results.json is corrupt; remove it or choose another --out") from None
-    if previous.get("name") != config.name:
+def _stored_settings(out_dir: Path) -> tuple[str | None, dict | None]:
+    """(config name, number-changing settings) of the results already in ``out_dir`` (None: none)."""
+    for name in (SETTINGS_FILE, RESULTS_FILE):
+        path = out_dir / name
+        if not path.is_file():
+            continue
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            raise L2SError(f"results folder {out_dir}: {name} is corrupt; remove it or choose another --out") from None
+        if name == SETTINGS_FILE:
+            return data.get("config"), data.get("settings")
+        previous = data.get("config", {})
+        return previous.get("name"), {key: previous.get(key) for key in NUMBER_SETTINGS if key != "checkpoint"}
+    return None, None
+
+
+def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
+    """A results folder belongs to one config name and one value of each number-changing setting."""
+    settings = number_settings(config)
+    name, stored = _stored_settings(out_dir)
+    if name is not None and name != config.name:
         raise L2SError(
-            f"results folder {out_dir}: holds results of config {previous.get('name')!r}, not {config.name!r}; "
+            f"results folder {out_dir}: holds results of config {name!r}, not {config.name!r}; "
             "choose another --out"
         )
+    differences = settings_difference(stored or {}, settings)
+    if differences:
+        raise L2SError(f"results folder {out_dir}: holds results of other settings "
+                       f"({', '.join(differences)}); choose another --out")
+    atomic_write_text(out_dir / SETTINGS_FILE, json.dumps(
+        {"config": config.name, "settings": settings, "digest": settings_digest(settings)}, indent=1) + "\n")
+    return settings
+
+
+def _worker_setup(parent_pid: int) -> None:
+    die_with_parent(parent_pid)
 
 
 def _run_pool(jobs, config, out_dir, workers, progress):
@@ -100,11 +125,21 @@ def _run_pool(jobs, config, out_dir, workers, progress):
             progress.update()
         return
     # spawn, not fork: a forked child of a process that has used torch's OpenMP pool can deadlock
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(execute_job, job, config, str(out_dir)) for job in jobs]
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_setup, initargs=(os.getpid(),))
+    futures = [pool.submit(execute_job, job, config, str(out_dir)) for job in jobs]
+    finished = False
+    try:
         for future in as_completed(futures):
-            yield future.result()
+            try:
+                result = future.result()
+            except BrokenProcessPool:
+                raise L2SError(f"bench {out_dir}: a worker process died; run again to resume") from None
+            yield result
             progress.update()
+        finished = True
+    finally:
+        stop_pool(pool, finished)
 
 
 def _run_ray(jobs, config, out_dir, address, progress):
@@ -121,6 +156,7 @@ def _run_ray(jobs, config, out_dir, address, progress):
                 ray.init(address=address, log_to_driver=False, runtime_env=env)
         except (ConnectionError, RuntimeError, ValueError) as error:
             raise L2SError(f"bench: cannot connect to Ray at {address!r} ({error})") from None
+    pending = []
     try:
         remote = ray.remote(execute_job)
         pending = [remote.remote(job, config, str(out_dir)) for job in jobs]
@@ -129,22 +165,33 @@ def _run_ray(jobs, config, out_dir, address, progress):
             yield ray.get(done[0])
             progress.update()
     finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
         if started_here:
             ray.shutdown()
 
 
 def run_benchmark(
-    config: BenchConfig, out_dir, workers: int = 1, ray_address: str | None = None, show_progress: bool = True
+    config: BenchConfig, out_dir, workers: int = 1, ray_address: str | None = None, show_progress: bool = True,
+    force: bool = False,
 ) -> dict:
-    """Run every job of ``config`` not already finished in ``out_dir``; write and return the results."""
+    """Run every job of ``config`` not already finished in ``out_dir``; write and return the results.
+
+    ``out_dir`` must be missing, empty or this config's results folder (``force``: any folder; its
+    files are kept); the number-changing settings of its results must be the config's.
+    """
+    out_dir = Path(out_dir)
+    with output_dir(out_dir, "bench", force=force, recognise=_is_bench_output, temp_names=OUTPUT_FILES):
+        _claim_settings(config, out_dir)
+        return _run(config, out_dir, workers, ray_address, show_progress)
+
+
+def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | None, show_progress: bool) -> dict:
     from tqdm import tqdm
 
     from l2s_mj.benchmark.heldout import generate_heldout
     from l2s_mj.benchmark.report import write_outputs
 
-    out_dir = Path(out_dir)
-    _check_writable(out_dir)
-    _check_compatible(config, out_dir)
     jobs = plan_jobs(config)
     results = {job: finished_result(job, config, out_dir) for job in jobs}
     todo = [job for job, result in results.items() if result is None]

@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import json
 
+MAX_WORKERS = 1024
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark config and write results/<name>/")
     parser.add_argument("--config", default="quick", help="config name in eval/configs/ or a TOML path")
-    parser.add_argument("--out", help="output folder (default results/<config name>)")
+    parser.add_argument("--out", help="output folder (default results/<config name>); a non-empty folder must "
+                        "hold this config's earlier results")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out of other files (they are kept)")
     parser.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
     parser.add_argument("--ray", metavar="ADDRESS", help="run episodes as Ray tasks ('local' starts one here)")
     parser.add_argument("--episodes", type=int, help="override the config's episodes per scene")
@@ -28,10 +33,11 @@ def run(args) -> int:
 
     config = load_config(args.config, episodes=args.episodes, steps=args.steps, checkpoint=args.checkpoint)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
-    if workers < 1:
-        raise L2SError(f"--workers must be >= 1, got {workers}")
+    if not 1 <= workers <= MAX_WORKERS:
+        raise L2SError(f"--workers must be between 1 and {MAX_WORKERS}, got {workers}")
     out = args.out or f"results/{config.name}"
-    results = run_benchmark(config, out, workers=workers, ray_address=args.ray, show_progress=not args.quiet)
+    results = run_benchmark(config, out, workers=workers, ray_address=args.ray, show_progress=not args.quiet,
+                            force=args.force)
     if args.json:
         keys = ("config", "wall_time_s", "episodes_run", "efficiency", "timing", "noise", "spearman")
         print(json.dumps({key: results[key] for key in keys}, indent=1))

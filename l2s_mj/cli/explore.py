@@ -14,7 +14,10 @@ def register(subparsers) -> None:
     explore.add_argument("--seed", type=int, default=0, help="seed of the start poses and noise (default 0)")
     explore.add_argument("--start-index", type=int, default=0, help="which of the seed's start poses (default 0)")
     explore.add_argument("--noise", default="none", help="depth noise level (default none)")
-    explore.add_argument("--out", default=None, help="output folder (default runs/SCENE-UTILITY-sSEED)")
+    explore.add_argument("--out", default=None, help="output folder (default runs/SCENE-UTILITY-sSEED); "
+                         "a non-empty folder must be an earlier l2s explore output")
+    explore.add_argument("--force", action="store_true",
+                         help="write into a non-empty --out of other files (they are kept)")
     explore.add_argument("--no-lazy", action="store_true", help="score every candidate every step")
     explore.add_argument("--width", type=int, default=640, help="depth image width (default 640)")
     explore.add_argument("--height", type=int, default=480, help="depth image height (default 480)")
@@ -33,10 +36,26 @@ def register(subparsers) -> None:
     replay.set_defaults(func=replay_command)
 
 
+OUTPUT_FILES = ("trace.json", "run.rrd")
+
+
+def _is_explore_output(folder: Path) -> bool:
+    """An explore output written before output folders were marked: a trace and its rerun log only."""
+    names = {p.name for p in folder.iterdir()}
+    if not names <= {*OUTPUT_FILES, ".l2s.lock"} or "trace.json" not in names:
+        return False
+    try:
+        return "scene_fingerprint" in json.loads((folder / "trace.json").read_text())
+    except (OSError, ValueError):
+        return False
+
+
 def explore_command(args) -> int:
     from l2s_mj.episode import EpisodeConfig, run_episode
     from l2s_mj.geometry import CameraSpec
-    from l2s_mj.io import atomic_dir
+    from l2s_mj.io import atomic_write_text, output_dir
+    from l2s_mj.scenes import load_scene
+    from l2s_mj.utilities.registry import utility_class
 
     config = EpisodeConfig(
         scene=args.scene, utility=args.utility, steps=args.steps, seed=args.seed, noise=args.noise,
@@ -44,12 +63,13 @@ def explore_command(args) -> int:
         rerun_every=args.rerun_every, checkpoint=args.checkpoint, device=args.device,
         start_index=args.start_index, rerun_mesh=not args.no_mesh,
     )
+    utility_class(config.utility)
+    load_scene(config.scene)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scene).name}-{args.utility}-s{args.seed}"
-    with atomic_dir(out) as tmp:
-        config.rerun_path = str(tmp / "run.rrd")
+    with output_dir(out, "explore", force=args.force, recognise=_is_explore_output, temp_names=OUTPUT_FILES):
+        config.rerun_path = str(out / "run.rrd")
         trace = run_episode(config, progress=True)
-        trace.config["rerun_path"] = str(out / "run.rrd")
-        (tmp / "trace.json").write_text(trace.to_json())
+        atomic_write_text(out / "trace.json", trace.to_json())
     print(json.dumps({
         "scene": trace.scene, "utility": trace.utility, "seed": trace.seed, "steps": len(trace.poses) - 1,
         "efficiency": trace.efficiency, "final_obs_surf": float(trace.obs_surf[-1]),

@@ -6,6 +6,7 @@ import json
 import sys
 
 from l2s_mj.errors import L2SError
+from l2s_mj.io import check_writable_file
 
 
 def register(subparsers) -> None:
@@ -13,6 +14,8 @@ def register(subparsers) -> None:
     datagen.add_argument("--scene", required=True, help="scene name or folder")
     datagen.add_argument("--samples", type=int, required=True, help="stop once the dataset holds this many")
     datagen.add_argument("--out", required=True, help="dataset folder (created, or continued when it exists)")
+    datagen.add_argument("--force", action="store_true",
+                         help="write into a non-empty --out that is not a dataset (its files are kept)")
     parallel = datagen.add_mutually_exclusive_group()
     parallel.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
     parallel.add_argument("--ray", default=None, metavar="ADDRESS",
@@ -75,7 +78,8 @@ def run_datagen_command(args) -> int:
                            camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes,
                            ray_bin_deg=args.ray_bin_deg,
                            ray_bin_statistic=args.ray_bin_statistic, policy=args.policy, checkpoint=args.checkpoint)
-    result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet)
+    result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
+                         force=args.force)
     print(json.dumps({
         "out": str(result.out), "samples": result.samples, "episodes": result.episodes,
         "new_samples": result.new_samples, "seconds": round(result.seconds, 3),
@@ -102,6 +106,7 @@ def run_train_command(args) -> int:
                          max_epochs=args.epochs, patience=args.patience, seed=args.seed, device=args.device,
                          bfloat16=args.bf16, init_checkpoint=args.init, net=net)
     _check_device(args.device)
+    check_writable_file(args.out, "train: --out")
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,
                       "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
@@ -112,9 +117,10 @@ def run_train_command(args) -> int:
 def run_eval_command(args) -> int:
     import torch
 
-    from l2s_mj.learning.evaluate import evaluate_checkpoint, markdown_table, write_report
+    from l2s_mj.learning.evaluate import check_report_paths, evaluate_checkpoint, markdown_table, write_report
 
     _check_device(args.device)
+    check_report_paths(args.json, args.markdown)
     result = evaluate_checkpoint(args.checkpoint, args.data, device=args.device,
                                  autocast_dtype=torch.bfloat16 if args.bf16 else None)
     write_report(result, args.json, args.markdown)

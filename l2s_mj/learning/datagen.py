@@ -23,13 +23,16 @@ from pathlib import Path
 
 import numpy as np
 
-from l2s_mj.errors import L2SError
+from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.learning.dataset import DatasetManifest, EpisodeSamples, write_shard
+from l2s_mj.io import die_with_parent, output_dir, stop_pool
+from l2s_mj.learning.dataset import MANIFEST, DatasetManifest, EpisodeSamples, shard_name, write_shard
 
 ORACLE = "oracle"
 LEARNED = "learned"
 POLICIES = (ORACLE, LEARNED)
+MAX_SAMPLES = 10**9
+MAX_EPISODE_INDEX = 999_999  # shard names carry six digits
 
 
 def file_sha256(path) -> str:
@@ -60,27 +63,36 @@ class DatagenConfig:
     def __post_init__(self):
         if isinstance(self.camera, dict):
             self.camera = CameraSpec(**self.camera)
+        self._check_values()
         if self.policy not in POLICIES:
             raise L2SError(f"datagen: unknown --policy {self.policy!r}; choose one of {', '.join(POLICIES)}")
         if self.policy == LEARNED and not self.checkpoint:
             raise L2SError("datagen: --policy learned needs --checkpoint")
         if self.policy == ORACLE and self.checkpoint:
             raise L2SError("datagen: --checkpoint is only used with --policy learned")
-        if self.samples <= 0:
-            raise L2SError(f"datagen: --samples must be positive, got {self.samples}")
-        if self.steps < 0:
-            raise L2SError(f"datagen: --steps must be >= 0, got {self.steps}")
-        if self.max_episodes is not None and self.max_episodes <= 0:
-            raise L2SError(f"datagen: --episodes must be positive, got {self.max_episodes}")
         if self.ray_bin_deg is None:
             from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG
 
             self.ray_bin_deg = DEFAULT_RAY_BIN_DEG
-        if self.ray_bin_deg is not None and not self.ray_bin_deg > 0:
-            raise L2SError(f"datagen: --ray-bin-deg must be positive, got {self.ray_bin_deg}")
         from l2s_mj.mapping import resolve_ray_bin_statistic
 
         self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
+
+    def _check_values(self) -> None:
+        """Types and ranges of the numbers (one L2SError line naming the option)."""
+        from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
+
+        self.samples = check_int(self.samples, "datagen: --samples", 1, MAX_SAMPLES)
+        self.steps = check_int(self.steps, "datagen: --steps", 0, MAX_STEPS)
+        self.seed = check_int(self.seed, "datagen: --seed", 0, MAX_SEED)
+        self.utility_stride = check_int(self.utility_stride, "datagen: utility_stride", 1, MAX_IMAGE_SIDE)
+        if self.max_episodes is not None:
+            self.max_episodes = check_int(self.max_episodes, "datagen: --episodes", 1, MAX_EPISODE_INDEX)
+        if self.ray_bin_deg is not None:
+            self.ray_bin_deg = check_float(self.ray_bin_deg, "datagen: --ray-bin-deg", 0.0, 90.0, open_low=True)
+        check_int(self.camera.width, "datagen: --width", 1, MAX_IMAGE_SIDE)
+        check_int(self.camera.height, "datagen: --height", 1, MAX_IMAGE_SIDE)
+        check_float(self.camera.hfov_deg, "datagen: --hfov", 0.0, 180.0, open_low=True)
 
     def generator_settings(self, scene_name: str) -> dict:
         """The settings recorded in the manifest; a resumed run must match them."""
@@ -214,7 +226,7 @@ class _PoolRunner:
             from concurrent.futures import ProcessPoolExecutor
 
             self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=_worker_setup)
+                                            initializer=_worker_setup, initargs=(os.getpid(),))
         self.pending: dict = {}
         self.inline: list[int] = []
 
@@ -243,16 +255,15 @@ class _PoolRunner:
 
     def close(self) -> None:
         if self.pool is not None:
-            for future in self.pending:
-                future.cancel()
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            stop_pool(self.pool, finished=not self.pending)
 
 
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
 
 
-def _worker_setup() -> None:
-    """One thread per worker process (the pool already uses every core)."""
+def _worker_setup(parent_pid: int) -> None:
+    """One thread per worker process (the pool already uses every core); die with the parent."""
+    die_with_parent(parent_pid)
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.update(WORKER_ENV)
 
@@ -315,17 +326,26 @@ class DatagenResult:
 
 
 def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_address: str | None = None,
-                progress: bool = True) -> DatagenResult:
-    """Generate (or continue) the dataset at ``out`` until it holds ``config.samples`` samples."""
-    from tqdm import tqdm
+                progress: bool = True, force: bool = False) -> DatagenResult:
+    """Generate (or continue) the dataset at ``out`` until it holds ``config.samples`` samples.
 
+    ``out`` must be missing, empty or a dataset folder (``force``: any folder; its files are kept).
+    """
     from l2s_mj.scenes import load_scene
 
     out = Path(out)
     scene = load_scene(config.scene)
-    scene_name = scene.name
     map_config = map_configuration(scene.voxel_size, config.ray_bin_deg, config.ray_bin_statistic)
-    manifest = DatasetManifest.open_or_create(out, map_config, config.generator_settings(scene_name))
+    generator = config.generator_settings(scene.name)
+    with output_dir(out, "datagen", force=force, recognise=lambda folder: (folder / MANIFEST).is_file()):
+        manifest = DatasetManifest.open_or_create(out, map_config, generator)
+        return _generate(config, out, manifest, scene.name, workers, ray_address, progress)
+
+
+def _generate(config: DatagenConfig, out: Path, manifest: DatasetManifest, scene_name: str, workers, ray_address,
+              progress: bool) -> DatagenResult:
+    from tqdm import tqdm
+
     finished = manifest.finished_episodes(scene_name)
     runner = _RayRunner(config, ray_address) if ray_address else _PoolRunner(config, max(1, workers or os.cpu_count() or 1))
     cores = runner.slots
@@ -349,6 +369,9 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
                    and manifest.samples + expected_pending() < config.samples):
                 while next_episode in finished:
                     next_episode += 1
+                if next_episode > MAX_EPISODE_INDEX:
+                    raise L2SError(f"datagen {out}: episode numbers are exhausted ({MAX_EPISODE_INDEX})")
+                manifest.begin(shard_name(scene_name, next_episode))
                 runner.submit(next_episode)
                 next_episode += 1
             if not runner.busy():

@@ -4,8 +4,10 @@ A dataset folder holds ``manifest.json`` and ``shards/*.h5``. A shard stores one
 samples: ``inputs`` [N, C, D, H, W] float16 (chunked, gzip + shuffle), ``targets`` [N] float32
 (the oracle score), and per sample ``scene``, ``episode``, ``step``, ``pose`` [N, 6], ``obs_surf``.
 Shards are written to a temporary name and renamed when complete; the manifest (rewritten
-atomically) lists finished shards and the map configuration. A shard that was renamed but not yet
-listed (a kill between the two) is adopted on the next open, so no episode is lost or duplicated.
+atomically) lists finished shards and the map configuration, and records a shard's name under
+``writing`` before it is written. A shard that was renamed but not yet listed (a kill between the
+two) is adopted on the next open, so no episode is lost or duplicated. Files in ``shards/`` that the
+manifest never recorded are left alone.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import sys
 import tempfile
 import warnings
@@ -55,6 +58,9 @@ def episode_key(scene: str, episode: int) -> str:
 
 def shard_name(scene: str, episode: int) -> str:
     return f"{episode_key(scene, episode)}.h5"
+
+
+SHARD_TEMP = re.compile(r"^\..+-\d{6}\.h5\..+\.tmp$")  # write_shard's temporary names
 
 
 def write_shard(out_dir, samples: EpisodeSamples) -> dict:
@@ -133,8 +139,9 @@ class DatasetManifest:
     """The manifest of one dataset folder: map configuration and finished shards (one per episode)."""
 
     def __init__(self, root, map_config: dict, shards: dict[str, dict] | None = None, input_shape=None,
-                 generator: dict | None = None):
+                 generator: dict | None = None, writing=()):
         self.root = Path(root)
+        self.writing: set[str] = set(writing)
         self.map_config = map_config
         self.generator = dict(generator or {})
         self.input_shape = list(input_shape) if input_shape is not None else None
@@ -159,7 +166,7 @@ class DatasetManifest:
         if data.get("format") != DATASET_FORMAT or data.get("version") != DATASET_VERSION:
             raise L2SError(f"dataset {root}: {MANIFEST} is not an l2s dataset manifest (version {DATASET_VERSION})")
         return cls(root, data["map_config"], {s["file"]: s for s in data["shards"]}, data.get("input_shape"),
-                   data.get("generator"))
+                   data.get("generator"), data.get("writing", ()))
 
     @classmethod
     def open_or_create(cls, root, map_config: dict, generator: dict | None = None) -> "DatasetManifest":
@@ -178,21 +185,33 @@ class DatasetManifest:
             manifest = cls(root, map_config, generator=generator)
         shard_dir = root / SHARD_DIR
         if shard_dir.is_dir():
-            for stale in shard_dir.glob(".*.tmp"):
-                stale.unlink()
-            for path in sorted(shard_dir.glob("*.h5")):
-                if path.name in manifest.shards:
+            for stale in shard_dir.iterdir():
+                if SHARD_TEMP.match(stale.name) and stale.is_file():
+                    stale.unlink()
+            for name in sorted(manifest.writing - set(manifest.shards)):
+                path = shard_dir / name
+                if not path.is_file():
                     continue
                 try:
-                    manifest.shards[path.name] = read_shard_header(path)
+                    manifest.shards[name] = read_shard_header(path)
                 except (OSError, ValueError, KeyError) as error:
-                    print(f"dataset {root}: removing incomplete shard {path.name} ({error})", file=sys.stderr)
+                    print(f"dataset {root}: removing incomplete shard {name} ({error})", file=sys.stderr)
                     path.unlink()
+        manifest.writing.clear()
         manifest.save()
         return manifest
 
+    def begin(self, name: str) -> None:
+        """Record that shard ``name`` is about to be written (refused when another file has its name)."""
+        if (self.root / SHARD_DIR / name).exists() and name not in self.shards:
+            raise L2SError(f"dataset {self.root}: {SHARD_DIR}/{name} exists but was not written by this dataset; "
+                           "move it away")
+        self.writing.add(name)
+        self.save()
+
     def add(self, entry: dict, input_shape=None) -> None:
         self.shards[entry["file"]] = entry
+        self.writing.discard(entry["file"])
         if input_shape is not None:
             self.input_shape = list(input_shape)
         self.save()
@@ -208,6 +227,7 @@ class DatasetManifest:
             "episodes": len(self.shards),
             "bytes": sum(s["bytes"] for s in self.shards.values()),
             "shards": [self.shards[name] for name in sorted(self.shards)],
+            "writing": sorted(self.writing),
         }
         atomic_write_text(self.path, json.dumps(data, indent=1, sort_keys=True) + "\n")
 

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from l2s_mj.errors import L2SError
-from l2s_mj.io import atomic_write_text
+from l2s_mj.io import atomic_write_text, check_writable_file
 from l2s_mj.learning.dataset import ShardedDataset, ShardSubset, episode_key
 from l2s_mj.learning.model import CheckpointMeta, ScoreNet, check_input_layout, load_checkpoint
 from l2s_mj.learning.train import layout_from_map_config, weight_penalty
@@ -103,6 +103,14 @@ def markdown_table(result: dict) -> str:
     loss = "| Loss value | " + " | ".join(f"{r['loss']:.3f}" for r in rows) + " |"
     samples = "| Samples | " + " | ".join(str(r["samples"]) for r in rows) + " |"
     return "\n".join([header, rule, rho, loss, samples]) + "\n"
+
+
+def check_report_paths(json_path=None, markdown_path=None) -> None:
+    """Refuse report paths that cannot be written, before any work is done."""
+    if json_path:
+        check_writable_file(json_path, "eval-model: --json")
+    if markdown_path:
+        check_writable_file(markdown_path, "eval-model: --markdown")
 
 
 def write_report(result: dict, json_path=None, markdown_path=None) -> None:

@@ -26,6 +26,8 @@ from l2s_mj.errors import L2SError
 
 CHECKPOINT_FORMAT = "l2s-scorenet"
 CHECKPOINT_VERSION = 1
+MAX_PARAMETERS = 50_000_000  # the paper's network has about 1 M; a checkpoint above this is refused
+MAX_GRID_SIDE = 256
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,19 @@ class NetConfig:
     def flat_size(self) -> int:
         factor = 2**self.blocks
         return self.conv_channels * int(np.prod([g // factor for g in self.grid]))
+
+    def parameter_count(self) -> int:
+        """Number of weights of the network of this config, computed without building it."""
+        count, channels = 0, self.in_channels
+        for _ in range(self.blocks * self.units):
+            out = channels + self.features
+            count += channels * out * 27 + 2 * out
+            channels = out
+        width = self.flat_size
+        for hidden in (*self.hidden, 1):
+            count += width * hidden + hidden
+            width = hidden
+        return count
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -248,8 +263,9 @@ def load_checkpoint(path, device="cpu") -> tuple[ScoreNet, CheckpointMeta]:
         raise L2SError(f"checkpoint {path}: format version {payload.get('version')}, expected {CHECKPOINT_VERSION}")
     try:
         meta = CheckpointMeta.from_dict(payload["meta"])
-    except (KeyError, TypeError, ValueError) as error:
+    except (KeyError, TypeError, ValueError, OverflowError) as error:
         raise L2SError(f"checkpoint {path}: malformed meta ({error})") from None
+    _check_checkpoint_values(path, meta, payload.get("state_dict"))
     model = ScoreNet(meta.net)
     try:
         model.load_state_dict(payload["state_dict"], strict=True)
@@ -257,6 +273,25 @@ def load_checkpoint(path, device="cpu") -> tuple[ScoreNet, CheckpointMeta]:
         first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise L2SError(f"checkpoint {path}: weights do not match the ScoreNet architecture ({first})") from None
     return model.to(device).eval(), meta
+
+
+def _check_checkpoint_values(path: Path, meta: CheckpointMeta, state) -> None:
+    """Sizes bounded and every number finite, before the network is allocated."""
+    net = meta.net
+    if max(net.grid) > MAX_GRID_SIDE or net.in_channels > 1024 or net.features > 1024 or net.blocks * net.units > 64:
+        raise L2SError(f"checkpoint {path}: network sizes out of range ({net})")
+    parameters = net.parameter_count()
+    if parameters > MAX_PARAMETERS:
+        raise L2SError(f"checkpoint {path}: its network has {parameters} weights, more than the limit "
+                       f"{MAX_PARAMETERS} (hidden {list(net.hidden)})")
+    if not np.isfinite(meta.target_mean) or not np.isfinite(meta.target_std) or not meta.target_std > 0:
+        raise L2SError(f"checkpoint {path}: target normalisation must be finite with std > 0, got mean "
+                       f"{meta.target_mean}, std {meta.target_std}")
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise L2SError(f"checkpoint {path}: no state dict of tensors")
+    for name, tensor in state.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise L2SError(f"checkpoint {path}: weights {name} are not all finite")
 
 
 def channel_names(scales: int) -> list[str]:
