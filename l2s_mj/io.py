@@ -117,21 +117,20 @@ def _os_reason(error: OSError) -> str:
 
 
 def check_writable_file(path, what: str) -> Path:
-    """Raise L2SError unless a file could be written at ``path`` (checked without writing anything)."""
+    """Raise L2SError unless a file could be written at ``path`` (a probe in the nearest existing
+    folder, removed at once; nothing is left behind)."""
     path = Path(path)
-    if path.is_dir():
-        raise L2SError(f"{what} {path}: is a folder, not a file")
-    ancestor = path.parent
-    while not ancestor.exists():
-        if ancestor == ancestor.parent:
-            break
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise L2SError(f"{what} {path}: {ancestor} is not a folder")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise L2SError(f"{what} {path}: folder {ancestor} is not writable")
-    if path.exists() and not os.access(path, os.W_OK):
-        raise L2SError(f"{what} {path}: not writable")
+    try:
+        if path.is_dir():
+            raise L2SError(f"{what} {path}: is a folder, not a file")
+        ancestor = path.parent
+        while not ancestor.exists() and ancestor != ancestor.parent:
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            raise L2SError(f"{what} {path}: {ancestor} is not a folder")
+        shutil.rmtree(tempfile.mkdtemp(dir=ancestor, prefix=_temp_prefix(path.name), suffix=".tmp"))
+    except OSError as error:
+        raise L2SError(f"{what} {_shown_path(path)}: not writable ({_os_reason(error)})") from None
     return path
 
 
@@ -226,8 +225,26 @@ def _create_folder(path: Path) -> list[Path]:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        raise L2SError(f"output folder {path}: cannot create it ({_os_reason(error)})") from None
+        raise L2SError(f"output folder {_shown_path(path)}: cannot create it ({_os_reason(error)})") from None
     return list(reversed(missing))
+
+
+def _shown_path(path: Path) -> str:
+    text = str(path)
+    return text if len(text) <= 120 else f"{text[:60]}...{text[-40:]}"
+
+
+def _check_claimable(path: Path, command: str, force: bool, recognise) -> None:
+    if path.exists() and not path.is_dir():
+        raise L2SError(f"output folder {path}: is a file, not a folder")
+    if not path.is_dir():
+        return
+    contents = [p.name for p in path.iterdir() if p.name != LOCK_FILE]
+    own = is_own_output(path, command) or (recognise is not None and recognise(path))
+    if contents and not own and not force:
+        raise L2SError(
+            f"output folder {path}: not empty and not the output of an earlier "
+            f"l2s {command}; choose another --out, or pass --force to add this command's files beside them")
 
 
 @contextlib.contextmanager
@@ -241,19 +258,12 @@ def output_dir(path, command: str, force: bool = False, recognise=None, temp_nam
     the folder was created here with nothing written into it, the folder is removed again.
     """
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise L2SError(f"output folder {path}: is a file, not a folder")
-    if path.is_dir():
-        try:
-            contents = [p.name for p in path.iterdir() if p.name != LOCK_FILE]
-        except OSError as error:
-            raise L2SError(f"output folder {path}: cannot read it ({_os_reason(error)})") from None
-        own = is_own_output(path, command) or (recognise is not None and recognise(path))
-        if contents and not own and not force:
-            raise L2SError(
-                f"output folder {path}: not empty and not the output of an earlier "
-                f"l2s {command}; choose another --out, or pass --force to add this command's files beside them")
-    claim = OutputDir(path, command, _create_folder(path))
+    try:
+        _check_claimable(path, command, force, recognise)
+        created = _create_folder(path)
+    except OSError as error:
+        raise L2SError(f"output folder {_shown_path(path)}: unusable ({_os_reason(error)})") from None
+    claim = OutputDir(path, command, created)
     try:
         claim.lock()
         claim.mark()
