@@ -577,9 +577,11 @@ class Explorer:
         )
 
     def close(self) -> None:
+        """Release the renderer; dropping the selector (it holds ``self._score``) frees the map at once."""
         if self.recorder is not None:
             self.recorder.abort()
             self.recorder = None
+        self.selector = None
         self.world.close()
 
 
