@@ -127,6 +127,14 @@ CASES = [
     ("eval-model NaN normalisation", ["eval-model", "{checkpoints}/nan.pt", "--data", "{home}/data"],
      "target normalisation must be finite"),
     ("train unwritable --out", ["train", "--data", "{home}/data", "--out", "/proc/x/model.pt"], "--out /proc/x/model.pt"),
+    ("train NaN learning rate", ["train", "--data", "{home}/data", "--out", "{home}/new.pt", "--lr", "nan"], "--lr must be"),
+    ("train zero batch", ["train", "--data", "{home}/data", "--out", "{home}/new.pt", "--batch-size", "0"],
+     "--batch-size must be between 1"),
+    ("sensor check negative seed", ["sensor", "check", "--seed", "-1"], "--seed must be between 0"),
+    ("sensor check zero poses", ["sensor", "check", "--poses", "0"], "--poses must be between 1"),
+    ("sensor check short pose", ["sensor", "check", "--pose", "1", "2"], "--pose takes X Y Z"),
+    ("sensor check NaN pose", ["sensor", "check", "--pose", "1", "2", "nan"], "--pose value must be a finite number"),
+    ("sensor check huge resolution", ["sensor", "check", "--resolution", "99999x10"], "--resolution width"),
 ]
 
 

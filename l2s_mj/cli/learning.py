@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from l2s_mj.errors import L2SError
+from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.io import check_writable_file
 
 
@@ -96,11 +96,16 @@ def run_train_command(args) -> int:
     from l2s_mj.learning.model import NetConfig
     from l2s_mj.learning.train import TrainConfig, train
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    for name in ("blocks", "units", "features"):
-        if getattr(args, name) < 1:
-            raise L2SError(f"--{name} must be >= 1, got {getattr(args, name)}")
+    from l2s_mj.episode import MAX_SEED
+
+    for name, low, high in (("blocks", 1, 4), ("units", 1, 16), ("features", 1, 256), ("epochs", 1, 100_000),
+                            ("patience", 1, 100_000), ("batch_size", 1, 65_536)):
+        check_int(getattr(args, name), f"--{name.replace('_', '-')}", low, high)
+    check_int(args.seed, "--seed", 0, MAX_SEED)
+    check_float(args.lr, "--lr", 0.0, 1.0, open_low=True)
+    check_float(args.weight_reg, "--weight-reg", 0.0)
+    if args.threads is not None:
+        torch.set_num_threads(check_int(args.threads, "--threads", 1, 1024))
     net = NetConfig(blocks=args.blocks, units=args.units, features=args.features)
     config = TrainConfig(lr=args.lr, batch_size=args.batch_size, weight_reg=args.weight_reg,
                          max_epochs=args.epochs, patience=args.patience, seed=args.seed, device=args.device,

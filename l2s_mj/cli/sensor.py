@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+MAX_POSES = 1000
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("sensor", help="depth sensor tools")
@@ -46,17 +48,26 @@ def run_check(args) -> int:
     from l2s_mj.sensor.gl import select_gl_backend
 
     select_gl_backend()
-    from l2s_mj.errors import L2SError
+    from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED
+    from l2s_mj.errors import L2SError, check_float, check_int
     from l2s_mj.geometry import Pose
     from l2s_mj.scenes import load_scene
     from l2s_mj.sensor.check import DEFAULT_RESOLUTIONS, parse_resolution, sensor_check
     from l2s_mj.sensor.noise import NOISE_LEVELS
 
-    if args.poses < 1:
-        raise L2SError(f"--poses must be >= 1, got {args.poses}")
+    check_int(args.poses, "--poses", 1, MAX_POSES)
+    check_int(args.seed, "--seed", 0, MAX_SEED)
+    for values in args.pose or ():
+        if len(values) not in (3, 4, 6):
+            raise L2SError(f"--pose takes X Y Z [YAW [PITCH ROLL]] (3, 4 or 6 numbers), got {len(values)}")
+        for value in values:
+            check_float(value, "--pose value")
+    resolutions = [parse_resolution(text) for text in args.resolution] if args.resolution else DEFAULT_RESOLUTIONS
+    for width, height in resolutions:
+        check_int(width, "--resolution width", 1, MAX_IMAGE_SIDE)
+        check_int(height, "--resolution height", 1, MAX_IMAGE_SIDE)
     scene = load_scene(args.scene)
     poses = [Pose.from_array(values) for values in args.pose] if args.pose else None
-    resolutions = [parse_resolution(text) for text in args.resolution] if args.resolution else DEFAULT_RESOLUTIONS
     report = sensor_check(scene, poses=poses, n_poses=args.poses, seed=args.seed, resolutions=resolutions,
                           noise_levels=args.noise or tuple(NOISE_LEVELS))
     print(json.dumps(report, indent=1) if args.json else _summary(report))
