@@ -137,10 +137,11 @@ def check_writable_file(path, what: str) -> Path:
 class OutputDir:
     """A claimed, locked output folder (see ``output_dir``)."""
 
-    def __init__(self, path: Path, command: str, created: list[Path]):
+    def __init__(self, path: Path, command: str, created: list[Path], fresh: bool):
         self.path = path
         self.command = command
         self.created = created
+        self.fresh = fresh
         self._lock_fd: int | None = None
 
     def lock(self) -> None:
@@ -182,8 +183,14 @@ class OutputDir:
         atomic_write_text(self.path / OUTPUT_MARK, json.dumps({"command": self.command}) + "\n")
 
     def discard_if_unused(self) -> None:
-        """Remove the folders this claim created when nothing but the claim's own files is in them."""
+        """Undo the claim of a folder that was missing or empty when nothing was written into it:
+        remove its mark, and the folders the claim created."""
         ours = {OUTPUT_MARK, LOCK_FILE}
+        if not self.fresh or self._lock_fd is None:
+            return
+        with contextlib.suppress(OSError):
+            if not [p for p in self.path.iterdir() if p.name not in ours]:
+                (self.path / OUTPUT_MARK).unlink(missing_ok=True)
         for folder in reversed(self.created):
             try:
                 leftovers = [p for p in folder.iterdir() if p.name not in ours]
@@ -234,17 +241,19 @@ def _shown_path(path: Path) -> str:
     return text if len(text) <= 120 else f"{text[:60]}...{text[-40:]}"
 
 
-def _check_claimable(path: Path, command: str, force: bool, recognise) -> None:
+def _check_claimable(path: Path, command: str, force: bool, recognise) -> bool:
+    """Refuse a folder of other files (unless ``force``); returns whether it is missing or empty."""
     if path.exists() and not path.is_dir():
         raise L2SError(f"output folder {path}: is a file, not a folder")
     if not path.is_dir():
-        return
+        return True
     contents = [p.name for p in path.iterdir() if p.name != LOCK_FILE]
     own = is_own_output(path, command) or (recognise is not None and recognise(path))
     if contents and not own and not force:
         raise L2SError(
             f"output folder {path}: not empty and not the output of an earlier "
             f"l2s {command}; choose another --out, or pass --force to add this command's files beside them")
+    return not contents
 
 
 @contextlib.contextmanager
@@ -259,11 +268,11 @@ def output_dir(path, command: str, force: bool = False, recognise=None, temp_nam
     """
     path = Path(path)
     try:
-        _check_claimable(path, command, force, recognise)
+        fresh = _check_claimable(path, command, force, recognise)
         created = _create_folder(path)
     except OSError as error:
         raise L2SError(f"output folder {_shown_path(path)}: unusable ({_os_reason(error)})") from None
-    claim = OutputDir(path, command, created)
+    claim = OutputDir(path, command, created, fresh)
     try:
         claim.lock()
         claim.mark()

@@ -65,6 +65,7 @@ def home(tmp_path, monkeypatch):
     (root / "data" / "shards").mkdir(parents=True)
     (root / "data" / "shards" / "mine.h5").write_bytes(b"someone's shard")
     (root / "work").mkdir()
+    (root / "empty").mkdir()
     (root / "work" / "draft.txt").write_text("draft")
     configs = root / "configs"
     configs.mkdir()
@@ -97,6 +98,10 @@ CASES = [
     ("explore negative seed", [*EXPLORE, "--seed", "-3", "--out", "{home}/new"], "seed must be between 0"),
     ("explore fractional steps", ["explore", "--scene", "default", "--utility", "frontier", "--steps", "2.5"],
      "invalid int value: '2.5'"),
+    ("explore learned, missing checkpoint", [*EXPLORE, "--utility", "learned", "--checkpoint", "{home}/none.pt",
+                                             "--out", "{home}/new/run"], "none.pt not found"),
+    ("explore into an empty folder, failing", [*EXPLORE, "--utility", "learned", "--checkpoint", "{home}/none.pt",
+                                               "--out", "{home}/empty"], "none.pt not found"),
     ("explore unknown utility", ["explore", "--scene", "default", "--utility", "nope", "--out", "{home}/new"], "unknown name 'nope'"),
     ("explore huge image", [*EXPLORE, "--width", "100000", "--out", "{home}/new"], "width must be between 1 and 4096"),
     ("explore NaN field of view", [*EXPLORE, "--hfov", "nan", "--out", "{home}/new"], "FOV"),

@@ -31,7 +31,7 @@ from l2s_mj.learning.dataset import MANIFEST, DatasetManifest, EpisodeSamples, s
 ORACLE = "oracle"
 LEARNED = "learned"
 POLICIES = (ORACLE, LEARNED)
-MAX_SAMPLES = 10**9
+MAX_SAMPLES = 10**12
 MAX_EPISODE_INDEX = 999_999  # shard names carry six digits
 
 
