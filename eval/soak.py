@@ -130,7 +130,7 @@ def soak_bench(args, folder: Path) -> dict:
 
     config = folder / "soak.toml"
     config.write_text(
-        'name = "soak"\nscenes = ["%s"]\nutilities = ["oracle", "frontier", "random"]\nepisodes = 3\n'
+        'name = "soak"\nscenes = ["%s"]\nutilities = ["oracle", "frontier", "random"]\nepisodes = 4\n'
         'steps = %d\nwidth = %d\nheight = %d\nnoise_levels = ["medium"]\nnoise_utilities = ["frontier"]\n'
         'rerun = true\n' % (args.scene, args.bench_steps, args.width, args.height))
     clean = _bench(config, folder / "clean", args.workers)
@@ -146,9 +146,10 @@ def soak_bench(args, folder: Path) -> dict:
         if len(kills) < args.kills:
             delay = rng.uniform(args.min_delay, args.max_delay)
             deadline = time.time() + delay
-            while time.time() < deadline and process.poll() is None:
+            workers = []
+            while (time.time() < deadline or not workers) and process.poll() is None:
                 time.sleep(0.05)
-            workers = _workers(process)
+                workers = _workers(process)
             if process.poll() is None and workers:
                 if len(kills) % 2:
                     everything = psutil.Process(process.pid).children(recursive=True)
@@ -188,11 +189,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2)
     parser.add_argument("--width", type=int, default=32)
     parser.add_argument("--height", type=int, default=24)
-    parser.add_argument("--bench-steps", type=int, default=4)
+    parser.add_argument("--bench-steps", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--kills", type=int, default=4)
-    parser.add_argument("--min-delay", type=float, default=4.0)
-    parser.add_argument("--max-delay", type=float, default=12.0)
+    parser.add_argument("--kills", type=int, default=6)
+    parser.add_argument("--min-delay", type=float, default=2.0)
+    parser.add_argument("--max-delay", type=float, default=10.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--clean", nargs=2, metavar=("UTILITY", "SEED"), help=argparse.SUPPRESS)
     args = parser.parse_args()
