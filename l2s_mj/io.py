@@ -64,9 +64,9 @@ def process_alive(pid: int) -> bool:
     return True
 
 
-def clean_stale_temps(folder, names) -> list[Path]:
+def clean_stale_temps(folder, names, own: bool = False) -> list[Path]:
     """Remove the temporary files and folders of ``names`` (``*`` matches any part of a name) in
-    ``folder`` that processes now dead left behind."""
+    ``folder`` that processes now dead left behind (``own``: this process's instead)."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
@@ -76,7 +76,8 @@ def clean_stale_temps(folder, names) -> list[Path]:
     for entry in folder.iterdir():
         for pattern in patterns:
             match = pattern.match(entry.name)
-            if match and int(match.group(1)) != os.getpid() and not process_alive(int(match.group(1))):
+            pid = int(match.group(1)) if match else None
+            if match and (pid == os.getpid() if own else pid != os.getpid() and not process_alive(pid)):
                 if entry.is_dir() and not entry.is_symlink():
                     shutil.rmtree(entry, ignore_errors=True)
                 else:
@@ -263,8 +264,8 @@ def output_dir(path, command: str, force: bool = False, recognise=None, temp_nam
     A folder that is missing or empty is created; one that holds files is used only when it is this
     command's own earlier output (its mark, or ``recognise(path)`` for outputs that predate the mark)
     or with ``force`` (its files are kept; this command's files are added or replaced). The folder is
-    locked; temporary files of ``temp_names`` left by dead runs are removed. When the block fails and
-    the folder was created here with nothing written into it, the folder is removed again.
+    locked; temporary files of ``temp_names`` left by dead runs are removed. When the block fails, its
+    own temporary files go, and a folder that was missing or empty is left as it was.
     """
     path = Path(path)
     try:
@@ -279,6 +280,7 @@ def output_dir(path, command: str, force: bool = False, recognise=None, temp_nam
         clean_stale_temps(path, temp_names)
         yield claim
     except BaseException:
+        clean_stale_temps(path, temp_names, own=True)
         claim.discard_if_unused()
         raise
     finally:

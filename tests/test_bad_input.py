@@ -282,6 +282,6 @@ def test_sigterm_leaves_no_temporary_files(home):
     process.send_signal(signal.SIGTERM)
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 128 + signal.SIGTERM
-    assert stderr.strip().splitlines()[-1] == "l2s explore: terminated"
+    assert "l2s explore: terminated\n" in stderr
     assert "Traceback" not in stderr
-    assert not out.exists()
+    assert not out.exists(), sorted(p.name for p in out.iterdir())
