@@ -90,13 +90,17 @@ def parse_config(raw: dict, source: str = "config") -> BenchConfig:
 def _validate(config: BenchConfig, source: str) -> None:
     from l2s_mj.scenes import SCENE_NAMES
     from l2s_mj.utilities import UTILITIES
+    from l2s_mj.utilities.plugins import is_plugin_spec, known_names, resolve_utility
 
     for scene in config.scenes:
         if scene not in SCENE_NAMES and not Path(scene).is_dir():
             raise L2SError(f"config {source}: unknown scene {scene!r}")
     for utility in config.utilities + config.noise_utilities:
-        if utility not in UTILITIES:
-            raise L2SError(f"config {source}: unknown utility {utility!r} (known: {', '.join(UTILITIES)})")
+        if utility in UTILITIES:
+            continue
+        if not is_plugin_spec(utility):
+            raise L2SError(f"config {source}: unknown utility {utility!r} (known: {', '.join(known_names())})")
+        resolve_utility(utility)  # a plugin that does not import, or is not a Utility: one line naming it
     missing = sorted(set(config.noise_utilities) - set(config.utilities))
     if missing:
         raise L2SError(f"config {source}: noise utility {missing[0]!r} is not among the utilities")

@@ -11,6 +11,7 @@ from pathlib import Path
 import l2s_mj
 from l2s_mj.benchmark.config import BenchConfig
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
+from l2s_mj.utilities.registry import UTILITIES
 
 EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy")
 
@@ -36,6 +37,8 @@ class EpisodeJob:
         settings["ray_reduction"] = [DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC]
         if self.utility == "learned":
             settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
+        if self.utility not in UTILITIES:  # a plugin: a change to its module file reruns its episodes
+            settings["utility_module_sha256"] = utility_provenance(self.utility)["module_sha256"]
         payload = {"job": asdict(self), "settings": settings, "version": l2s_mj.__version__}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -48,6 +51,13 @@ def checkpoint_digest(checkpoint: str | None) -> str | None:
     if not path.is_file():
         return None
     return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
+
+
+def utility_provenance(utility: str) -> dict:
+    """Where a utility's code comes from: distribution, version, module file and its SHA-256."""
+    from l2s_mj.utilities.plugins import provenance, resolve_utility
+
+    return provenance(resolve_utility(utility))
 
 
 def scene_digest(scene: str) -> str:

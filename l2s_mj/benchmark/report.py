@@ -120,6 +120,16 @@ def render_report(results: dict) -> str:
                   "Paper: 0.99-1.02 for every noise level and stereo."]
     else:
         lines += ["No noise cases in this config."]
+    if results["failed_episodes"]:
+        lines += ["", "## Failed episodes (left out of every table)", ""]
+        lines += [f"- {r['scene']} / {r['utility']} / {r['noise']} / start {r['start_index']}: {r['failed']}"
+                  for r in results["failed_episodes"]]
+    plugins = {name: p for name, p in results["utilities"].items() if p.get("plugin")}
+    if plugins:
+        lines += ["", "## Plugin utilities", "", "| utility | class | distribution | version | module SHA-256 |",
+                  "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {name} | `{p['class']}` | {p['distribution'] or '-'} | {p['version'] or '-'} | "
+                  f"`{p['module_sha256'][:16]}` |" for name, p in plugins.items()]
     lines += ["", "## Comparison with the paper", ""] + _discussion(results) + [""]
     lines += ["Plots: `obs_surf_<scene>.png` (observed surface vs step, std bands), `efficiency.png`."]
     return "\n".join(lines) + "\n"
@@ -206,8 +216,19 @@ def summary_table(results: dict) -> str:
     return "\n".join(rows)
 
 
+def _episode_order(result: dict) -> tuple:
+    return result["scene"], result["utility"], result["noise"], result["start_index"]
+
+
+def _utility_provenance(episode_results: list[dict]) -> dict:
+    """Utility -> where its code came from (distribution, version, module SHA-256), from the episodes."""
+    return {r["utility"]: r["utility_provenance"] for r in episode_results if "utility_provenance" in r}
+
+
 def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict], wall_time: float,
                   episodes_run: int, heldout: list[Path] = ()) -> dict:
+    failed = [result for result in episode_results if "failed" in result]
+    episode_results = [result for result in episode_results if "failed" not in result]
     results = {
         "config": config.to_dict(),
         **_environment(),
@@ -219,7 +240,9 @@ def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict
         "timing": aggregate.timing_table(episode_results),
         "noise": aggregate.noise_table(episode_results),
         "curves": aggregate.obs_surf_curves(episode_results),
-        "episodes": sorted(episode_results, key=lambda r: (r["scene"], r["utility"], r["noise"], r["start_index"])),
+        "episodes": sorted(episode_results, key=_episode_order),
+        "failed_episodes": sorted(failed, key=_episode_order),
+        "utilities": _utility_provenance(episode_results + failed),
     }
     results["plots"] = _plots(results, out_dir)
     atomic_write_text(out_dir / "report.md", render_report(results))

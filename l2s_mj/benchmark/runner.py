@@ -11,7 +11,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from l2s_mj.benchmark.config import BenchConfig
-from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs
+from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs, utility_provenance
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_text
 
@@ -47,14 +47,14 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         start_index=job.start_index,
         rerun_path=str(folder / "run.rrd") if config.rerun else None,
     )
-    trace = run_episode(episode_config)
+    identity = {"key": job.key(config), "scene": job.scene, "utility": job.utility, "noise": job.noise,
+                "start_index": job.start_index, "utility_provenance": utility_provenance(job.utility)}
+    try:
+        trace = run_episode(episode_config)
+    except L2SError as error:  # a failed episode is recorded (not stored for resume); the others go on
+        return identity | {"failed": str(error)}
     atomic_write_text(folder / "trace.json", trace.to_json())
-    result = {
-        "key": job.key(config),
-        "scene": job.scene,
-        "utility": job.utility,
-        "noise": job.noise,
-        "start_index": job.start_index,
+    result = identity | {
         "efficiency": float(trace.efficiency),
         "obs_surf": [float(v) for v in trace.obs_surf],
         "phase_times": {phase: float(sum(times) / max(len(times), 1)) for phase, times in trace.phase_times.items()},

@@ -38,4 +38,8 @@ def run(args) -> int:
     else:
         print(summary_table(results))
         print(f"report: {out}/report.md  ({results['episodes_run']} episodes run, {results['wall_time_s']:.0f} s)")
+    if results["failed_episodes"]:
+        first = results["failed_episodes"][0]
+        raise L2SError(f"{len(results['failed_episodes'])} episodes failed, recorded in {out}/results.json "
+                       f"(first: {first['failed']})")
     return 0

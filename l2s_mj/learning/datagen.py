@@ -61,7 +61,12 @@ class DatagenConfig:
         if isinstance(self.camera, dict):
             self.camera = CameraSpec(**self.camera)
         if self.policy not in POLICIES:
-            raise L2SError(f"datagen: unknown --policy {self.policy!r}; choose one of {', '.join(POLICIES)}")
+            from l2s_mj.utilities.plugins import is_plugin_spec, resolve_utility
+
+            if not is_plugin_spec(self.policy):
+                raise L2SError(f"datagen: unknown --policy {self.policy!r}; choose one of {', '.join(POLICIES)} "
+                               "or a utility plugin")
+            resolve_utility(self.policy)
         if self.policy == LEARNED and not self.checkpoint:
             raise L2SError("datagen: --policy learned needs --checkpoint")
         if self.policy == ORACLE and self.checkpoint:

@@ -1,13 +1,12 @@
 """The registry of utilities and ``make_utility(name, **context)``.
 
-``UTILITIES`` maps each name to ``"module:Class"``; the module is imported only when the
-utility is made, so listing names stays cheap (``learned`` imports torch).
+``UTILITIES`` maps each built-in name to ``"module:Class"``; the module is imported only when the
+utility is made, so listing names stays cheap (``learned`` imports torch). ``name`` may also be a
+plugin: an entry point of group ``l2s_mj.utilities`` or a ``package.module:Class`` path (see
+``plugins``).
 """
 
 from __future__ import annotations
-
-import importlib
-import inspect
 
 from l2s_mj.errors import L2SError
 
@@ -32,11 +31,10 @@ CONTEXT_KEYS = (
 
 
 def utility_class(name: str):
-    """The class registered under ``name``; an unknown name -> L2SError listing the known ones."""
-    if name not in UTILITIES:
-        raise L2SError(f"utility: unknown name '{name}' (known: {', '.join(UTILITIES)})")
-    module_name, class_name = UTILITIES[name].split(":")
-    return getattr(importlib.import_module(module_name), class_name)
+    """The class ``name`` names (built in or a plugin); an unknown name -> L2SError listing the known ones."""
+    from l2s_mj.utilities.plugins import resolve_utility
+
+    return resolve_utility(name).cls
 
 
 def make_utility(name: str, **context):
@@ -49,6 +47,6 @@ def make_utility(name: str, **context):
     unknown = sorted(set(context) - set(CONTEXT_KEYS))
     if unknown:
         raise L2SError(f"utility {name}: unknown context keys {unknown} (accepted: {', '.join(CONTEXT_KEYS)})")
-    cls = utility_class(name)
-    accepted = inspect.signature(cls.__init__).parameters
-    return cls(**{key: value for key, value in context.items() if key in accepted})
+    from l2s_mj.utilities.plugins import construct, resolve_utility
+
+    return construct(resolve_utility(name), context)

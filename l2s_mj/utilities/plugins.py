@@ -1,0 +1,188 @@
+"""Finding a utility: a registry name, an entry point of ``l2s_mj.utilities``, or ``package.module:Class``.
+
+``resolve_utility(spec)`` tries, in this order: the built-in registry (``UTILITIES``), the entry
+points that installed distributions declare in group ``ENTRY_POINT_GROUP``, and a
+``package.module:Class`` path on ``sys.path``. Anything that is not built in is a plugin: it is
+made into a ``PluginUtility``, which checks every call (one score per pose, all finite) and turns
+whatever the plugin raises into one ``L2SError`` line naming it. ``provenance`` says where a
+utility's code came from (distribution, version, module file and its SHA-256) for the results.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib
+import importlib.metadata
+import inspect
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from l2s_mj.errors import L2SError
+from l2s_mj.utilities.base import Utility
+from l2s_mj.utilities.raycast import check_poses
+
+ENTRY_POINT_GROUP = "l2s_mj.utilities"
+
+
+@dataclass(frozen=True)
+class ResolvedUtility:
+    """A utility spec and the class it names; ``plugin`` is False for the built-in registry."""
+
+    spec: str
+    cls: type
+    plugin: bool
+    entry_point: importlib.metadata.EntryPoint | None = None
+
+
+def utility_entry_points() -> dict[str, list[importlib.metadata.EntryPoint]]:
+    """Entry-point name -> the entry points of group ``l2s_mj.utilities`` with that name."""
+    found: dict[str, list] = {}
+    for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        found.setdefault(entry_point.name, []).append(entry_point)
+    return found
+
+
+def known_names() -> list[str]:
+    """Registry names, then the entry-point names of installed plugins."""
+    from l2s_mj.utilities.registry import UTILITIES
+
+    return list(UTILITIES) + [name for name in utility_entry_points() if name not in UTILITIES]
+
+
+def is_plugin_spec(spec: str) -> bool:
+    """Whether ``spec`` names a plugin: a ``module:Class`` path, or an entry point that no built-in
+    name shadows."""
+    from l2s_mj.utilities.registry import UTILITIES
+
+    return spec not in UTILITIES and (":" in spec or spec in utility_entry_points())
+
+
+def _import_class(spec: str, target: str) -> type:
+    """The object ``module:attribute`` names in ``target``; must be a subclass of ``Utility``."""
+    module_name, _, attribute = target.partition(":")
+    if not module_name or not attribute:
+        raise L2SError(f"utility plugin {spec!r}: expected 'package.module:Class', got {target!r}")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as error:  # a plugin may fail to import in any way; report it as one line
+        raise L2SError(f"utility plugin {spec!r}: cannot import module {module_name!r} "
+                       f"({type(error).__name__}: {error})") from None
+    obj = module
+    for part in attribute.split("."):
+        if not hasattr(obj, part):
+            raise L2SError(f"utility plugin {spec!r}: module {module_name!r} has no attribute {attribute!r}")
+        obj = getattr(obj, part)
+    if not (inspect.isclass(obj) and issubclass(obj, Utility)):
+        raise L2SError(f"utility plugin {spec!r}: {target} is not a subclass of l2s_mj.utilities.Utility "
+                       f"(got {type(obj).__name__} {obj!r:.60})")
+    if inspect.isabstract(obj):
+        raise L2SError(f"utility plugin {spec!r}: {target} is abstract (implement _score)")
+    return obj
+
+
+def resolve_utility(spec: str) -> ResolvedUtility:
+    """The class ``spec`` names: a registry name, an entry-point name or ``package.module:Class``."""
+    from l2s_mj.utilities.registry import UTILITIES
+
+    if not isinstance(spec, str) or not spec:
+        raise L2SError(f"utility: expected a name or 'package.module:Class', got {spec!r}")
+    if spec in UTILITIES:
+        return ResolvedUtility(spec, _import_class(spec, UTILITIES[spec]), plugin=False)
+    if ":" in spec:
+        return ResolvedUtility(spec, _import_class(spec, spec), plugin=True)
+    entry_points = utility_entry_points().get(spec, [])
+    if len(entry_points) > 1:
+        owners = ", ".join(sorted(str(_entry_point_distribution(ep)[0]) for ep in entry_points))
+        raise L2SError(f"utility plugin {spec!r}: entry point of group {ENTRY_POINT_GROUP!r} declared by "
+                       f"several distributions ({owners}); name one by 'package.module:Class'")
+    if not entry_points:
+        raise L2SError(f"utility: unknown name {spec!r} (known: {', '.join(known_names())}; or a plugin "
+                       f"'package.module:Class', or an entry point of group {ENTRY_POINT_GROUP!r})")
+    entry_point = entry_points[0]
+    return ResolvedUtility(spec, _import_class(spec, entry_point.value), plugin=True, entry_point=entry_point)
+
+
+def _entry_point_distribution(entry_point) -> tuple[str | None, str | None]:
+    dist = getattr(entry_point, "dist", None)
+    return (dist.metadata["Name"], dist.version) if dist is not None else (None, None)
+
+
+@functools.lru_cache(maxsize=1)
+def _packages_distributions() -> dict[str, list[str]]:
+    return importlib.metadata.packages_distributions()
+
+
+@functools.lru_cache(maxsize=64)
+def _file_sha256(path: str, mtime_ns: int) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def provenance(resolved: ResolvedUtility) -> dict:
+    """Where the utility's code comes from: distribution name and version (None for a module that
+    no installed distribution provides), module, module file and the file's SHA-256."""
+    path = Path(inspect.getfile(resolved.cls)).resolve()
+    if resolved.entry_point is not None:
+        distribution, version = _entry_point_distribution(resolved.entry_point)
+    else:
+        names = _packages_distributions().get(resolved.cls.__module__.split(".")[0], [])
+        distribution = names[0] if names else None
+        version = importlib.metadata.version(distribution) if distribution else None
+    return {
+        "spec": resolved.spec,
+        "plugin": resolved.plugin,
+        "class": f"{resolved.cls.__module__}:{resolved.cls.__qualname__}",
+        "distribution": distribution,
+        "version": version,
+        "module_file": str(path),
+        "module_sha256": _file_sha256(str(path), path.stat().st_mtime_ns),
+    }
+
+
+class PluginUtility:
+    """A plugin's utility behind checks: one finite score per pose, errors as one line naming it."""
+
+    def __init__(self, spec: str, inner: Utility):
+        self.name = spec
+        self.inner = inner
+        batch = getattr(inner, "rescore_batch", 1)
+        if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+            raise L2SError(f"utility plugin {spec!r}: rescore_batch must be an integer >= 1, got {batch!r}")
+        self.rescore_batch = int(batch)
+
+    def score(self, voxel_map, poses) -> np.ndarray:
+        poses = check_poses(poses)
+        if len(poses) == 0:
+            return np.zeros(0, dtype=np.float64)
+        try:
+            scores = np.asarray(self.inner.score(voxel_map, poses.copy()), dtype=np.float64)
+        except L2SError as error:
+            raise L2SError(f"utility plugin {self.name!r}: {error}") from None
+        except Exception as error:  # anything a plugin raises becomes one line naming it
+            raise L2SError(f"utility plugin {self.name!r}: score raised {type(error).__name__}: {error}") from None
+        if scores.shape != (len(poses),):
+            raise L2SError(f"utility plugin {self.name!r}: returned scores of shape {list(scores.shape)} "
+                           f"for {len(poses)} poses (expected [{len(poses)}])")
+        bad = int(np.count_nonzero(~np.isfinite(scores)))
+        if bad:
+            raise L2SError(f"utility plugin {self.name!r}: returned {bad} NaN or infinite scores "
+                           f"of {len(poses)}")
+        return scores
+
+
+def construct(resolved: ResolvedUtility, context: dict):
+    """An instance of the resolved class from the context keys its ``__init__`` names; a plugin's
+    comes wrapped in ``PluginUtility``."""
+    accepted = inspect.signature(resolved.cls.__init__).parameters
+    arguments = {key: value for key, value in context.items() if key in accepted}
+    if not resolved.plugin:
+        return resolved.cls(**arguments)
+    try:
+        inner = resolved.cls(**arguments)
+    except L2SError as error:
+        raise L2SError(f"utility plugin {resolved.spec!r}: {error}") from None
+    except Exception as error:  # a plugin's constructor may raise anything
+        raise L2SError(f"utility plugin {resolved.spec!r}: construction raised {type(error).__name__}: {error}") from None
+    return PluginUtility(resolved.spec, inner)
