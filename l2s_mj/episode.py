@@ -47,7 +47,7 @@ class EpisodeConfig:
     ray_bin_statistic: str | None = None  # the ray kept per bin, "median" or "min"; None: the mapping room's default
     lazy: bool = True
     rerun_path: str | None = None
-    rerun_every: int = 10
+    rerun_every: int = 1  # log the map at most every k steps (1: whenever it changes)
     checkpoint: str | None = None
     device: str = "cpu"
     start_index: int = 0
@@ -56,6 +56,7 @@ class EpisodeConfig:
     max_visits: int = 2
     render_backend: str = "render"
     rerun_mesh: bool = True
+    rerun_oracle: bool = False  # also log the oracle's scores of the candidates (never used to choose)
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
@@ -496,6 +497,8 @@ class Explorer:
         active = self.candidate_set.active()
         if not 0 <= int(index) < len(active):
             raise L2SError(f"episode step {self.t}: candidate index {index} out of range (0..{len(active) - 1})")
+        if self.recorder is not None:
+            self.recorder.before_step(self)
         candidate_poses = self.candidate_set.poses(active)
         scores = self.candidate_scores()
         entry = int(active[int(index)])
@@ -547,16 +550,22 @@ class Explorer:
         self.world.close()
 
 
-def run_episode(config: EpisodeConfig, observer: Observer | None = None, progress: bool = False) -> Trace:
-    """Greedy exploration for t = 0..steps; writes ``config.rerun_path`` when set."""
+def run_episode(config: EpisodeConfig, observer: Observer | None = None, progress: bool = False,
+                recording=None, recording_prefix: str = "") -> Trace:
+    """Greedy exploration for t = 0..steps; writes ``config.rerun_path`` when set, else logs into
+    ``recording`` (an ``episode_log.Recording`` shared by several runs) under ``recording_prefix``."""
     explorer = Explorer(config, observer=observer)
     try:
         explorer.reset()
         if config.rerun_path:
+            from l2s_mj.episode_log import record_run
+
+            explorer.recorder = record_run(config.rerun_path, explorer, every=config.rerun_every,
+                                           mesh=config.rerun_mesh, log_oracle=config.rerun_oracle)
+        elif recording is not None:
             from l2s_mj.episode_log import RunRecorder
 
-            explorer.recorder = RunRecorder(config.rerun_path, explorer.world, every=config.rerun_every,
-                                            mesh=config.rerun_mesh)
+            explorer.recorder = RunRecorder(recording, explorer, prefix=recording_prefix, mesh=config.rerun_mesh)
         bar = None
         if progress:
             from tqdm import tqdm

@@ -1,10 +1,23 @@
-"""Rerun recording of an exploration run, written straight to a ``.rrd`` file (no viewer).
+"""Rerun recordings of exploration runs that explain why each view was chosen (``.rrd``, no viewer).
 
-Timeline ``step``. Entities: ``world/camera`` (Transform3D + Pinhole, RDF), its ``depth`` image
-(and ``rgb`` when logged), ``world/map`` (occupied voxels coloured by uncertainty, every k steps,
-through the mapping room's ``log_map``), ``world/candidates`` (coloured by score) and
-``world/chosen``, ``world/trajectory``, the scalar ``obs_surf``; static ``world/scene`` (the
-ground-truth visual mesh: optional, and left out above ``MESH_FACE_LIMIT`` faces).
+A ``Recording`` is one ``.rrd`` file (named after scene, utility, start and seed; it appears whole
+on ``close()``) with a default blueprint; ``RunRecorder`` logs one ``Explorer``'s steps into it
+under a prefix (``run_blueprint`` for one run, ``compare_blueprint`` for runs side by side).
+Timeline ``step``. Entities under ``PREFIX``:
+
+- ``world/scene`` (static: the visual meshes, grey) and ``world/ground`` (static: the ground
+  plane or height field, green); ``world/map/tile_i_j_k``: the occupied voxels, logged whenever
+  they change (``mapping.rerun_log.MapTileLogger``: only the tiles that changed);
+- ``world/camera`` (Transform3D + Pinhole, RDF) and its ``depth`` image (turbo, 0 to the
+  map's sensor range; only in the 2D view: as a point cloud it would swamp the 3D view);
+- ``world/candidates``: arrows from each candidate position along its view direction (so poses
+  that differ only in yaw fan out), coloured by score (viridis, min to max of this step, grey:
+  never scored); hovering shows ``score``, ``rank``, ``yaw_deg`` and ``scored_at_step`` (lazy
+  evaluation keeps scores from earlier steps), with ``--log-oracle`` also ``oracle_score`` and
+  ``oracle_rank``; ``world/chosen`` (red, thick) and ``world/trajectory`` (orange);
+- ``plots/obs_surf``, ``plots/coverage_percent``, ``plots/candidates``, ``plots/chosen_score``,
+  with ``--log-oracle`` also ``plots/oracle/chosen``, ``plots/oracle/best`` and
+  ``plots/oracle/spearman_rho``; ``legend`` (static) and ``step_info`` (text per step).
 """
 
 from __future__ import annotations
@@ -20,9 +33,18 @@ from l2s_mj.geometry import camera_rotation
 
 DEPTH_LOG_WIDTH = 160
 MESH_FACE_LIMIT = 2_000_000
-CAMERA_ENTITY = "world/camera"
-ENTITIES = ("world/camera", "world/camera/depth", "world/map", "world/candidates", "world/chosen",
-            "world/trajectory", "obs_surf")
+ARROW_LENGTH_M = 1.2
+CHOSEN_COLOUR = [255, 40, 40]
+TRAJECTORY_COLOUR = [255, 140, 0]
+GROUND_COLOUR = [110, 140, 95, 255]
+SCENE_COLOUR = [200, 200, 200, 255]
+PLOTS = ("obs_surf", "coverage_percent", "candidates", "chosen_score")
+ORACLE_PLOTS = ("oracle/chosen", "oracle/best", "oracle/spearman_rho")
+
+
+def recording_name(config) -> str:
+    """``SCENE-UTILITY-sSEED-iSTART``: what a viewer shows for the run."""
+    return f"{Path(config.scene).name}-{config.utility}-s{config.seed}-i{config.start_index}"
 
 
 def score_colours(scores: np.ndarray) -> np.ndarray:
@@ -39,93 +61,161 @@ def score_colours(scores: np.ndarray) -> np.ndarray:
     return colours
 
 
-def scene_mesh(model) -> tuple[np.ndarray, np.ndarray]:
-    """World vertices [V, 3] and triangles [F, 3] of the model's visual meshes (geom group 1)."""
+def ranks(scores: np.ndarray) -> np.ndarray:
+    """int [K]: 1 for the best finite score, 2 for the next, ...; 0 where unscored."""
+    scores = np.asarray(scores, dtype=np.float64)
+    finite = np.flatnonzero(np.isfinite(scores))
+    result = np.zeros(len(scores), dtype=np.int64)
+    result[finite[np.argsort(-scores[finite], kind="stable")]] = np.arange(1, len(finite) + 1)
+    return result
+
+
+def view_directions(poses: np.ndarray) -> np.ndarray:
+    """Unit world view directions [K, 3] (the camera's forward axis) of poses [K, 6]."""
+    yaw, pitch = np.radians(poses[:, 3]), np.radians(poses[:, 4])
+    return np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)], axis=1)
+
+
+def _geom_mesh(model, data, geom: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Local-to-world vertices and faces of a mesh, plane or height-field geom (None otherwise)."""
+    import mujoco
+
+    kind = model.geom_type[geom]
+    if kind == mujoco.mjtGeom.mjGEOM_MESH and model.geom_dataid[geom] >= 0:
+        mesh = int(model.geom_dataid[geom])
+        first, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        local = model.mesh_vert[first:first + count].astype(np.float64)
+        faces = model.mesh_face[model.mesh_faceadr[mesh]:model.mesh_faceadr[mesh] + model.mesh_facenum[mesh]]
+    elif kind == mujoco.mjtGeom.mjGEOM_PLANE:
+        hx, hy = model.geom_size[geom][:2]
+        local = np.array([[-hx, -hy, 0.0], [hx, -hy, 0.0], [hx, hy, 0.0], [-hx, hy, 0.0]])
+        faces = np.array([[0, 1, 2], [0, 2, 3]])
+    elif kind == mujoco.mjtGeom.mjGEOM_HFIELD and model.geom_dataid[geom] >= 0:
+        field = int(model.geom_dataid[geom])
+        rows, cols = int(model.hfield_nrow[field]), int(model.hfield_ncol[field])
+        sx, sy, sz, _ = model.hfield_size[field]
+        heights = model.hfield_data[model.hfield_adr[field]:model.hfield_adr[field] + rows * cols].reshape(rows, cols)
+        y, x = np.meshgrid(np.linspace(-sy, sy, rows), np.linspace(-sx, sx, cols), indexing="ij")
+        local = np.stack([x.ravel(), y.ravel(), heights.ravel() * sz], axis=1)
+        corner = (np.arange(rows - 1)[:, None] * cols + np.arange(cols - 1)[None, :]).ravel()
+        faces = np.concatenate([np.stack([corner, corner + 1, corner + cols + 1], axis=1),
+                                np.stack([corner, corner + cols + 1, corner + cols], axis=1)])
+    else:
+        return None
+    rotation = data.geom_xmat[geom].reshape(3, 3)
+    return local @ rotation.T + data.geom_xpos[geom], np.asarray(faces, dtype=np.int64)
+
+
+def scene_mesh(model, group: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """World vertices [V, 3] and triangles [F, 3] of the model's geoms of ``group`` (1: the visual
+    meshes; 0: the ground, a plane or height field)."""
     import mujoco
 
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     vertices, faces, offset = [], [], 0
     for geom in range(model.ngeom):
-        mesh = int(model.geom_dataid[geom])
-        if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_MESH or model.geom_group[geom] != 1 or mesh < 0:
+        if model.geom_group[geom] != group:
             continue
-        first, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
-        face_first, face_count = model.mesh_faceadr[mesh], model.mesh_facenum[mesh]
-        local = model.mesh_vert[first:first + count].astype(np.float64)
-        rotation = data.geom_xmat[geom].reshape(3, 3)
-        vertices.append(local @ rotation.T + data.geom_xpos[geom])
-        faces.append(model.mesh_face[face_first:face_first + face_count] + offset)
-        offset += count
+        mesh = _geom_mesh(model, data, geom)
+        if mesh is None:
+            continue
+        vertices.append(mesh[0])
+        faces.append(mesh[1] + offset)
+        offset += len(mesh[0])
     if not vertices:
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
     return np.concatenate(vertices), np.concatenate(faces)
 
 
-class RunRecorder:
-    """Logs each step of an ``Explorer`` to a rerun file; the file appears whole on ``close()``."""
+def legend_markdown(max_range: float, oracle: bool) -> str:
+    """The colour scales and what hovering shows, for the recording's legend view."""
+    lines = [
+        "# How to read this recording",
+        "- **Candidates**: arrows from each candidate position along its view direction (yaw, pitch); "
+        "colour = the utility's score, **viridis from this step's lowest (dark purple) to highest "
+        "(yellow)** score; grey = never scored. Hover an arrow: `score`, `rank` (1 = best), `yaw_deg`, "
+        "`scored_at_step` (lazy evaluation reuses scores from earlier steps).",
+        "- **Chosen view**: the thick red arrow; the orange line is the trajectory.",
+        "- **Map**: occupied voxels, colour = uncertainty u = exp(-n/3) of n observations, "
+        "**blue (u = 0, certain) to red (u = 1, unobserved)** in 8 steps.",
+        f"- **Depth**: turbo colormap, **0 m (dark blue) to {max_range:g} m (dark red)**; black = no return.",
+        "- **Scene**: grey building meshes; green ground.",
+        "- **Plots**: ObsSurf (observed surface), coverage (% of the ground-truth surface voxels), "
+        "candidate count, the chosen candidate's score.",
+    ]
+    if oracle:
+        lines.append("- **Oracle** (ground truth, logged for analysis only, never used to choose): "
+                     "`oracle_score` / `oracle_rank` on hover; plots of the oracle's score of the chosen view, "
+                     "its best score among the candidates, and Spearman's rho between the utility's and the "
+                     "oracle's scores of the scored candidates.")
+    return "\n".join(lines) + "\n"
 
-    def __init__(self, path, world, every: int = 10, mesh: bool = True, application: str = "l2s_mj"):
+
+def _three_d_view(rrb, prefix: str, name: str):
+    return rrb.Spatial3DView(origin=f"{prefix}world", name=name,
+                             contents=["+ $origin/**", "- $origin/camera/depth"])
+
+
+def _plot_views(rrb, prefixes: list[str], oracle: bool):
+    names = PLOTS + (ORACLE_PLOTS if oracle else ())
+    titles = {"obs_surf": "ObsSurf", "coverage_percent": "coverage (%)", "candidates": "candidates",
+              "chosen_score": "chosen score", "oracle/chosen": "oracle score of the chosen view",
+              "oracle/best": "oracle's best candidate score", "oracle/spearman_rho": "Spearman rho vs oracle"}
+    return [rrb.TimeSeriesView(origin="/", name=titles[name],
+                               contents=[f"+ /{prefix}plots/{name}" for prefix in prefixes]) for name in names]
+
+
+def run_blueprint(oracle: bool = False):
+    """One run: 3D view left; depth, legend and the time series right."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            _three_d_view(rrb, "", "3D: scene, map, candidates, chosen"),
+            rrb.Vertical(
+                rrb.Horizontal(rrb.Spatial2DView(origin="world/camera", contents=["+ $origin/depth"], name="depth"),
+                               rrb.TextDocumentView(origin="legend", name="legend"),
+                               rrb.TextDocumentView(origin="step_info", name="this step")),
+                rrb.Grid(*_plot_views(rrb, [""], oracle)),
+                row_shares=[1, 2],
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def compare_blueprint(prefixes: list[str]):
+    """Runs side by side: one 3D view and depth per run, shared time series (one line per run)."""
+    import rerun.blueprint as rrb
+
+    columns = [rrb.Vertical(_three_d_view(rrb, prefix, f"3D: {prefix.rstrip('/')}"),
+                            rrb.Spatial2DView(origin=f"{prefix}world/camera", contents=["+ $origin/depth"],
+                                              name=f"depth: {prefix.rstrip('/')}"),
+                            row_shares=[3, 1]) for prefix in prefixes]
+    return rrb.Blueprint(
+        rrb.Vertical(rrb.Horizontal(*columns),
+                     rrb.Horizontal(*_plot_views(rrb, prefixes, False), rrb.TextDocumentView(origin="legend",
+                                                                                           name="legend")),
+                     row_shares=[3, 1]),
+        collapse_panels=True,
+    )
+
+
+class Recording:
+    """One ``.rrd`` file with a default blueprint; written to a temp file, moved into place on ``close()``."""
+
+    def __init__(self, path, name: str, blueprint, application: str = "l2s_mj"):
         import rerun as rr
 
         self.rr = rr
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-        self.world = world
-        self.every = max(1, int(every))
-        self.stream = rr.RecordingStream(application, recording_id=f"{world.scene.name}-{self.path.stem}")
-        self.stream.save(str(self._tmp))
-        self.trajectory: list[np.ndarray] = []
-        spec = world.config.camera
-        self.factor = max(1, int(np.ceil(spec.width / DEPTH_LOG_WIDTH)))
-        self._log_static(mesh)
-
-    def _log_static(self, mesh: bool) -> None:
-        rr = self.rr
-        self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        spec = self.world.config.camera
-        width, height = spec.width // self.factor, spec.height // self.factor
-        intrinsics = spec.intrinsics() / self.factor
-        intrinsics[2, 2] = 1.0
-        self.stream.log(CAMERA_ENTITY, rr.Pinhole(image_from_camera=intrinsics, width=width, height=height,
-                                                  camera_xyz=rr.ViewCoordinates.RDF), static=True)
-        if mesh:
-            vertices, faces = scene_mesh(self.world.model)
-            if 0 < len(faces) <= MESH_FACE_LIMIT:
-                self.stream.log("world/scene", rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces,
-                                                         albedo_factor=[200, 200, 200, 255]), static=True)
-
-    def _downsample(self, image: np.ndarray) -> np.ndarray:
-        """Every ``factor``-th pixel from the middle of each block, cropped to the logged Pinhole."""
-        spec, f = self.world.config.camera, self.factor
-        return image[f // 2::f, f // 2::f][: spec.height // f, : spec.width // f]
-
-    def log_step(self, state) -> None:
-        from l2s_mj.mapping import log_map
-
-        rr = self.rr
-        stream = self.stream
-        stream.set_time("step", sequence=int(state.t))
-        pose = np.asarray(state.pose, dtype=np.float64)
-        stream.log(CAMERA_ENTITY, rr.Transform3D(translation=pose[:3], mat3x3=camera_rotation(*pose[3:6])))
-        if state.frame is not None:
-            depth = np.nan_to_num(self._downsample(state.frame.planar), nan=0.0)
-            stream.log(f"{CAMERA_ENTITY}/depth",
-                       rr.DepthImage(np.clip(depth * 1000.0, 0, 65535).astype(np.uint16), meter=1000.0))
-        if state.stereo_pair is not None:
-            for side, image in zip(("left", "right"), state.stereo_pair):
-                stream.log(f"{CAMERA_ENTITY}/{side}_rgb", rr.Image(self._downsample(image)))
-        if state.candidates is not None and len(state.candidates):
-            stream.log("world/candidates", rr.Points3D(state.candidates[:, :3], colors=score_colours(state.scores),
-                                                       radii=0.3))
-        stream.log("world/chosen", rr.Points3D(pose[None, :3], colors=[[255, 40, 40]], radii=0.6))
-        self.trajectory.append(pose[:3])
-        if len(self.trajectory) > 1:
-            stream.log("world/trajectory", rr.LineStrips3D([np.asarray(self.trajectory)], colors=[[255, 140, 0]]))
-        stream.log("obs_surf", rr.Scalars(float(state.obs_surf)))
-        if state.t % self.every == 0:
-            log_map(stream, state.map, "world/map")
+        self.stream = rr.RecordingStream(application, recording_id=name)
+        self.stream.send_recording_name(name)
+        self.stream.save(str(self._tmp), default_blueprint=blueprint)
 
     def abort(self) -> None:
         """Stop recording and delete the partial file (a failed run leaves nothing behind)."""
@@ -143,3 +233,166 @@ class RunRecorder:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self._tmp)
             raise L2SError(f"rerun log {self.path}: cannot write ({error.strerror})") from None
+
+
+class RunRecorder:
+    """Logs each step of an ``Explorer`` into a ``Recording`` under ``prefix``.
+
+    ``Explorer.step`` calls ``before_step(explorer)`` before it moves (the candidates, their
+    cached scores and the steps they were scored at; with ``log_oracle`` the oracle's scores of
+    the same candidates on the same map, which never reach the selector) and ``log_step(state)``
+    after. ``every``: log the map at most every k steps (1: whenever it changes). ``owns``: the
+    recorder closes or aborts the recording with itself.
+    """
+
+    def __init__(self, recording: Recording, explorer, prefix: str = "", every: int = 1, mesh: bool = True,
+                 log_oracle: bool = False, owns: bool = False):
+        from l2s_mj.mapping.rerun_log import MapTileLogger
+
+        self.rr = recording.rr
+        self.recording = recording
+        self.stream = recording.stream
+        self.prefix = prefix
+        self.world = explorer.world
+        self.every = max(1, int(every))
+        self.owns = owns
+        self.oracle = None
+        if log_oracle:
+            from l2s_mj.utilities import make_utility
+
+            if explorer.config.utility == "oracle":
+                raise L2SError("--log-oracle: the utility is the oracle already")
+            self.oracle = make_utility("oracle", **{k: v for k, v in explorer.context.items()
+                                                    if k in ("surface_flat", "ray_source")})
+        self.surface_count = max(1, len(self.world.surface_flat))
+        self.trajectory: list[np.ndarray] = []
+        self.map_logger = MapTileLogger(self.world.grid, f"{prefix}world/map")
+        spec = self.world.config.camera
+        self.factor = max(1, int(np.ceil(spec.width / DEPTH_LOG_WIDTH)))
+        self.max_range = float(self.world.map.sensor_model.max_range)
+        self._before: dict = {}
+        self._log_static(mesh)
+
+    def _log_static(self, mesh: bool) -> None:
+        rr, log = self.rr, self.stream.log
+        log(f"{self.prefix}world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        spec = self.world.config.camera
+        width, height = spec.width // self.factor, spec.height // self.factor
+        intrinsics = spec.intrinsics() / self.factor
+        intrinsics[2, 2] = 1.0
+        log(f"{self.prefix}world/camera", rr.Pinhole(image_from_camera=intrinsics, width=width, height=height,
+                                                     camera_xyz=rr.ViewCoordinates.RDF,
+                                                     image_plane_distance=1.0), static=True)
+        log("legend", rr.TextDocument(legend_markdown(self.max_range, self.oracle is not None),
+                                      media_type=rr.MediaType.MARKDOWN), static=True)
+        if not mesh:
+            return
+        for entity, group, colour in (("scene", 1, SCENE_COLOUR), ("ground", 0, GROUND_COLOUR)):
+            vertices, faces = scene_mesh(self.world.model, group)
+            if 0 < len(faces) <= MESH_FACE_LIMIT:
+                log(f"{self.prefix}world/{entity}", rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces,
+                                                             albedo_factor=colour), static=True)
+
+    def _downsample(self, image: np.ndarray) -> np.ndarray:
+        """Every ``factor``-th pixel from the middle of each block, cropped to the logged Pinhole."""
+        spec, f = self.world.config.camera, self.factor
+        return image[f // 2::f, f // 2::f][: spec.height // f, : spec.width // f]
+
+    def before_step(self, explorer) -> None:
+        """Remember the candidates as the selector saw them (and the oracle's view of them)."""
+        active = explorer.candidate_set.active()
+        poses = explorer.candidate_set.poses(active)
+        self._before = {"poses": poses, "scores": explorer.candidate_scores(),
+                        "scored_at": explorer.candidate_set.scored_at[active].copy()}
+        if self.oracle is not None:
+            self._before["oracle"] = self.oracle.score(explorer.map, poses)
+
+    def log_step(self, state) -> None:
+        rr, log = self.rr, self.stream.log
+        p = self.prefix
+        self.stream.set_time("step", sequence=int(state.t))
+        pose = np.asarray(state.pose, dtype=np.float64)
+        log(f"{p}world/camera", rr.Transform3D(translation=pose[:3], mat3x3=camera_rotation(*pose[3:6])))
+        if state.frame is not None:
+            depth = np.nan_to_num(self._downsample(state.frame.planar), nan=0.0)
+            log(f"{p}world/camera/depth", rr.DepthImage(np.clip(depth * 1000.0, 0, 65535).astype(np.uint16),
+                                                        meter=1000.0, colormap="turbo",
+                                                        depth_range=[0.0, self.max_range]))
+        if state.stereo_pair is not None:
+            for side, image in zip(("left", "right"), state.stereo_pair):
+                log(f"{p}world/camera/{side}_rgb", rr.Image(self._downsample(image)))
+        chosen_score = self._log_candidates(state)
+        log(f"{p}world/chosen", rr.Arrows3D(origins=pose[None, :3],
+                                            vectors=view_directions(pose[None]) * ARROW_LENGTH_M * 1.5,
+                                            colors=[CHOSEN_COLOUR], radii=0.12))
+        self.trajectory.append(pose[:3])
+        if len(self.trajectory) > 1:
+            log(f"{p}world/trajectory", rr.LineStrips3D([np.asarray(self.trajectory)], colors=[TRAJECTORY_COLOUR]))
+        log(f"{p}plots/obs_surf", rr.Scalars(float(state.obs_surf)))
+        log(f"{p}plots/coverage_percent", rr.Scalars(100.0 * float(state.obs_surf) / self.surface_count))
+        log(f"{p}plots/candidates", rr.Scalars(float(len(state.candidates))))
+        if np.isfinite(chosen_score):
+            log(f"{p}plots/chosen_score", rr.Scalars(chosen_score))
+        if state.t % self.every == 0:
+            self.map_logger.log(self.stream, state.map)
+
+    def _log_candidates(self, state) -> float:
+        """Log the candidates (with what hovering shows) and the step's text; returns the chosen score."""
+        rr, log, p = self.rr, self.stream.log, self.prefix
+        before = self._before
+        poses, scores = before.get("poses", state.candidates), before.get("scores", state.scores)
+        chosen = int(state.chosen)
+        scored_at = before.get("scored_at", np.full(len(poses), -1))
+        chosen_score = float(scores[chosen]) if len(scores) else float("nan")
+        values = {"score": scores, "rank": ranks(scores), "yaw_deg": poses[:, 3], "scored_at_step": scored_at}
+        info = [f"**step {state.t}**: {len(poses)} candidates, chosen #{chosen} "
+                f"(score {chosen_score:.4g}, rank {values['rank'][chosen]}, yaw {poses[chosen, 3]:.0f} deg)"]
+        finite = np.isfinite(scores)
+        if finite.any():
+            info.append(f"colour scale this step: {scores[finite].min():.4g} (dark purple) to "
+                        f"{scores[finite].max():.4g} (yellow); {int((~finite).sum())} never scored (grey)")
+        oracle = before.get("oracle")
+        if oracle is not None:
+            values |= {"oracle_score": oracle, "oracle_rank": ranks(oracle)}
+            log(f"{p}plots/oracle/chosen", rr.Scalars(float(oracle[chosen])))
+            log(f"{p}plots/oracle/best", rr.Scalars(float(oracle.max())))
+            rho = spearman_rho(scores[finite], oracle[finite])
+            if rho is not None:
+                log(f"{p}plots/oracle/spearman_rho", rr.Scalars(rho))
+            info.append(f"oracle: chosen {oracle[chosen]:.4g}, best {oracle.max():.4g}, rank of the chosen "
+                        f"{values['oracle_rank'][chosen]}; Spearman rho "
+                        f"{'undefined' if rho is None else f'{rho:.3f}'}")
+        log(f"{p}world/candidates",
+            rr.Arrows3D(origins=poses[:, :3], vectors=view_directions(poses) * ARROW_LENGTH_M,
+                        colors=score_colours(scores), radii=0.05),
+            rr.AnyValues(**{key: np.asarray(value, dtype=np.float64) for key, value in values.items()}))
+        log(f"{p}step_info", rr.TextDocument("\n\n".join(info), media_type=rr.MediaType.MARKDOWN))
+        self._before = {}
+        return chosen_score
+
+    def abort(self) -> None:
+        if self.owns:
+            self.recording.abort()
+
+    def close(self) -> None:
+        if self.owns:
+            self.recording.close()
+
+
+def spearman_rho(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Spearman's rank correlation of two score vectors; None when undefined (< 2 or constant)."""
+    from scipy.stats import spearmanr
+
+    if len(a) < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return None
+    return float(spearmanr(a, b).statistic)
+
+
+def record_run(path, explorer, every: int = 1, mesh: bool = True, log_oracle: bool = False) -> RunRecorder:
+    """A recorder writing ``explorer``'s run alone to ``path`` with the one-run blueprint."""
+    recording = Recording(path, recording_name(explorer.config), run_blueprint(oracle=log_oracle))
+    try:
+        return RunRecorder(recording, explorer, every=every, mesh=mesh, log_oracle=log_oracle, owns=True)
+    except BaseException:
+        recording.abort()
+        raise

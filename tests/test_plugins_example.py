@@ -5,9 +5,9 @@ import importlib
 import importlib.metadata
 import json
 import os
+import shutil
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +31,11 @@ TINY = {"name": "example", "scenes": ["default"], "episodes": 1, "steps": 3, "wi
 def installed_example(tmp_path_factory):
     """``pip install`` of examples/my_utility into a temporary folder put on sys.path (offline: no
     index, no build isolation; the project's venv has setuptools)."""
+    source = tmp_path_factory.mktemp("source") / "my_utility"
+    shutil.copytree(EXAMPLE, source)  # the build writes its egg-info beside the sources, not in the checkout
     target = tmp_path_factory.mktemp("site")
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-index", "--no-deps",
-                    "--no-build-isolation", "--target", str(target), str(EXAMPLE)],
+                    "--no-build-isolation", "--target", str(target), str(source)],
                    check=True, capture_output=True, timeout=300)
     sys.path.insert(0, str(target))
     importlib.invalidate_caches()

@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "l2s_mj.cli.scenes",
     "l2s_mj.cli.sensor",
     "l2s_mj.cli.explore",
+    "l2s_mj.cli.compare",
     "l2s_mj.cli.learning",
     "l2s_mj.cli.bench",
 )

@@ -9,7 +9,8 @@ from pathlib import Path
 def register(subparsers) -> None:
     explore = subparsers.add_parser("explore", help="run one exploration episode with a utility")
     explore.add_argument("--scene", required=True, help="scene name or folder")
-    explore.add_argument("--utility", required=True, help="utility name (see l2s_mj.utilities.UTILITIES)")
+    explore.add_argument("--utility", required=True, help="utility: a registry name, an entry point of group "
+                         "l2s_mj.utilities, or package.module:Class (docs/EXTENDING.md)")
     explore.add_argument("--steps", type=int, default=200, help="episode length t_e (default 200)")
     explore.add_argument("--seed", type=int, default=0, help="seed of the start poses and noise (default 0)")
     explore.add_argument("--start-index", type=int, default=0, help="which of the seed's start poses (default 0)")
@@ -19,7 +20,11 @@ def register(subparsers) -> None:
     explore.add_argument("--width", type=int, default=640, help="depth image width (default 640)")
     explore.add_argument("--height", type=int, default=480, help="depth image height (default 480)")
     explore.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view, deg (default 90)")
-    explore.add_argument("--rerun-every", type=int, default=10, help="log the map every k steps (default 10)")
+    explore.add_argument("--rerun-every", type=int, default=1,
+                         help="log the map at most every k steps (default 1: whenever it changes)")
+    explore.add_argument("--log-oracle", action="store_true",
+                         help="also log the oracle's scores of the same candidates and Spearman's rho (analysis "
+                              "only: never used to choose)")
     explore.add_argument("--no-mesh", action="store_true", help="leave the scene mesh out of run.rrd")
     explore.add_argument("--checkpoint", default=None, help="weights of the learned utility")
     explore.add_argument("--device", default="cpu", help="torch device of the learned utility (default cpu)")
@@ -42,7 +47,7 @@ def explore_command(args) -> int:
         scene=args.scene, utility=args.utility, steps=args.steps, seed=args.seed, noise=args.noise,
         camera=CameraSpec(args.width, args.height, args.hfov), lazy=not args.no_lazy,
         rerun_every=args.rerun_every, checkpoint=args.checkpoint, device=args.device,
-        start_index=args.start_index, rerun_mesh=not args.no_mesh,
+        start_index=args.start_index, rerun_mesh=not args.no_mesh, rerun_oracle=args.log_oracle,
     )
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scene).name}-{args.utility}-s{args.seed}"
     with atomic_dir(out) as tmp:

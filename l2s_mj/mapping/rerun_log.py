@@ -67,3 +67,55 @@ def log_camera_frustum(rr, pose: Pose, spec: CameraSpec = CameraSpec(), entity_p
         image_from_camera=spec.intrinsics(), width=spec.width, height=spec.height,
         camera_xyz=rerun.ViewCoordinates.RDF, image_plane_distance=image_plane_distance,
     ))
+
+
+MAP_TILE_VOXELS = 32
+UNCERTAINTY_LEVELS = 8
+
+
+class MapTileLogger:
+    """Logs the occupied voxels of a map every time they change, at a cost bounded by what changed.
+
+    The grid is cut into tiles of ``tile``^3 voxels, each its own entity ``PATH/tile_i_j_k``
+    (boxes coloured by uncertainty in ``levels`` steps, blue certain to red uncertain). ``log``
+    re-logs only the tiles where a voxel became or stopped being occupied or moved to another
+    uncertainty step since the last call, so a step costs what the sensor changed within its
+    range, never the whole map; a tile left with no occupied voxel is cleared.
+    """
+
+    def __init__(self, grid, entity_path: str, tile: int = MAP_TILE_VOXELS, levels: int = UNCERTAINTY_LEVELS):
+        self.grid = grid
+        self.entity_path = entity_path
+        self.tile = int(tile)
+        self.levels = int(levels)
+        self._shown: np.ndarray | None = None
+
+    def _display_keys(self, voxel_map: VoxelMap) -> np.ndarray:
+        """uint8 [nx, ny, nz]: 0 not occupied, else 1 + the voxel's uncertainty step."""
+        steps = np.minimum((voxel_map._u_table[voxel_map.obs_count] * self.levels).astype(np.int64), self.levels - 1)
+        return np.where(voxel_map.states() == OCCUPIED, 1 + steps, 0).astype(np.uint8)
+
+    def log(self, rr, voxel_map: VoxelMap) -> int:
+        """Log the changed tiles to ``rr`` (the module or a RecordingStream); returns voxels logged."""
+        import rerun
+
+        keys = self._display_keys(voxel_map)
+        changed = keys != 0 if self._shown is None else keys != self._shown
+        self._shown = keys
+        tiles = np.unique(np.argwhere(changed) // self.tile, axis=0)
+        half = 0.5 * voxel_map.grid.resolution
+        logged = 0
+        for tile in tiles:
+            low = tile * self.tile
+            block = keys[low[0]:low[0] + self.tile, low[1]:low[1] + self.tile, low[2]:low[2] + self.tile]
+            ijk = np.argwhere(block)
+            path = f"{self.entity_path}/tile_{tile[0]}_{tile[1]}_{tile[2]}"
+            if len(ijk) == 0:
+                _log(rr, path, rerun.Clear(recursive=False))
+                continue
+            centers = (voxel_map.grid.origin_array + (ijk + low + 0.5) * voxel_map.grid.resolution).astype(np.float32)
+            u = (block[tuple(ijk.T)].astype(np.float64) - 0.5) / self.levels
+            _log(rr, path, rerun.Boxes3D(centers=centers, half_sizes=[[half, half, half]],
+                                         colors=uncertainty_colors(u), fill_mode="solid"))
+            logged += len(ijk)
+        return logged

@@ -1,0 +1,74 @@
+"""``l2s compare``: two or more utilities from the same start, side by side in one rerun recording."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from l2s_mj.errors import L2SError
+
+
+def register(subparsers) -> None:
+    compare = subparsers.add_parser("compare", help="run utilities from the same start into one .rrd, side by side")
+    compare.add_argument("--scene", required=True, help="scene name or folder")
+    compare.add_argument("--utilities", required=True,
+                         help="comma-separated utilities (registry names, entry points or package.module:Class)")
+    compare.add_argument("--start-index", type=int, default=0, help="which of the seed's start poses (default 0)")
+    compare.add_argument("--seed", type=int, default=0, help="seed of the start poses and noise (default 0)")
+    compare.add_argument("--steps", type=int, default=100, help="episode length (default 100)")
+    compare.add_argument("--noise", default="none", help="depth noise level (default none)")
+    compare.add_argument("--width", type=int, default=320, help="depth image width (default 320)")
+    compare.add_argument("--height", type=int, default=240, help="depth image height (default 240)")
+    compare.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view, deg (default 90)")
+    compare.add_argument("--checkpoint", default=None, help="weights of the learned utility")
+    compare.add_argument("--no-mesh", action="store_true", help="leave the scene mesh out of the recording")
+    compare.add_argument("--out", default=None,
+                         help="the .rrd to write (default runs/compare-SCENE-A-B-sSEED-iSTART.rrd)")
+    compare.set_defaults(func=compare_command)
+
+
+def entity_prefix(utility: str) -> str:
+    """An entity-path prefix for a utility spec (``package.module:Class`` -> ``package_module_Class/``)."""
+    return re.sub(r"[^A-Za-z0-9_-]+", "_", utility) + "/"
+
+
+def compare_command(args) -> int:
+    from l2s_mj.episode import EpisodeConfig, run_episode
+    from l2s_mj.episode_log import Recording, compare_blueprint
+    from l2s_mj.geometry import CameraSpec
+    from l2s_mj.utilities.registry import utility_class
+
+    utilities = [name.strip() for name in args.utilities.split(",") if name.strip()]
+    if len(utilities) < 2:
+        raise L2SError(f"--utilities: name at least two utilities separated by commas, got {args.utilities!r}")
+    prefixes = [entity_prefix(name) for name in utilities]
+    if len(set(prefixes)) != len(prefixes):
+        raise L2SError(f"--utilities: each utility once, got {args.utilities!r}")
+    for name in utilities:
+        utility_class(name)
+    scene = Path(args.scene).name
+    out = Path(args.out) if args.out else (
+        Path("runs") / f"compare-{scene}-{'-'.join(p.rstrip('/') for p in prefixes)}-s{args.seed}-i{args.start_index}.rrd")
+    if out.suffix != ".rrd":
+        raise L2SError(f"--out {out}: the recording must end in .rrd")
+    configs = [EpisodeConfig(scene=args.scene, utility=name, steps=args.steps, seed=args.seed, noise=args.noise,
+                             camera=CameraSpec(args.width, args.height, args.hfov), checkpoint=args.checkpoint,
+                             start_index=args.start_index, rerun_mesh=not args.no_mesh)
+               for name in utilities]
+    name = f"compare-{scene}-{'-vs-'.join(utilities)}-s{args.seed}-i{args.start_index}"
+    recording = Recording(out, name, compare_blueprint(prefixes))
+    try:
+        traces = [run_episode(config, progress=True, recording=recording, recording_prefix=prefix)
+                  for config, prefix in zip(configs, prefixes)]
+    except BaseException:
+        recording.abort()
+        raise
+    recording.close()
+    print(json.dumps({
+        "scene": scene, "seed": args.seed, "start_index": args.start_index, "steps": args.steps, "rerun": str(out),
+        "runs": [{"utility": trace.utility, "entity_prefix": prefix, "efficiency": trace.efficiency,
+                  "final_obs_surf": float(trace.obs_surf[-1]), "start_pose": trace.poses[0].tolist()}
+                 for trace, prefix in zip(traces, prefixes)],
+    }, indent=1))
+    return 0
