@@ -32,6 +32,7 @@ from l2s_mj.errors import L2SError
 from l2s_mj.geometry import camera_rotation
 
 DEPTH_LOG_WIDTH = 160
+DEPTH_RANGE_M = 60.0  # the depth image's colour scale (the map integrates up to its sensor range, 20 m)
 MESH_FACE_LIMIT = 2_000_000
 ARROW_LENGTH_M = 1.2
 CHOSEN_COLOUR = [255, 40, 40]
@@ -139,7 +140,8 @@ def legend_markdown(max_range: float, oracle: bool) -> str:
         "- **Chosen view**: the thick red arrow; the orange line is the trajectory.",
         "- **Map**: occupied voxels, colour = uncertainty u = exp(-n/3) of n observations, "
         "**blue (u = 0, certain) to red (u = 1, unobserved)** in 8 steps.",
-        f"- **Depth**: turbo colormap, **0 m (dark blue) to {max_range:g} m (dark red)**; black = no return.",
+        f"- **Depth**: turbo colormap, **0 m (dark blue) to {DEPTH_RANGE_M:g} m (dark red)**, farther is clipped "
+        f"to dark red; black = no return (sky). The map integrates depth up to {max_range:g} m.",
         "- **Scene**: grey building meshes; green ground.",
         "- **Plots**: ObsSurf (observed surface), coverage (% of the ground-truth surface voxels), "
         "candidate count, the chosen candidate's score.",
@@ -152,8 +154,14 @@ def legend_markdown(max_range: float, oracle: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _three_d_view(rrb, prefix: str, name: str):
-    return rrb.Spatial3DView(origin=f"{prefix}world", name=name,
+def _three_d_view(rrb, prefix: str, name: str, scene):
+    """The 3D view of a run, looking down at the scene's explorable region from its south-west."""
+    low, high = np.asarray(scene.bounds_min, float), np.asarray(scene.bounds_max, float)
+    target = np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, float(scene.grid_origin[2])])
+    half = 0.5 * float(max(high[0] - low[0], high[1] - low[1]))
+    eye = rrb.archetypes.EyeControls3D(position=target + half * np.array([-0.9, -1.3, 1.1]), look_target=target,
+                                       eye_up=[0.0, 0.0, 1.0])
+    return rrb.Spatial3DView(origin=f"{prefix}world", name=name, eye_controls=eye,
                              contents=["+ $origin/**", "- $origin/camera/depth"])
 
 
@@ -166,13 +174,13 @@ def _plot_views(rrb, prefixes: list[str], oracle: bool):
                                contents=[f"+ /{prefix}plots/{name}" for prefix in prefixes]) for name in names]
 
 
-def run_blueprint(oracle: bool = False):
+def run_blueprint(scene, oracle: bool = False):
     """One run: 3D view left; depth, legend and the time series right."""
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            _three_d_view(rrb, "", "3D: scene, map, candidates, chosen"),
+            _three_d_view(rrb, "", "3D: scene, map, candidates, chosen", scene),
             rrb.Vertical(
                 rrb.Horizontal(rrb.Spatial2DView(origin="world/camera", contents=["+ $origin/depth"], name="depth"),
                                rrb.TextDocumentView(origin="legend", name="legend"),
@@ -186,11 +194,11 @@ def run_blueprint(oracle: bool = False):
     )
 
 
-def compare_blueprint(prefixes: list[str]):
+def compare_blueprint(scene, prefixes: list[str]):
     """Runs side by side: one 3D view and depth per run, shared time series (one line per run)."""
     import rerun.blueprint as rrb
 
-    columns = [rrb.Vertical(_three_d_view(rrb, prefix, f"3D: {prefix.rstrip('/')}"),
+    columns = [rrb.Vertical(_three_d_view(rrb, prefix, f"3D: {prefix.rstrip('/')}", scene),
                             rrb.Spatial2DView(origin=f"{prefix}world/camera", contents=["+ $origin/depth"],
                                               name=f"depth: {prefix.rstrip('/')}"),
                             row_shares=[3, 1]) for prefix in prefixes]
@@ -317,7 +325,7 @@ class RunRecorder:
             depth = np.nan_to_num(self._downsample(state.frame.planar), nan=0.0)
             log(f"{p}world/camera/depth", rr.DepthImage(np.clip(depth * 1000.0, 0, 65535).astype(np.uint16),
                                                         meter=1000.0, colormap="turbo",
-                                                        depth_range=[0.0, self.max_range]))
+                                                        depth_range=[0.0, DEPTH_RANGE_M]))
         if state.stereo_pair is not None:
             for side, image in zip(("left", "right"), state.stereo_pair):
                 log(f"{p}world/camera/{side}_rgb", rr.Image(self._downsample(image)))
@@ -390,7 +398,7 @@ def spearman_rho(a: np.ndarray, b: np.ndarray) -> float | None:
 
 def record_run(path, explorer, every: int = 1, mesh: bool = True, log_oracle: bool = False) -> RunRecorder:
     """A recorder writing ``explorer``'s run alone to ``path`` with the one-run blueprint."""
-    recording = Recording(path, recording_name(explorer.config), run_blueprint(oracle=log_oracle))
+    recording = Recording(path, recording_name(explorer.config), run_blueprint(explorer.scene, oracle=log_oracle))
     try:
         return RunRecorder(recording, explorer, every=every, mesh=mesh, log_oracle=log_oracle, owns=True)
     except BaseException:

@@ -137,6 +137,6 @@ def test_candidate_ranks_colours_and_directions():
     assert spearman_rho(np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 9.0])) == pytest.approx(1.0)
     assert spearman_rho(np.array([1.0, 1.0]), np.array([1.0, 2.0])) is None
     legend = legend_markdown(20.0, oracle=True)
-    for scale in ("viridis", "blue (u = 0, certain) to red (u = 1, unobserved)", "0 m (dark blue) to 20 m", "Oracle"):
+    for scale in ("viridis", "blue (u = 0, certain) to red (u = 1, unobserved)", "0 m (dark blue) to 60 m", "up to 20 m", "Oracle"):
         assert scale in legend
     assert "Oracle" not in legend_markdown(20.0, oracle=False)

@@ -173,3 +173,23 @@ def test_datagen_accepts_a_plugin_policy_but_no_other_builtin(plugin_module):
         DatagenConfig(scene="default", samples=1, policy="frontier")
     with pytest.raises(L2SError, match="utility plugin 'bad_plugins:NotAUtility'"):
         DatagenConfig(scene="default", samples=1, policy="bad_plugins:NotAUtility")
+
+
+def test_tasks_load_runs_a_plugin_like_the_episode_loop(plugin_module):
+    import tasks
+    from l2s_mj.episode import EpisodeConfig, run_episode
+    from l2s_mj.geometry import CameraSpec
+    from tasks.explore import greedy_action
+
+    camera = CameraSpec(64, 48)
+    env = tasks.load("default", utility="bad_plugins:Good", steps=2, seed=2, camera=camera, rerun_mesh=False)
+    try:
+        step = env.reset()
+        while not step.last():
+            step = env.step(greedy_action(step.observation))
+        poses = list(env.task.explorer.poses)
+    finally:
+        env.close()
+    trace = run_episode(EpisodeConfig(scene="default", utility="bad_plugins:Good", steps=2, seed=2, camera=camera,
+                                      rerun_mesh=False))
+    assert np.array_equal(np.asarray(poses), trace.poses)

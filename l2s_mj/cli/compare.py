@@ -37,6 +37,7 @@ def compare_command(args) -> int:
     from l2s_mj.episode import EpisodeConfig, run_episode
     from l2s_mj.episode_log import Recording, compare_blueprint
     from l2s_mj.geometry import CameraSpec
+    from l2s_mj.scenes import load_scene
     from l2s_mj.utilities.registry import utility_class
 
     utilities = [name.strip() for name in args.utilities.split(",") if name.strip()]
@@ -57,7 +58,7 @@ def compare_command(args) -> int:
                              start_index=args.start_index, rerun_mesh=not args.no_mesh)
                for name in utilities]
     name = f"compare-{scene}-{'-vs-'.join(utilities)}-s{args.seed}-i{args.start_index}"
-    recording = Recording(out, name, compare_blueprint(prefixes))
+    recording = Recording(out, name, compare_blueprint(load_scene(args.scene), prefixes))
     try:
         traces = [run_episode(config, progress=True, recording=recording, recording_prefix=prefix)
                   for config, prefix in zip(configs, prefixes)]
