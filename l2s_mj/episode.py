@@ -551,9 +551,10 @@ class Explorer:
 
 
 def run_episode(config: EpisodeConfig, observer: Observer | None = None, progress: bool = False,
-                recording=None, recording_prefix: str = "") -> Trace:
+                recording=None, recording_prefix: str = "", recording_colour=None) -> Trace:
     """Greedy exploration for t = 0..steps; writes ``config.rerun_path`` when set, else logs into
-    ``recording`` (an ``episode_log.Recording`` shared by several runs) under ``recording_prefix``."""
+    ``recording`` (an ``episode_log.Recording`` shared by several runs) under ``recording_prefix``,
+    its time series drawn in ``recording_colour``."""
     explorer = Explorer(config, observer=observer)
     try:
         explorer.reset()
@@ -565,7 +566,8 @@ def run_episode(config: EpisodeConfig, observer: Observer | None = None, progres
         elif recording is not None:
             from l2s_mj.episode_log import RunRecorder
 
-            explorer.recorder = RunRecorder(recording, explorer, prefix=recording_prefix, mesh=config.rerun_mesh)
+            explorer.recorder = RunRecorder(recording, explorer, prefix=recording_prefix, mesh=config.rerun_mesh,
+                                            series_colour=recording_colour)
         bar = None
         if progress:
             from tqdm import tqdm

@@ -33,9 +33,11 @@ from l2s_mj.geometry import camera_rotation
 
 DEPTH_LOG_WIDTH = 160
 DEPTH_RANGE_M = 60.0  # the depth image's colour scale (the map integrates up to its sensor range, 20 m)
+DEPTH_UNITS_PER_M = 1000.0  # depth is logged as uint16 millimetres; rerun's depth_range is in these units
 MESH_FACE_LIMIT = 2_000_000
 ARROW_LENGTH_M = 1.2
 CHOSEN_COLOUR = [255, 40, 40]
+RUN_COLOURS = ([31, 119, 180], [214, 39, 40], [44, 160, 44], [148, 103, 189], [255, 127, 14])  # runs side by side
 TRAJECTORY_COLOUR = [255, 140, 0]
 GROUND_COLOUR = [110, 140, 95, 255]
 SCENE_COLOUR = [200, 200, 200, 255]
@@ -250,11 +252,12 @@ class RunRecorder:
     cached scores and the steps they were scored at; with ``log_oracle`` the oracle's scores of
     the same candidates on the same map, which never reach the selector) and ``log_step(state)``
     after. ``every``: log the map at most every k steps (1: whenever it changes). ``owns``: the
-    recorder closes or aborts the recording with itself.
+    recorder closes or aborts the recording with itself. ``series_colour``: RGB of this run's
+    lines in the time series (runs side by side need distinct ones).
     """
 
     def __init__(self, recording: Recording, explorer, prefix: str = "", every: int = 1, mesh: bool = True,
-                 log_oracle: bool = False, owns: bool = False):
+                 log_oracle: bool = False, owns: bool = False, series_colour=None):
         from l2s_mj.mapping.rerun_log import MapTileLogger
 
         self.rr = recording.rr
@@ -280,6 +283,11 @@ class RunRecorder:
         self.max_range = float(self.world.map.sensor_model.max_range)
         self._before: dict = {}
         self._log_static(mesh)
+        if series_colour is not None:
+            label = prefix.rstrip("/") or explorer.config.utility
+            for name in PLOTS + (ORACLE_PLOTS if self.oracle is not None else ()):
+                self.stream.log(f"{prefix}plots/{name}", self.rr.SeriesLines(colors=[series_colour], names=[label]),
+                                static=True)
 
     def _log_static(self, mesh: bool) -> None:
         rr, log = self.rr, self.stream.log
@@ -323,9 +331,9 @@ class RunRecorder:
         log(f"{p}world/camera", rr.Transform3D(translation=pose[:3], mat3x3=camera_rotation(*pose[3:6])))
         if state.frame is not None:
             depth = np.nan_to_num(self._downsample(state.frame.planar), nan=0.0)
-            log(f"{p}world/camera/depth", rr.DepthImage(np.clip(depth * 1000.0, 0, 65535).astype(np.uint16),
-                                                        meter=1000.0, colormap="turbo",
-                                                        depth_range=[0.0, DEPTH_RANGE_M]))
+            log(f"{p}world/camera/depth", rr.DepthImage(np.clip(depth * DEPTH_UNITS_PER_M, 0, 65535).astype(np.uint16),
+                                                        meter=DEPTH_UNITS_PER_M, colormap="turbo",
+                                                        depth_range=[0.0, DEPTH_RANGE_M * DEPTH_UNITS_PER_M]))
         if state.stereo_pair is not None:
             for side, image in zip(("left", "right"), state.stereo_pair):
                 log(f"{p}world/camera/{side}_rgb", rr.Image(self._downsample(image)))

@@ -93,7 +93,7 @@ def test_compare_writes_both_runs_into_one_recording(tmp_path, capsys):
     columns = entity_columns(out)
     for prefix in ("frontier", "random"):
         assert "Arrows3D:vectors" in columns[f"/{prefix}/world/candidates"]
-        assert "Scalars:scalars" in columns[f"/{prefix}/plots/obs_surf"]
+        assert {"Scalars:scalars", "SeriesLines:colors"} <= columns[f"/{prefix}/plots/obs_surf"]
         assert f"3D: {prefix}" in text
     assert "compare-default-frontier-vs-random-s0-i1" in text
     assert main(["compare", "--scene", "default", "--utilities", "frontier", "--out", str(tmp_path / "x.rrd")]) == 2

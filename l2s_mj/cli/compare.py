@@ -35,7 +35,7 @@ def entity_prefix(utility: str) -> str:
 
 def compare_command(args) -> int:
     from l2s_mj.episode import EpisodeConfig, run_episode
-    from l2s_mj.episode_log import Recording, compare_blueprint
+    from l2s_mj.episode_log import RUN_COLOURS, Recording, compare_blueprint
     from l2s_mj.geometry import CameraSpec
     from l2s_mj.scenes import load_scene
     from l2s_mj.utilities.registry import utility_class
@@ -60,8 +60,9 @@ def compare_command(args) -> int:
     name = f"compare-{scene}-{'-vs-'.join(utilities)}-s{args.seed}-i{args.start_index}"
     recording = Recording(out, name, compare_blueprint(load_scene(args.scene), prefixes))
     try:
-        traces = [run_episode(config, progress=True, recording=recording, recording_prefix=prefix)
-                  for config, prefix in zip(configs, prefixes)]
+        traces = [run_episode(config, progress=True, recording=recording, recording_prefix=prefix,
+                              recording_colour=RUN_COLOURS[index % len(RUN_COLOURS)])
+                  for index, (config, prefix) in enumerate(zip(configs, prefixes))]
     except BaseException:
         recording.abort()
         raise
