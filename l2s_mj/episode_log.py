@@ -41,6 +41,7 @@ RUN_COLOURS = ([31, 119, 180], [214, 39, 40], [44, 160, 44], [148, 103, 189], [2
 TRAJECTORY_COLOUR = [255, 140, 0]
 GROUND_COLOUR = [110, 140, 95, 255]
 SCENE_COLOUR = [200, 200, 200, 255]
+INTEGER_VALUES = ("rank", "scored_at_step", "oracle_rank")  # hover values shown as integers
 PLOTS = ("obs_surf", "coverage_percent", "candidates", "chosen_score")
 ORACLE_PLOTS = ("oracle/chosen", "oracle/best", "oracle/spearman_rho")
 
@@ -381,7 +382,8 @@ class RunRecorder:
         log(f"{p}world/candidates",
             rr.Arrows3D(origins=poses[:, :3], vectors=view_directions(poses) * ARROW_LENGTH_M,
                         colors=score_colours(scores), radii=0.05),
-            rr.AnyValues(**{key: np.asarray(value, dtype=np.float64) for key, value in values.items()}))
+            rr.AnyValues(**{key: np.asarray(value, dtype=np.int32 if key in INTEGER_VALUES else np.float32)
+                            for key, value in values.items()}))
         log(f"{p}step_info", rr.TextDocument("\n\n".join(info), media_type=rr.MediaType.MARKDOWN))
         self._before = {}
         return chosen_score
