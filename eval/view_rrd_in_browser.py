@@ -1,6 +1,6 @@
 """Open a run's ``.rrd`` in rerun's own web viewer in headless Chromium and check what it shows.
 
-    python eval/view_rrd_in_browser.py [--rrd RUN.rrd] [--compare] [--wait 240]
+    python eval/view_rrd_in_browser.py [--rrd RUN.rrd] [--compare] [--hover X,Y] [--wait 240]
 
 Without ``--rrd`` it records a 30-step frontier run on ``default`` with ``--log-oracle`` first
 (with ``--compare``: ``l2s compare`` of frontier and oracle, and the side-by-side layout).
@@ -165,9 +165,10 @@ def region_stats(png: bytes, layout: str) -> dict:
     return stats
 
 
-def drive(tools: DevTools, viewer_url: str, wait: float, layout: str) -> tuple:
-    """Open the viewer; screenshot every 5 s until every region is drawn and the picture is still.
-    Returns (seconds to settle or None, last screenshot, WebGL renderer, canvas count)."""
+def drive(tools: DevTools, viewer_url: str, wait: float, layout: str, hover=None) -> tuple:
+    """Open the viewer; screenshot every 5 s until every region is drawn and the picture is still;
+    then, with ``hover`` (x, y), move the mouse there and screenshot the hover card. Returns
+    (seconds to settle or None, last screenshot, hover screenshot or None, WebGL renderer, canvases)."""
     for domain in ("Page", "Runtime", "Log"):
         tools.call(f"{domain}.enable")
     started = time.monotonic()
@@ -181,18 +182,26 @@ def drive(tools: DevTools, viewer_url: str, wait: float, layout: str) -> tuple:
             settled_at = time.monotonic() - started
             break
         previous = stats
+    if hover is not None and settled_at is not None:
+        tools.call("Input.dispatchMouseEvent", type="mouseMoved", x=hover[0], y=hover[1])
+        tools.drain(8.0)
+        hover_png = tools.screenshot()
+    else:
+        hover_png = None
     webgl = tools.call("Runtime.evaluate", returnByValue=True, expression=(
         "(() => { const c = document.createElement('canvas'); const g = c.getContext('webgl2');"
         " if (!g) return 'none'; const i = g.getExtension('WEBGL_debug_renderer_info');"
         " return i ? g.getParameter(i.UNMASKED_RENDERER_WEBGL) : 'webgl2'; })()"))["result"].get("value")
     canvases = tools.call("Runtime.evaluate", expression="document.querySelectorAll('canvas').length",
                           returnByValue=True)["result"].get("value")
-    return settled_at, png, webgl, canvases
+    return settled_at, png, hover_png, webgl, canvases
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rrd", type=Path, help="recording to open (default: record the layout's example)")
+    parser.add_argument("--hover", type=lambda text: tuple(int(v) for v in text.split(",")), metavar="X,Y",
+                        help="after settling, hover this pixel and save the hover card as *_hover.png")
     parser.add_argument("--compare", action="store_true", help="the recording is an l2s compare one (its layout)")
     parser.add_argument("--wait", type=float, default=240.0, help="longest wait for the picture to settle, s")
     parser.add_argument("--size", default="1600,1000", help="browser window width,height (default 1600,1000)")
@@ -229,12 +238,14 @@ def main() -> int:
 
             with connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=30) as socket_:
                 tools = DevTools(socket_)
-                settled_at, png, webgl, canvases = drive(tools, viewer_url, args.wait, layout)
+                settled_at, png, hover_png, webgl, canvases = drive(tools, viewer_url, args.wait, layout, args.hover)
         finally:
             for process in reversed(processes):
                 stop(process)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_bytes(png)
+    if hover_png is not None:
+        args.out.with_name(args.out.stem + "_hover.png").write_bytes(hover_png)
     stats = region_stats(png, layout)
     errors, offline = errors_of(tools.events)
     summary = {
@@ -246,6 +257,8 @@ def main() -> int:
         "regions": stats, "errors": errors, "offline_fetches": offline,
         "screenshot": str(args.out.relative_to(ROOT) if args.out.is_relative_to(ROOT) else args.out),
     }
+    if hover_png is not None:
+        summary["hover"] = {"at": list(args.hover), "screenshot": summary["screenshot"].replace(".png", "_hover.png")}
     ok = settled_at is not None and not errors and canvases and all(cell["colours"] > 8 for cell in stats.values())
     summary["ok"] = bool(ok)
     text = json.dumps(summary, indent=1)

@@ -12,9 +12,11 @@ Timeline ``step``. Entities under ``PREFIX``:
   map's sensor range; only in the 2D view: as a point cloud it would swamp the 3D view);
 - ``world/candidates``: arrows from each candidate position along its view direction (so poses
   that differ only in yaw fan out), coloured by score (viridis, min to max of this step, grey:
-  never scored); hovering shows ``score``, ``rank``, ``yaw_deg`` and ``scored_at_step`` (lazy
-  evaluation keeps scores from earlier steps), with ``--log-oracle`` also ``oracle_score`` and
-  ``oracle_rank``; ``world/chosen`` (red, thick) and ``world/trajectory`` (orange);
+  never scored); hovering one shows its label: score, rank, yaw and the step it was scored at
+  (lazy evaluation keeps scores from earlier steps), with ``--log-oracle`` also the oracle's
+  score and rank; the same numbers as columns under ``world/candidates/values`` (``score``,
+  ``rank``, ``yaw_deg``, ``scored_at_step``, ``oracle_score``, ``oracle_rank``);
+  ``world/chosen`` (red, thick, labelled) and ``world/trajectory`` (orange);
 - ``plots/obs_surf``, ``plots/coverage_percent``, ``plots/candidates``, ``plots/chosen_score``,
   with ``--log-oracle`` also ``plots/oracle/chosen``, ``plots/oracle/best`` and
   ``plots/oracle/spearman_rho``; ``legend`` (static) and ``step_info`` (text per step).
@@ -36,6 +38,7 @@ DEPTH_RANGE_M = 60.0  # the depth image's colour scale (the map integrates up to
 DEPTH_UNITS_PER_M = 1000.0  # depth is logged as uint16 millimetres; rerun's depth_range is in these units
 MESH_FACE_LIMIT = 2_000_000
 ARROW_LENGTH_M = 1.2
+CANDIDATE_RADIUS_M = 0.05
 CHOSEN_COLOUR = [255, 40, 40]
 RUN_COLOURS = ([31, 119, 180], [214, 39, 40], [44, 160, 44], [148, 103, 189], [255, 127, 14])  # runs side by side
 TRAJECTORY_COLOUR = [255, 140, 0]
@@ -72,6 +75,32 @@ def ranks(scores: np.ndarray) -> np.ndarray:
     result = np.zeros(len(scores), dtype=np.int64)
     result[finite[np.argsort(-scores[finite], kind="stable")]] = np.arange(1, len(finite) + 1)
     return result
+
+
+def hover_labels(values: dict) -> list[str]:
+    """One short line per candidate, what rerun shows when it is hovered: ``SCORE #RANK YAW° tSTEP``
+    (the step it was scored at), then ``oracle SCORE #RANK`` when the oracle is logged."""
+    lines = []
+    for i in range(len(values["score"])):
+        score = values["score"][i]
+        line = (f"{score:.3g} #{values['rank'][i]}" if np.isfinite(score) else "unscored") + \
+            f" {values['yaw_deg'][i]:.0f}° t{values['scored_at_step'][i]}"
+        if "oracle_score" in values:
+            line += f" oracle {values['oracle_score'][i]:.3g} #{values['oracle_rank'][i]}"
+        lines.append(line)
+    return lines
+
+
+def arrow_strips(poses: np.ndarray, length: float = ARROW_LENGTH_M) -> np.ndarray:
+    """[K, 3, 3] line strips: from each pose's position along its view direction, with one barb
+    at the tip (to its left), so poses that differ only in yaw fan out."""
+    forward = view_directions(poses)
+    left = np.stack([-forward[:, 1], forward[:, 0], np.zeros(len(poses))], axis=1)
+    left /= np.maximum(np.linalg.norm(left, axis=1, keepdims=True), 1e-9)
+    start = poses[:, :3]
+    tip = start + forward * length
+    barb = tip - forward * (0.3 * length) + left * (0.15 * length)
+    return np.stack([start, tip, barb], axis=1)
 
 
 def view_directions(poses: np.ndarray) -> np.ndarray:
@@ -138,8 +167,8 @@ def legend_markdown(max_range: float, oracle: bool) -> str:
         "# How to read this recording",
         "- **Candidates**: arrows from each candidate position along its view direction (yaw, pitch); "
         "colour = the utility's score, **viridis from this step's lowest (dark purple) to highest "
-        "(yellow)** score; grey = never scored. Hover an arrow: `score`, `rank` (1 = best), `yaw_deg`, "
-        "`scored_at_step` (lazy evaluation reuses scores from earlier steps).",
+        "(yellow)** score; grey = never scored. Hover an arrow: `SCORE #RANK YAW° tSTEP`, its score, rank "
+        "(1 = best), yaw and the step it was scored at (lazy evaluation reuses scores from earlier steps).",
         "- **Chosen view**: the thick red arrow; the orange line is the trajectory.",
         "- **Map**: occupied voxels, colour = uncertainty u = exp(-n/3) of n observations, "
         "**blue (u = 0, certain) to red (u = 1, unobserved)** in 8 steps.",
@@ -151,9 +180,9 @@ def legend_markdown(max_range: float, oracle: bool) -> str:
     ]
     if oracle:
         lines.append("- **Oracle** (ground truth, logged for analysis only, never used to choose): "
-                     "`oracle_score` / `oracle_rank` on hover; plots of the oracle's score of the chosen view, "
-                     "its best score among the candidates, and Spearman's rho between the utility's and the "
-                     "oracle's scores of the scored candidates.")
+                     "`oracle SCORE #RANK` at the end of each arrow's hover text; plots of the oracle's score "
+                     "of the chosen view, its best score among the candidates, and Spearman's rho between the "
+                     "utility's and the oracle's scores of the scored candidates.")
     return "\n".join(lines) + "\n"
 
 
@@ -341,7 +370,8 @@ class RunRecorder:
         chosen_score = self._log_candidates(state)
         log(f"{p}world/chosen", rr.Arrows3D(origins=pose[None, :3],
                                             vectors=view_directions(pose[None]) * ARROW_LENGTH_M * 1.5,
-                                            colors=[CHOSEN_COLOUR], radii=0.12))
+                                            colors=[CHOSEN_COLOUR], radii=0.12, labels=[f"chosen, step {state.t}"],
+                                            show_labels=True))
         self.trajectory.append(pose[:3])
         if len(self.trajectory) > 1:
             log(f"{p}world/trajectory", rr.LineStrips3D([np.asarray(self.trajectory)], colors=[TRAJECTORY_COLOUR]))
@@ -379,9 +409,12 @@ class RunRecorder:
             info.append(f"oracle: chosen {oracle[chosen]:.4g}, best {oracle.max():.4g}, rank of the chosen "
                         f"{values['oracle_rank'][chosen]}; Spearman rho "
                         f"{'undefined' if rho is None else f'{rho:.3f}'}")
+        # line arrows, not Arrows3D: rerun's hover card lists an entity's per-candidate values only
+        # when there are at most three of them (here strips, colours and the label)
         log(f"{p}world/candidates",
-            rr.Arrows3D(origins=poses[:, :3], vectors=view_directions(poses) * ARROW_LENGTH_M,
-                        colors=score_colours(scores), radii=0.05),
+            rr.LineStrips3D(arrow_strips(poses), colors=score_colours(scores), labels=hover_labels(values),
+                            radii=CANDIDATE_RADIUS_M, show_labels=False))
+        log(f"{p}world/candidates/values",
             rr.AnyValues(**{key: np.asarray(value, dtype=np.int32 if key in INTEGER_VALUES else np.float32)
                             for key, value in values.items()}))
         log(f"{p}step_info", rr.TextDocument("\n\n".join(info), media_type=rr.MediaType.MARKDOWN))

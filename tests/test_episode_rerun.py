@@ -11,7 +11,7 @@ import pytest
 
 from l2s_mj.cli import main
 from l2s_mj.episode import EpisodeConfig, run_episode
-from l2s_mj.episode_log import legend_markdown, ranks, score_colours, spearman_rho, view_directions
+from l2s_mj.episode_log import arrow_strips, legend_markdown, ranks, score_colours, spearman_rho, view_directions
 from l2s_mj.geometry import CameraSpec, Rays
 from l2s_mj.mapping import Grid, VoxelMap
 from l2s_mj.mapping.rerun_log import MapTileLogger
@@ -60,8 +60,10 @@ def test_run_rrd_verifies_and_explains_itself(oracle_logged):
     columns = entity_columns(path)
     assert {"Transform3D:translation", "Pinhole:image_from_camera"} <= columns["/world/camera"]
     assert {"DepthImage:colormap", "DepthImage:depth_range"} <= columns["/world/camera/depth"]
-    assert {"Arrows3D:origins", "Arrows3D:vectors", "Arrows3D:colors", "score", "rank", "yaw_deg",
-            "scored_at_step", "oracle_score", "oracle_rank"} <= columns["/world/candidates"]
+    assert {"LineStrips3D:strips", "LineStrips3D:colors", "LineStrips3D:labels"} <= columns["/world/candidates"]
+    assert {"score", "rank", "yaw_deg", "scored_at_step", "oracle_score", "oracle_rank"} <= columns[
+        "/world/candidates/values"]
+    assert re.search(r"[0-9.e+-]+ #1 \d+° t\d+ oracle [0-9.e+-]+ #\d+", text)
     assert "Arrows3D:vectors" in columns["/world/chosen"]
     assert "LineStrips3D:strips" in columns["/world/trajectory"]
     for plot in ("obs_surf", "coverage_percent", "candidates", "chosen_score", "oracle/chosen", "oracle/best"):
@@ -92,7 +94,7 @@ def test_compare_writes_both_runs_into_one_recording(tmp_path, capsys):
     text = printed(out, "-vvv")
     columns = entity_columns(out)
     for prefix in ("frontier", "random"):
-        assert "Arrows3D:vectors" in columns[f"/{prefix}/world/candidates"]
+        assert "LineStrips3D:labels" in columns[f"/{prefix}/world/candidates"]
         assert {"Scalars:scalars", "SeriesLines:colors"} <= columns[f"/{prefix}/plots/obs_surf"]
         assert f"3D: {prefix}" in text
     assert "compare-default-frontier-vs-random-s0-i1" in text
@@ -134,6 +136,8 @@ def test_candidate_ranks_colours_and_directions():
     assert np.all(colours[2] == 128) and not np.array_equal(colours[0], colours[1])
     directions = view_directions(np.array([[0, 0, 0, 0.0, 0, 0], [0, 0, 0, 90.0, 0, 0]]))
     assert np.allclose(directions, [[1, 0, 0], [0, 1, 0]])
+    strips = arrow_strips(np.array([[1.0, 2, 3, 90.0, 0, 0]]), length=1.0)
+    assert np.allclose(strips[0, :2], [[1, 2, 3], [1, 3, 3]]) and strips[0, 2, 0] < 1.0
     assert spearman_rho(np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 9.0])) == pytest.approx(1.0)
     assert spearman_rho(np.array([1.0, 1.0]), np.array([1.0, 2.0])) is None
     legend = legend_markdown(20.0, oracle=True)
