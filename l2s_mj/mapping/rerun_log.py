@@ -89,11 +89,16 @@ class MapTileLogger:
         self.tile = int(tile)
         self.levels = int(levels)
         self._shown: np.ndarray | None = None
+        self._key_table: np.ndarray | None = None
 
     def _display_keys(self, voxel_map: VoxelMap) -> np.ndarray:
         """uint8 [nx, ny, nz]: 0 not occupied, else 1 + the voxel's uncertainty step."""
-        steps = np.minimum((voxel_map._u_table[voxel_map.obs_count] * self.levels).astype(np.int64), self.levels - 1)
-        return np.where(voxel_map.states() == OCCUPIED, 1 + steps, 0).astype(np.uint8)
+        if self._key_table is None:  # observation count -> 1 + uncertainty step, once per map
+            u = voxel_map._u_table
+            self._key_table = (1 + np.minimum(np.floor(u * self.levels), self.levels - 1)).astype(np.uint8)
+        keys = self._key_table[voxel_map.obs_count]
+        keys *= voxel_map.states() == OCCUPIED
+        return keys
 
     def log(self, rr, voxel_map: VoxelMap) -> int:
         """Log the changed tiles to ``rr`` (the module or a RecordingStream); returns voxels logged."""
@@ -102,7 +107,8 @@ class MapTileLogger:
         keys = self._display_keys(voxel_map)
         changed = keys != 0 if self._shown is None else keys != self._shown
         self._shown = keys
-        tiles = np.unique(np.argwhere(changed) // self.tile, axis=0)
+        changed_ijk = np.stack(np.unravel_index(np.flatnonzero(changed), changed.shape), axis=1)
+        tiles = np.unique(changed_ijk // self.tile, axis=0)
         half = 0.5 * voxel_map.grid.resolution
         logged = 0
         for tile in tiles:
