@@ -66,7 +66,12 @@ class DatagenConfig:
             self.camera = CameraSpec(**self.camera)
         self._check_values()
         if self.policy not in POLICIES:
-            raise L2SError(f"datagen: unknown --policy {self.policy!r}; choose one of {', '.join(POLICIES)}")
+            from l2s_mj.utilities.plugins import is_plugin_spec, resolve_utility
+
+            if not is_plugin_spec(self.policy):
+                raise L2SError(f"datagen: unknown --policy {self.policy!r}; choose one of {', '.join(POLICIES)} "
+                               "or a utility plugin")
+            resolve_utility(self.policy)
         if self.policy == LEARNED and not self.checkpoint:
             raise L2SError("datagen: --policy learned needs --checkpoint")
         if self.policy == ORACLE and self.checkpoint:
