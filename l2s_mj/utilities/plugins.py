@@ -151,6 +151,11 @@ class PluginUtility:
         if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
             raise L2SError(f"utility plugin {spec!r}: rescore_batch must be an integer >= 1, got {batch!r}")
         self.rescore_batch = int(batch)
+        floor = getattr(inner, "score_floor", None)
+        if floor is not None and (isinstance(floor, bool) or not isinstance(floor, (int, float, np.number))
+                                  or not np.isfinite(floor)):
+            raise L2SError(f"utility plugin {spec!r}: score_floor must be a finite number or None, got {floor!r}")
+        self.score_floor = None if floor is None else float(floor)
 
     def score(self, voxel_map, poses) -> np.ndarray:
         poses = check_poses(poses)
