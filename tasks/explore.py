@@ -108,8 +108,7 @@ class Explore(base.Task):
 
     def get_observation(self, physics):
         explorer = self.explorer
-        if self.scores and not explorer.done:
-            explorer.select()
+        choice = explorer.select() if self.scores and not explorer.done else 0
         poses = explorer.candidates() if not explorer.done else np.zeros((0, 6))
         count = min(len(poses), self.max_candidates)
         padded = np.zeros((self.max_candidates, 6), dtype=np.float64)
@@ -131,6 +130,7 @@ class Explore(base.Task):
             if count:
                 values[:count] = np.nan_to_num(explorer.candidate_scores()[:count], nan=-np.inf, neginf=-np.inf)
             observation["candidate_scores"] = values
+            observation["planner_choice"] = np.int32(choice)
         return observation
 
     def observation_spec(self, physics):
@@ -145,6 +145,7 @@ class Explore(base.Task):
                                                           "candidate_inputs")
         if self.scores:
             observation["candidate_scores"] = specs.Array((self.max_candidates,), np.float64, "candidate_scores")
+            observation["planner_choice"] = specs.Array((), np.int32, "planner_choice")
         return observation
 
     def action_spec(self, physics):
@@ -193,6 +194,6 @@ def make(scene: str, utility: str = "oracle", noise: str = "none", steps: int = 
 
 
 def greedy_action(observation) -> np.int32:
-    """The greedy agent: the masked argmax of the utility's candidate scores."""
-    scores = np.where(observation["candidate_mask"], observation["candidate_scores"], -np.inf)
-    return np.int32(np.argmax(scores))
+    """The greedy agent: the planner's choice, i.e. the masked argmax of the utility's candidate scores,
+    or on a plateau (every candidate with the same score) the planner's tie-break."""
+    return np.int32(observation["planner_choice"])
