@@ -46,7 +46,7 @@ def test_import_non_convex_part_uses_coacd_and_caches(tmp_path):
     path = tmp_path / "lying_l.obj"
     lying.export(str(path))
     first = load_scene(import_scene(path, "lying", out_dir=tmp_path / "a", cache_dir=tmp_path / "c"))
-    assert first.meta["counts"]["coacd_parts"] + first.meta["counts"]["coacd_timeouts"] == 1
+    assert first.meta["counts"]["coacd_parts"] + first.meta["counts"]["fallback_hull_parts"] == 1
     second = load_scene(import_scene(path, "lying", out_dir=tmp_path / "b", cache_dir=tmp_path / "c"))
     assert second.meta["counts"]["cached_hull_parts"] == 1
     assert second.meta["counts"]["hulls"] == first.meta["counts"]["hulls"] >= 2
@@ -92,7 +92,7 @@ BAD_INPUTS = {
     "missing": (lambda d: d / "nope.obj", "no such file"),
     "format": (lambda d: _write(d / "mesh.xyz", "1 2 3\n"), "unknown mesh format"),
     "empty": (lambda d: _write(d / "empty.obj", "# nothing\n"), "empty mesh"),
-    "nan": (lambda d: _write(d / "nan.obj", "v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n"), "NaN or inf"),
+    "nan": (lambda d: _write(d / "nan.obj", "v nan 0 0\nv 1 nan 0\nv nan 1 0\nv 0 0 inf\nf 1 2 3\nf 1 2 4\n"), "NaN or inf"),
     "degenerate": (lambda d: _write(d / "flat.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 1 3 2\n"), "degenerate"),
 }
 

@@ -20,9 +20,9 @@ def test_osm_paris_crop_selects_buildings_around_the_centre():
         osm_recipe("osm_paris", size=-5.0)
 
 
-def test_small_osm_scene_builds_with_bounded_coacd(tmp_path):
+def test_small_osm_scene_builds(tmp_path):
     recipe = osm_recipe("osm_paris", size=60.0)
-    options = BuildOptions(coacd_time_limit=3.0)
+    options = BuildOptions()
     scene = load_scene(build_recipe(recipe, tmp_path / "osm", options, tmp_path / "c"))
     model = mujoco.MjModel.from_xml_path(str(scene.xml_path))
     counts = scene.meta["counts"]

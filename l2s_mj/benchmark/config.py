@@ -88,12 +88,14 @@ def parse_config(raw: dict, source: str = "config") -> BenchConfig:
 
 
 def _validate(config: BenchConfig, source: str) -> None:
-    from l2s_mj.scenes import SCENE_NAMES
+    from l2s_mj.scenes import resolve_scene
     from l2s_mj.utilities import UTILITIES
 
     for scene in config.scenes:
-        if scene not in SCENE_NAMES and not Path(scene).is_dir():
-            raise L2SError(f"config {source}: unknown scene {scene!r}")
+        try:
+            resolve_scene(scene)
+        except L2SError as error:
+            raise L2SError(f"config {source}: {error}") from None
     for utility in config.utilities + config.noise_utilities:
         if utility not in UTILITIES:
             raise L2SError(f"config {source}: unknown utility {utility!r} (known: {', '.join(UTILITIES)})")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 
@@ -12,9 +13,13 @@ def _add_build_options(parser) -> None:
     parser.add_argument("--top-margin", type=float, default=10.0, help="grid height above the tallest part (m)")
     parser.add_argument("--max-height", type=float, default=None, help="cap the grid height above the ground (m)")
     parser.add_argument("--include-ground", action="store_true", help="count the ground/terrain as surface voxels")
-    parser.add_argument("--coacd-time-limit", type=float, default=10.0, help="seconds of coacd per part")
+    parser.add_argument("--hull-time-limit", type=float, default=None,
+                        help="stop with an error when the collision hulls take longer (s); never changes the result")
     parser.add_argument("--hfov", type=float, default=90.0, help="camera horizontal field of view (deg)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default scenes_mjcf/NAME)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an existing scene or other folder at the output (its contents are deleted)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
 def _options(args):
@@ -23,7 +28,15 @@ def _options(args):
 
     return BuildOptions(voxel_size=args.voxel_size, voxel_budget=args.voxel_budget, top_margin=args.top_margin,
                         max_height=args.max_height, include_ground=args.include_ground,
-                        camera=CameraSpec(hfov_deg=args.hfov), coacd_time_limit=args.coacd_time_limit)
+                        camera=CameraSpec(hfov_deg=args.hfov), hull_time_limit=args.hull_time_limit)
+
+
+def _progress(args):
+    """Progress lines on stdout (parts, hulls, voxelisation, the MuJoCo check), unless --quiet."""
+    if args.quiet:
+        return None
+    started = time.perf_counter()
+    return lambda text: print(f"[{time.perf_counter() - started:6.1f} s] {text}", flush=True)
 
 
 def _summary(path: Path) -> str:
@@ -43,7 +56,9 @@ def build_command(args) -> int:
     if args.all and args.out is not None:
         raise L2SError("scenes build: --out needs a single scene NAME")
     for name in names:
-        print(_summary(build_scene(name, args.out, seed=args.seed, size=args.size, options=_options(args))), flush=True)
+        path = build_scene(name, args.out, seed=args.seed, size=args.size, options=_options(args), force=args.force,
+                           progress=_progress(args))
+        print(_summary(path), flush=True)
     return 0
 
 
@@ -52,18 +67,17 @@ def import_command(args) -> int:
 
     crop = tuple(args.crop) if args.crop else None
     path = import_scene(args.path, args.name, up=args.up, scale=args.scale, crop=crop, out_dir=args.out,
-                        options=_options(args))
+                        options=_options(args), force=args.force, progress=_progress(args))
     print(_summary(path))
     return 0
 
 
 def list_command(args) -> int:
-    from l2s_mj.scenes.scene import SCENE_NAMES, SCENES_ROOT
+    from l2s_mj.scenes.scene import SCENE_NAMES, SCENES_ROOT, imported_names
 
-    built = {p.parent.name for p in SCENES_ROOT.glob("*/scene.json")}
-    for name in sorted(set(SCENE_NAMES) | built, key=lambda n: (n not in SCENE_NAMES, n)):
-        state = _summary(SCENES_ROOT / name) if name in built else f"{name}: not built"
-        print(state)
+    for name in SCENE_NAMES + tuple(imported_names()):
+        built = (SCENES_ROOT / name / "scene.json").is_file()
+        print(_summary(SCENES_ROOT / name) if built else f"{name}: not built")
     return 0
 
 
@@ -79,7 +93,8 @@ def register(subparsers) -> None:
     build.set_defaults(func=build_command)
     imp = sub.add_parser("import", help="import a mesh file or a folder of parts as a scene")
     imp.add_argument("path", type=Path, help="OBJ, PLY, STL, OFF, GLB/GLTF or DAE file, or a folder of them")
-    imp.add_argument("--name", required=True, help="scene name (folder under scenes_mjcf/)")
+    imp.add_argument("--name", required=True,
+                     help="scene name (folder under scenes_mjcf/; then usable as --scene NAME everywhere)")
     imp.add_argument("--up", choices=("z", "y"), default="z", help="up axis of the input (default z)")
     imp.add_argument("--scale", type=float, default=1.0, help="multiply coordinates by S to get metres")
     imp.add_argument("--crop", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"),

@@ -1,6 +1,8 @@
 """Scene building: parts -> scene folder (scene.xml, assets/, surface_voxels.npz, scene.json, README.md).
 
-Everything is written into a temporary folder that replaces the target only when complete.
+Everything is written into a temporary folder, compiled and checked with MuJoCo there, and
+replaces the target only when complete (the target must be absent or this scene's own output,
+see ``folders.check_target``).
 """
 
 from __future__ import annotations
@@ -19,11 +21,12 @@ from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose
 from l2s_mj.io import atomic_dir
 from l2s_mj.scenes import mjcf, voxels
-from l2s_mj.scenes.hulls import collision_hulls
+from l2s_mj.scenes.folders import check_target, folder_lock
+from l2s_mj.scenes.hulls import MIN_HULL_THICKNESS, collision_hulls
 from l2s_mj.scenes.mesh import Part, box_projection_uv, obj_text, validate_mesh
 from l2s_mj.scenes.textures import png_bytes, sky_texture, texture_image, tile_metres
 
-BUILDER_VERSION = 3
+BUILDER_VERSION = 4
 VOXEL_SIZE = 0.4
 VOXEL_BUDGET = 150_000_000
 TOP_MARGIN = 10.0
@@ -31,6 +34,8 @@ XY_MARGIN = 2.0
 GROUND_LAYERS = 2
 RIG_CLEARANCE = 1.0
 HFIELD_CELL = 1.0
+RESERVED_NAMES = frozenset({"ground", "terrain", "terrain_collision", "rig", "rig_box"})
+MAX_PART_NAME = 80
 
 
 @dataclass
@@ -48,6 +53,7 @@ class SceneRecipe:
     licence: str = ""
     description: str = ""
     options: dict = field(default_factory=dict)
+    repairs: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -58,7 +64,7 @@ class BuildOptions:
     max_height: float | None = None
     include_ground: bool = False
     camera: CameraSpec = field(default_factory=CameraSpec)
-    coacd_time_limit: float = 10.0
+    hull_time_limit: float | None = None
     workers: int = 2
 
 
@@ -75,16 +81,39 @@ def npz_bytes(arrays: dict) -> bytes:
     return buffer.getvalue()
 
 
-def _safe_names(parts: list[Part]) -> list[str]:
-    names, seen = [], set()
-    for part in parts:
-        base = re.sub(r"[^A-Za-z0-9_]+", "_", part.name).strip("_") or "part"
+def _safe_names(parts: list[Part], hull_counts: list[int]) -> list[str]:
+    """MJCF names per part: letters, digits and '_', unique among the parts, their hulls
+    (``NAME_hullK``) and the ground's and the rig's names."""
+    names, used = [], set(RESERVED_NAMES)
+    for part, count in zip(parts, hull_counts):
+        base = re.sub(r"[^A-Za-z0-9_]+", "_", part.name).strip("_")[:MAX_PART_NAME] or "part"
         name, k = base, 1
-        while name in seen:
+        while name in used or any(f"{name}_hull{j}" in used for j in range(count)):
             name, k = f"{base}_{k}", k + 1
-        seen.add(name)
+        used |= {name, *(f"{name}_hull{j}" for j in range(count))}
         names.append(name)
     return names
+
+
+def _visual_mesh(part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices, faces, uv) of a part's visual OBJ: double-sided faces also wound the other way
+    (with their own vertices), and at least the 4 vertices that MuJoCo needs (a lone triangle is
+    split in four)."""
+    if part.uv is not None:
+        vertices, faces, uv = part.vertices, part.faces, part.uv
+    else:
+        vertices, faces, uv = box_projection_uv(part.vertices, part.faces, tile_metres(part.material))
+    if part.double_sided is not None and part.double_sided.any():
+        back = faces[part.double_sided]
+        used, inverse = np.unique(back.reshape(-1), return_inverse=True)
+        faces = np.concatenate([faces, len(vertices) + inverse.reshape(-1, 3)[:, ::-1]])
+        vertices, uv = np.concatenate([vertices, vertices[used]]), np.concatenate([uv, uv[used]])
+    if len(vertices) < 4:
+        tri = vertices[faces[0]]
+        vertices = np.concatenate([tri, (tri + np.roll(tri, -1, axis=0)) / 2])
+        uv = np.concatenate([uv[faces[0]], (uv[faces[0]] + np.roll(uv[faces[0]], -1, axis=0)) / 2])
+        faces = np.array([[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5]])
+    return vertices, faces, uv
 
 
 @dataclass
@@ -172,6 +201,20 @@ def _hfield(recipe: SceneRecipe):
     return data, ground
 
 
+def _repairs_section(recipe: SceneRecipe, counts: dict) -> str:
+    """README lines on what the import or the build repaired or dropped (empty when nothing)."""
+    lines = list(recipe.repairs)
+    if counts["dropped_degenerate_faces"]:
+        lines.append(f"{counts['dropped_degenerate_faces']:,} zero-area face(s) dropped")
+    if counts["thickened_hulls"]:
+        lines.append(f"{counts['thickened_hulls']:,} flat collision hull(s) thickened to {MIN_HULL_THICKNESS * 100:g} cm")
+    if counts["dropped_hulls"]:
+        lines.append(f"{counts['dropped_hulls']:,} collision hull(s) smaller than {MIN_HULL_THICKNESS * 100:g} cm dropped")
+    if not lines:
+        return ""
+    return "\n## Repairs\n" + "".join(f"- {line}\n" for line in lines)
+
+
 def _readme(recipe: SceneRecipe, counts: dict, layout: GridLayout, options: BuildOptions) -> str:
     size = np.asarray(recipe.area_max) - np.asarray(recipe.area_min)
     ground = "terrain mesh (height field for collision)" if recipe.terrain is not None else f"plane at z = {recipe.ground_z:g} m"
@@ -192,7 +235,7 @@ def _readme(recipe: SceneRecipe, counts: dict, layout: GridLayout, options: Buil
 
 ## Source
 {recipe.source}
-
+{_repairs_section(recipe, counts)}
 ## Files
 - `scene.xml`: MJCF (MuJoCo): ground (group 0), visual meshes (group 1, the original triangles),
   collision hulls (group 3), and the free-floating camera rig `rig` (depth camera and 0.5 m stereo pair).
@@ -208,32 +251,53 @@ this README and `recipe.json` are committed.
 """
 
 
-def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = None, cache_dir=None) -> Path:
-    """Write the scene folder for ``recipe`` at ``out_dir`` (atomically) and return it."""
+def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = None, cache_dir=None,
+                 force: bool = False, replace_same: bool = True, progress=None) -> Path:
+    """Write the scene folder for ``recipe`` at ``out_dir`` (atomically, after a MuJoCo check) and
+    return it. ``out_dir`` must be absent, empty or this scene's own earlier output (with
+    ``replace_same``), else ``force`` is needed; ``progress(text)`` reports the steps."""
     options = options or BuildOptions()
-    started = time.perf_counter()
     out_dir = Path(out_dir)
     cache_dir = Path(cache_dir) if cache_dir is not None else out_dir.parent / ".cache" / "hulls"
+    generator = recipe.options.get("generator", recipe.name)
+    check_target(out_dir, recipe.name, generator, force, replace_same)
+    with folder_lock(out_dir, wait=False):
+        check_target(out_dir, recipe.name, generator, force, replace_same)
+        try:
+            return _build(recipe, out_dir, options, cache_dir, progress or (lambda text: None))
+        except OSError as error:
+            raise L2SError(f"scene {recipe.name}: cannot write {error.filename or out_dir} ({error.strerror})") from None
+
+
+def _build(recipe: SceneRecipe, out_dir: Path, options: BuildOptions, cache_dir: Path, progress) -> Path:
+    started = time.perf_counter()
     if not recipe.parts:
         raise L2SError(f"scene {recipe.name}: no parts to build")
     dropped = 0
     for part in recipe.parts + ([recipe.terrain] if recipe.terrain is not None else []):
-        part.vertices, part.faces, n = validate_mesh(f"scene {recipe.name}: part {part.name}", part.vertices, part.faces)
-        dropped += n
+        part.vertices, part.faces, keep = validate_mesh(f"scene {recipe.name}: part {part.name}", part.vertices, part.faces)
+        if part.double_sided is not None:
+            part.double_sided = part.double_sided[keep]
+        dropped += int((~keep).sum())
     r = options.voxel_size
     if recipe.terrain is not None:
         ground_low, ground_high = recipe.terrain.vertices[:, 2].min(), recipe.terrain.vertices[:, 2].max()
     else:
         ground_low = ground_high = recipe.ground_z
     layout = grid_layout(recipe, options, float(ground_low), float(ground_high))
-    report = collision_hulls(recipe.parts, cache_dir, options.coacd_time_limit, options.workers)
+    triangles = sum(len(p.faces) for p in recipe.parts)
+    progress(f"scene {recipe.name}: {len(recipe.parts):,} parts, {triangles:,} triangles; collision hulls")
+    report = collision_hulls(recipe.parts, cache_dir, options.workers, options.hull_time_limit, progress)
+    progress(f"scene {recipe.name}: {sum(map(len, report.hulls)):,} hulls; voxelising a "
+             f"{layout.shape[0]} x {layout.shape[1]} x {layout.shape[2]} grid")
     surface, ground_surface, occupied = _voxelise(recipe, layout, r)
     surface_all = surface | ground_surface if options.include_ground else surface
     surface_voxels = np.argwhere(surface_all).astype(np.int32)
     ground_voxels = np.argwhere(ground_surface).astype(np.int32)
-    names = _safe_names(recipe.parts)
+    names = _safe_names(recipe.parts, [len(h) for h in report.hulls])
     materials = sorted({p.material for p in recipe.parts} | {"ground"})
-    visuals, hull_entries, part_rows = [], [], []
+    visuals, hull_entries, part_rows, owner = [], [], [], {}
+    progress(f"scene {recipe.name}: writing {out_dir}")
     with atomic_dir(out_dir) as tmp:
         assets = tmp / "assets"
         assets.mkdir()
@@ -241,13 +305,10 @@ def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = No
             (assets / f"{material}.png").write_bytes(png_bytes(texture_image(material, recipe.seed)))
         (assets / f"{mjcf.SKY_TEXTURE}.png").write_bytes(png_bytes(sky_texture(recipe.seed)))
         for name, part, hulls in zip(names, recipe.parts, report.hulls):
-            if part.uv is not None:
-                vertices, faces, uv = part.vertices, part.faces, part.uv
-            else:
-                vertices, faces, uv = box_projection_uv(part.vertices, part.faces, tile_metres(part.material))
-            (assets / f"{name}.obj").write_text(obj_text(vertices, faces, uv))
+            (assets / f"{name}.obj").write_text(obj_text(*_visual_mesh(part)))
             visuals.append(mjcf.VisualGeom(name, f"{name}.obj", part.material))
             hull_entries += [(f"{name}_hull{k}", h) for k, h in enumerate(hulls)]
+            owner.update({name: part.name, **{f"{name}_hull{k}": part.name for k in range(len(hulls))}})
             part_rows.append({"name": name, "kind": part.kind, "mesh": f"assets/{name}.obj", "hulls": len(hulls),
                               "triangles": len(part.faces)})
         if recipe.terrain is not None:
@@ -271,11 +332,11 @@ def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = No
             "occupied_bits": np.packbits(occupied.reshape(-1)), "grid_shape": layout.shape.astype(np.int64),
             "grid_origin": layout.origin, "voxel_size": np.float64(r),
         }))
-        counts = {"parts": len(recipe.parts), "hulls": len(hull_entries),
-                  "triangles": int(sum(len(p.faces) for p in recipe.parts)),
+        counts = {"parts": len(recipe.parts), "hulls": len(hull_entries), "triangles": int(triangles),
                   "surface_voxels": int(len(surface_voxels)), "ground_voxels": int(len(ground_voxels)),
                   "occupied_voxels": int(occupied.sum()), "coacd_parts": report.coacd_parts, "prism_parts": report.prism_parts,
-                  "cached_hull_parts": report.cached_parts, "coacd_timeouts": report.timed_out_parts,
+                  "cached_hull_parts": report.cached_parts, "fallback_hull_parts": report.fallback_parts,
+                  "thickened_hulls": report.thickened_hulls, "dropped_hulls": report.dropped_hulls,
                   "dropped_degenerate_faces": dropped}
         meta = {
             "name": recipe.name, "builder_version": BUILDER_VERSION, "seed": recipe.seed, "source": recipe.source, "licence": recipe.licence,
@@ -285,10 +346,24 @@ def build_recipe(recipe: SceneRecipe, out_dir, options: BuildOptions | None = No
             "ground": "terrain" if recipe.terrain is not None else "plane", "ground_z": float(recipe.ground_z),
             "surface_includes_ground": options.include_ground, "grid_truncated": layout.truncated,
             "camera": {"width": options.camera.width, "height": options.camera.height, "hfov_deg": options.camera.hfov_deg},
-            "counts": counts, "options": recipe.options, "parts": part_rows,
+            "counts": counts, "options": recipe.options, "repairs": recipe.repairs, "parts": part_rows,
             "build_time_s": round(time.perf_counter() - started, 3),
         }
         (tmp / "scene.json").write_text(json.dumps(meta, indent=1) + "\n")
         (tmp / "README.md").write_text(_readme(recipe, counts, layout, options))
         (tmp / "recipe.json").write_text(json.dumps({"name": recipe.name, "seed": recipe.seed, **recipe.options}, indent=1, sort_keys=True) + "\n")
+        progress(f"scene {recipe.name}: checking it with MuJoCo (compile, collision query, one frame)")
+        _check_loads(recipe.name, tmp / "scene.xml", options.camera, owner)
     return out_dir
+
+
+def _check_loads(scene: str, xml_path: Path, camera: CameraSpec, owner: dict) -> None:
+    """``mjcf.check_model`` with MuJoCo's error as one line naming the part it is about."""
+    try:
+        mjcf.check_model(xml_path, camera)
+    except ValueError as error:
+        text = str(error)
+        element = re.search(r"Element name '([^']*)'", text)
+        reason = text.splitlines()[0].removeprefix("Error: ") if text else type(error).__name__
+        where = f"part {owner[element.group(1)]!r}" if element and element.group(1) in owner else "scene.xml"
+        raise L2SError(f"scene {scene}: MuJoCo cannot load {where}: {reason}") from None

@@ -1,7 +1,10 @@
 """Collision hulls per part: known convex pieces, the part's own hull when it is convex, the
-exact 2D decomposition of an extruded footprint with a flat roof, or coacd's convex decomposition
-(time-bounded per part, cached by content hash; on timeout the part is read as an extruded
-footprint)."""
+exact 2D decomposition of an extruded footprint with a flat roof, or, per connected piece,
+coacd's convex decomposition (bounded by its iteration parameters and seed, never by a clock,
+and cached by content hash), so that the same part gives the same hulls on any machine.
+
+Every hull has volume: a point set thinner than ``MIN_HULL_THICKNESS`` along a principal axis is
+thickened to it (a thin box, as MuJoCo asks for flat pieces)."""
 
 from __future__ import annotations
 
@@ -16,11 +19,15 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from l2s_mj.io import atomic_write_bytes
-from l2s_mj.scenes.mesh import Part
+from l2s_mj.scenes.mesh import Part, face_components
 
 COACD_PARAMS = dict(threshold=0.2, max_convex_hull=-1, preprocess_resolution=20, resolution=500, mcts_nodes=10,
                     mcts_iterations=20, mcts_max_depth=1, merge=False, max_ch_vertex=64, seed=0)
 CONVEX_TOLERANCE = 1e-3
+CACHE_FORMAT = "deterministic-2"
+MIN_HULL_THICKNESS = 0.01
+SMALL_PIECE = 2.0
+COACD_MAX_FACES = 20_000
 
 
 @dataclass
@@ -29,14 +36,34 @@ class HullReport:
     coacd_parts: int = 0
     prism_parts: int = 0
     cached_parts: int = 0
-    timed_out_parts: int = 0
+    fallback_parts: int = 0
+    thickened_hulls: int = 0
+    dropped_hulls: int = 0
 
 
-def hull_vertices(points: np.ndarray) -> np.ndarray | None:
-    """Vertices of the convex hull of ``points``; None when the hull has no volume."""
-    points = np.asarray(points, dtype=np.float64)
-    if len(points) < 4:
+def hull_vertices(points: np.ndarray, report: HullReport | None = None) -> np.ndarray | None:
+    """Vertices of the convex hull of ``points``, thickened along the principal axes where it is
+    thinner than ``MIN_HULL_THICKNESS``; None for fewer than 3 points or a speck thinner than that
+    in every direction (counted in ``report``)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) < 3:
+        if report is not None:
+            report.dropped_hulls += 1
         return None
+    centred = points - points.mean(axis=0)
+    axes = np.linalg.svd(centred, full_matrices=True)[2]
+    thin = np.ptp(centred @ axes.T, axis=0) < MIN_HULL_THICKNESS
+    if thin.all():
+        if report is not None:
+            report.dropped_hulls += 1
+        return None
+    if thin.any():
+        offsets = [np.zeros(3)]
+        for axis in axes[thin]:
+            offsets = [o + sign * 0.5 * MIN_HULL_THICKNESS * axis for o in offsets for sign in (-1.0, 1.0)]
+        points = np.concatenate([points + o for o in offsets])
+        if report is not None:
+            report.thickened_hulls += 1
     try:
         hull = ConvexHull(points)
     except QhullError:
@@ -110,15 +137,15 @@ def extrusion_pieces(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray
     return pieces
 
 
-def _fallback_hulls(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
-    """Hulls when coacd fails or runs out of time: extruded-footprint pieces, else the convex hull."""
+def _fallback_hulls(vertices: np.ndarray, faces: np.ndarray, report: HullReport) -> list[np.ndarray]:
+    """Hulls when coacd is not used or gives none: extruded-footprint pieces, else the convex hull."""
     try:
-        pieces = [h for h in (hull_vertices(p) for p in extrusion_pieces(vertices, faces)) if h is not None]
+        pieces = [h for h in (hull_vertices(p, report) for p in extrusion_pieces(vertices, faces)) if h is not None]
     except (ValueError, RuntimeError):
         pieces = []
     if pieces:
         return pieces
-    own = hull_vertices(vertices)
+    own = hull_vertices(vertices, report)
     return [own] if own is not None else []
 
 
@@ -126,7 +153,7 @@ def _content_key(vertices: np.ndarray, faces: np.ndarray) -> str:
     digest = hashlib.sha256()
     digest.update(np.ascontiguousarray(np.round(vertices, 5)).tobytes())
     digest.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
-    digest.update(repr(sorted(COACD_PARAMS.items())).encode() + b"timeouts-stored-empty")
+    digest.update(repr(sorted(COACD_PARAMS.items())).encode() + CACHE_FORMAT.encode())
     return digest.hexdigest()[:32]
 
 
@@ -152,62 +179,128 @@ def _load_cache(path: Path) -> list[np.ndarray] | None:
         return [data[f"arr_{i}"] for i in range(len(data.files))]
 
 
-def collision_hulls(parts: list[Part], cache_dir: Path, time_limit: float = 20.0, workers: int = 2) -> HullReport:
-    """Hull vertex sets per part. coacd runs in worker processes; one that exceeds ``time_limit``
-    seconds is stopped and the part falls back to ``_fallback_hulls``; the cache then records an
-    empty entry, so a rebuild takes the fallback again without running coacd."""
-    hulls: list[list[np.ndarray] | None] = [None] * len(parts)
+def _pieces(vertices: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The connected pieces of a mesh (faces sharing a vertex position), each with its own vertices."""
+    merged, index = np.unique(vertices, axis=0, return_inverse=True)
+    labels = face_components(index.reshape(-1)[faces], len(merged))
+    if labels.max() == 0:
+        return [(vertices, faces)]
+    pieces = []
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(labels.max() + 2))
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        piece = faces[order[a:b]]
+        used, inverse = np.unique(piece.reshape(-1), return_inverse=True)
+        pieces.append((vertices[used], inverse.reshape(-1, 3)))
+    return pieces
+
+
+@dataclass
+class _Job:
+    part: int
+    piece: int
+    vertices: np.ndarray
+    faces: np.ndarray
+    key: str
+
+
+def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_limit: float | None = None,
+                    progress=None) -> HullReport:
+    """Hull vertex sets per part. Parts that are no known convex set, convex or extruded footprint
+    are split into connected pieces; a piece smaller than ``SMALL_PIECE`` m or thinner than a
+    hull takes its convex hull, one with more than ``COACD_MAX_FACES`` faces the fallback, any
+    other coacd's decomposition (in worker processes, cached by content; an empty entry records
+    that coacd gave no usable hull, so the fallback is taken again). ``time_limit`` (s) stops the
+    build with an error instead of ever changing its result; ``progress(text)`` reports on the way."""
+    from l2s_mj.errors import L2SError
+
+    hulls: list[list] = [[] for _ in parts]
     report = HullReport(hulls)
-    pending = []
+    jobs: list[_Job] = []
     for index, part in enumerate(parts):
         if part.convex_pieces is not None:
-            hulls[index] = [h for h in (hull_vertices(p) for p in part.convex_pieces) if h is not None]
-        elif is_convex(part.vertices, part.faces):
-            own = hull_vertices(part.vertices)
-            hulls[index] = [own] if own is not None else []
-        elif is_flat_prism(part.vertices, part.faces):
-            hulls[index] = _fallback_hulls(part.vertices, part.faces)
+            hulls[index] = [[h for h in (hull_vertices(p, report) for p in part.convex_pieces) if h is not None]]
+            continue
+        if is_convex(part.vertices, part.faces):
+            own = hull_vertices(part.vertices, report)
+            hulls[index] = [[own] if own is not None else []]
+            continue
+        if is_flat_prism(part.vertices, part.faces):
+            hulls[index] = [_fallback_hulls(part.vertices, part.faces, report)]
             report.prism_parts += 1
-        else:
-            key = _content_key(part.vertices, part.faces)
-            cached = _load_cache(cache_dir / f"{key}.npz")
-            if cached is not None:
-                hulls[index] = cached or _fallback_hulls(part.vertices, part.faces)
-                report.cached_parts += 1
+            continue
+        pieces = _pieces(part.vertices, part.faces)
+        hulls[index] = [None] * len(pieces)
+        for k, (vertices, faces) in enumerate(pieces):
+            small = float(np.ptp(vertices, axis=0).max()) < SMALL_PIECE
+            if small or len(faces) < 4 or is_convex(vertices, faces) or len(vertices) < 4:
+                own = hull_vertices(vertices, report)
+                hulls[index][k] = [own] if own is not None else []
+            elif len(faces) > COACD_MAX_FACES:
+                hulls[index][k] = _fallback_hulls(vertices, faces, report)
+                report.fallback_parts += 1
             else:
-                pending.append((index, key))
+                jobs.append(_Job(index, k, vertices, faces, _content_key(vertices, faces)))
+    pending = []
+    for job in jobs:
+        cached = _load_cache(cache_dir / f"{job.key}.npz")
+        if cached is None:
+            pending.append(job)
+            continue
+        report.cached_parts += 1
+        hulls[job.part][job.piece] = _accept(cached, job, report)
+    if progress is not None and pending:
+        progress(f"hulls: coacd on {len(pending)} piece(s), {len(jobs) - len(pending)} cached")
+    deadline = None if time_limit is None else time.monotonic() + time_limit
     context = multiprocessing.get_context("fork")
-    running = {}
-    while pending or running:
-        while pending and len(running) < max(workers, 1):
-            index, key = pending.pop(0)
-            receiver, sender = context.Pipe(duplex=False)
-            process = context.Process(target=_coacd_worker, args=(parts[index].vertices, parts[index].faces, sender))
-            process.start()
-            sender.close()
-            running[index] = (process, receiver, key, time.monotonic())
-        for index in list(running):
-            process, receiver, key, started = running[index]
-            result = None
-            if receiver.poll(0.02):
-                try:
-                    result = receiver.recv()
-                except EOFError:
+    running: dict[int, tuple] = {}
+    done = 0
+    try:
+        while pending or running:
+            while pending and len(running) < max(workers, 1):
+                job = pending.pop(0)
+                receiver, sender = context.Pipe(duplex=False)
+                process = context.Process(target=_coacd_worker, args=(job.vertices, job.faces, sender))
+                process.start()
+                sender.close()
+                running[id(job)] = (process, receiver, job)
+            if deadline is not None and time.monotonic() > deadline:
+                raise L2SError(f"collision hulls: coacd still running after the {time_limit:g} s time limit "
+                               f"({done} of {len(jobs)} pieces done); raise --hull-time-limit")
+            for handle in list(running):
+                process, receiver, job = running[handle]
+                if not receiver.poll(0.02):
+                    if process.is_alive():
+                        continue
                     result = []
-            elif time.monotonic() - started < time_limit and process.is_alive():
-                continue
-            process.join(timeout=0 if result is not None else 0.1)
-            if process.is_alive():
-                process.terminate()
+                else:
+                    try:
+                        result = receiver.recv()
+                    except EOFError:
+                        result = []
                 process.join()
+                receiver.close()
+                del running[handle]
+                raw = [np.asarray(v, dtype=np.float64) for v in result if len(v) >= 3]
+                _save_cache(cache_dir / f"{job.key}.npz", raw)
+                hulls[job.part][job.piece] = _accept(raw, job, report)
+                done += 1
+                if progress is not None and (done % 25 == 0 or done == len(jobs) - report.cached_parts):
+                    progress(f"hulls: coacd {done}/{len(jobs) - report.cached_parts}")
+    finally:
+        for process, receiver, _ in running.values():
+            process.terminate()
+            process.join()
             receiver.close()
-            del running[index]
-            good = [h for h in (hull_vertices(v) for v in (result or [])) if h is not None]
-            _save_cache(cache_dir / f"{key}.npz", good)
-            if good:
-                report.coacd_parts += 1
-            else:
-                report.timed_out_parts += 1
-                good = _fallback_hulls(parts[index].vertices, parts[index].faces)
-            hulls[index] = good
+    report.hulls = [[h for piece in part for h in piece] for part in hulls]
     return report
+
+
+def _accept(raw: list[np.ndarray], job: _Job, report: HullReport) -> list[np.ndarray]:
+    """coacd's hulls of one piece (thickened where thin), or the fallback when it gave none."""
+    good = [h for h in (hull_vertices(v, report) for v in raw) if h is not None]
+    if good:
+        report.coacd_parts += 1
+        return good
+    report.fallback_parts += 1
+    return _fallback_hulls(job.vertices, job.faces, report)

@@ -10,11 +10,17 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.scenes.build import BuildOptions, SceneRecipe, build_recipe
-from l2s_mj.scenes.mesh import Part, validate_mesh
+from l2s_mj.scenes.folders import check_target
+from l2s_mj.scenes.mesh import Part, Repair, repair_mesh
 from l2s_mj.scenes.textures import FACADE_VARIANTS
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf", ".dae")
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+MAX_NAME = 100
+IMPORT_MARGIN = 5.0
+FAR_GAP = 200.0
+FAR_ORIGIN = 10_000.0
+MIN_HEIGHT = 0.05
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
@@ -65,24 +71,73 @@ def load_mesh_parts(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     return meshes
 
 
-def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None) -> SceneRecipe:
-    """Parts of a mesh file or folder as a scene recipe (ground plane under the lowest point)."""
+def _check_name(name: str) -> None:
+    if not isinstance(name, str) or not NAME_PATTERN.match(name):
+        shown = name if not isinstance(name, str) or len(name) <= 40 else name[:40] + "..."
+        raise L2SError(f"scene name {shown!r}: use letters, digits, '_', '-' or '.', starting with a letter or digit")
+    if len(name) > MAX_NAME:
+        raise L2SError(f"scene name {name[:40]!r}...: {len(name)} characters, at most {MAX_NAME}")
+
+
+def _far_parts(parts: list[Part]) -> np.ndarray:
+    """Mask of the parts far from the rest: farther from the face-weighted median centre than
+    twice the radius that holds 90 % of the faces, and at least ``FAR_GAP`` m beyond it."""
+    centres = np.array([p.bounds.mean(axis=0) for p in parts])
+    weights = np.array([len(p.faces) for p in parts], dtype=np.float64)
+    order = np.argsort(centres, axis=0, kind="stable")
+    cumulative = np.cumsum(weights[order], axis=0)
+    median = centres[order[np.argmax(cumulative >= cumulative[-1] / 2, axis=0), range(3)], range(3)]
+    reach = np.array([np.linalg.norm(np.clip(median, p.bounds[0], p.bounds[1]) - median) for p in parts])
+    by_reach = np.argsort(reach, kind="stable")
+    radius = reach[by_reach[np.argmax(np.cumsum(weights[by_reach]) >= 0.9 * weights.sum())]]
+    return reach > max(2.0 * radius, radius + FAR_GAP)
+
+
+def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None, progress=None) -> SceneRecipe:
+    """Parts of a mesh file or folder as a scene recipe (ground plane under the lowest point),
+    repaired (``mesh.repair_mesh``; parts with no usable face and parts far from the rest are
+    dropped) with what was repaired listed in ``recipe.repairs``."""
     path = Path(path)
-    if not NAME_PATTERN.match(name or ""):
-        raise L2SError(f"scene name {name!r}: use letters, digits, '_', '-' or '.' (no '/')")
+    _check_name(name)
     if up not in ("z", "y"):
         raise L2SError(f"--up: expected 'z' or 'y', got {up!r}")
     if not (np.isfinite(scale) and scale > 0):
         raise L2SError(f"--scale: must be a positive number, got {scale}")
-    parts = []
-    for file in _mesh_files(path):
+    parts, total, unusable, reasons = [], Repair(), [], []
+    files = _mesh_files(path)
+    for number, file in enumerate(files, 1):
         for part_name, vertices, faces in load_mesh_parts(file):
-            label = f"{file}: part {part_name}" if part_name != file.stem else str(file)
-            vertices, faces, _ = validate_mesh(label, vertices, faces)
+            faces = np.asarray(faces)
+            if faces.ndim != 2 or faces.shape[1] != 3:
+                raise L2SError(f"{file}: faces must be triangles, got shape {faces.shape}")
+            vertices, faces, double, repair = repair_mesh(vertices, faces)
+            for key in vars(total):
+                setattr(total, key, getattr(total, key) + getattr(repair, key))
+            if not len(faces):
+                unusable.append(part_name)
+                reasons.append(repair)
+                continue
             if up == "y":
                 vertices = vertices @ Y_UP_TO_Z_UP.T
             material = f"facade_{zlib.crc32(part_name.encode()) % FACADE_VARIANTS}"
-            parts.append(Part(part_name, "part", vertices * scale, faces, material))
+            parts.append(Part(part_name, "part", vertices * scale, faces, material, double_sided=double))
+        if progress is not None and (number % 500 == 0 or number == len(files)):
+            progress(f"read {number:,}/{len(files):,} file(s): {len(parts):,} parts")
+    if not parts:
+        nan = sum(r.non_finite_faces for r in reasons)
+        flat = sum(r.degenerate_faces + r.duplicate_faces for r in reasons)
+        raise L2SError(f"{path}: no usable face ({nan} touch NaN or inf vertices, {flat} are degenerate (zero area) or repeated)")
+    repairs = [line for count, line in (
+        (total.non_finite_faces, "face(s) touching NaN or inf vertices dropped"),
+        (total.degenerate_faces, "zero-area face(s) dropped"),
+        (total.duplicate_faces, "repeated face(s) dropped"),
+        (total.merged_vertices, "duplicate vertices merged"),
+        (total.flipped_faces, "face(s) of closed pieces with inverted normals re-wound outward"),
+        (total.double_sided_faces, "face(s) of open pieces made double-sided (no outside to tell)"),
+    ) for line in ([f"{count:,} {line}"] if count else [])]
+    if unusable:
+        repairs.append(f"{len(unusable)} part(s) with no usable face dropped: {', '.join(unusable[:5])}"
+                       + (", ..." if len(unusable) > 5 else ""))
     if crop is not None:
         xmin, ymin, xmax, ymax = (float(c) for c in crop)
         if not (xmin < xmax and ymin < ymax):
@@ -91,24 +146,41 @@ def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None)
         parts = [p for p, c in zip(parts, centres) if xmin <= c[0] <= xmax and ymin <= c[1] <= ymax]
         if not parts:
             raise L2SError(f"{path}: no part has its centre inside --crop {crop}")
+    far = _far_parts(parts)
+    if far.any():
+        dropped = [p for p, f in zip(parts, far) if f]
+        repairs.append(f"{len(dropped)} part(s) far from the rest dropped ({sum(len(p.faces) for p in dropped):,} faces): "
+                       + ", ".join(p.name for p in dropped[:5]) + (", ..." if len(dropped) > 5 else ""))
+        parts = [p for p, f in zip(parts, far) if not f]
     low = np.min([p.bounds[0] for p in parts], axis=0)
     high = np.max([p.bounds[1] for p in parts], axis=0)
-    return SceneRecipe(name, parts, low[:2], high[:2], float(low[2]), None, 0,
+    if high[2] - low[2] < MIN_HEIGHT:
+        raise L2SError(f"{path}: zero volume: every part lies at height {low[2]:g} (nothing rises above the ground)")
+    if np.abs(np.concatenate([low[:2], high[:2]])).max() > FAR_ORIGIN:
+        shift = np.array([-(low[0] + high[0]) / 2, -(low[1] + high[1]) / 2, 0.0])
+        for part in parts:
+            part.vertices = part.vertices + shift
+        low, high = low + shift, high + shift
+        repairs.append(f"shifted by ({shift[0]:.1f}, {shift[1]:.1f}) m to the origin (far coordinates lose precision)")
+    return SceneRecipe(name, parts, low[:2] - IMPORT_MARGIN, high[:2] + IMPORT_MARGIN, float(low[2]), None, 0,
                        f"Imported from `{path.name}` with `l2s scenes import` (up {up}, scale {scale:g}).",
                        "That of the imported file (supplied by the user).",
                        f"Scene imported from {path.name}: {len(parts)} part(s).",
                        {"generator": "import", "source_path": str(path), "up": up, "scale": scale,
-                        "crop": list(crop) if crop is not None else None})
+                        "crop": list(crop) if crop is not None else None}, repairs)
 
 
 def import_scene(path, name: str, up: str = "z", scale: float = 1.0, crop=None, out_dir=None,
-                 options: BuildOptions | None = None, cache_dir=None) -> Path:
-    """Import a mesh file or folder into a scene folder (default scenes_mjcf/NAME)."""
+                 options: BuildOptions | None = None, cache_dir=None, force: bool = False, progress=None) -> Path:
+    """Import a mesh file or folder into a scene folder (default scenes_mjcf/NAME). An existing
+    scene or other folder there is kept unless ``force``; a catalogue name needs ``out_dir``."""
     from l2s_mj.scenes.scene import SCENE_NAMES, SCENES_ROOT
 
+    _check_name(name)
     if name in SCENE_NAMES and out_dir is None:
         raise L2SError(f"scene name {name!r} is a catalogue scene; choose another --name")
-    recipe = import_recipe(path, name, up, scale, crop)
     out_dir = Path(out_dir) if out_dir is not None else SCENES_ROOT / name
+    check_target(out_dir, name, "import", force, replace_same=False)
+    recipe = import_recipe(path, name, up, scale, crop, progress)
     cache = cache_dir if cache_dir is not None else SCENES_ROOT / ".cache" / "hulls"
-    return build_recipe(recipe, out_dir, options, cache)
+    return build_recipe(recipe, out_dir, options, cache, force=force, replace_same=False, progress=progress)

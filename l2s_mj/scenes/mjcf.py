@@ -103,3 +103,26 @@ def scene_xml(name: str, materials: list[str], visuals: list[VisualGeom], hulls:
         lines.append(f'    <geom name="{hull_name}" class="hull" mesh="{hull_name}"/>')
     lines += [rig_xml(rig_pose, camera), "  </worldbody>", "</mujoco>", ""]
     return "\n".join(lines)
+
+
+def check_model(xml_path, camera: CameraSpec) -> None:
+    """Compile ``xml_path`` with MuJoCo, run one collision query (``mj_forward`` with the rig where
+    the MJCF puts it) and one depth frame from ``depth_cam`` (where no GL context can be made, one
+    ray along its axis). MuJoCo's errors pass through as ``ValueError``."""
+    model = mujoco.MjModel.from_xml_path(str(xml_path))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    width, height = 32, max(1, round(32 * camera.height / camera.width))
+    try:
+        renderer = mujoco.Renderer(model, height=height, width=width)
+    except Exception:  # no GL context on this machine (the type depends on the backend)
+        renderer = None
+    if renderer is not None:
+        with renderer:
+            renderer.enable_depth_rendering()
+            renderer.update_scene(data, camera="depth_cam")
+            renderer.render()
+        return
+    cam = data.cam("depth_cam")
+    mujoco.mj_ray(model, data, cam.xpos.copy(), -cam.xmat.reshape(3, 3)[:, 2].copy(), np.array([1, 1, 0, 0, 0, 0], np.uint8),
+                  1, model.body("rig").id, np.zeros(1, np.int32))

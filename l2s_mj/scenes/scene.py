@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import fcntl
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,14 +85,18 @@ def read_scene(directory) -> Scene:
 
 
 def build_scene(name: str, out_dir=None, seed: int | None = None, size: float | None = None, options=None,
-                cache_dir=None) -> Path:
-    """Build a catalogue scene (procedural or OSM) into ``out_dir`` (default scenes_mjcf/NAME)."""
+                cache_dir=None, force: bool = False, progress=None) -> Path:
+    """Build a catalogue scene (procedural or OSM) into ``out_dir`` (default scenes_mjcf/NAME), which
+    must be absent or this scene's own earlier output unless ``force``."""
     from l2s_mj.scenes.build import build_recipe
+    from l2s_mj.scenes.folders import check_target
 
-    recipe = scene_recipe(name, seed=seed, size=size)
     out_dir = Path(out_dir) if out_dir is not None else SCENES_ROOT / name
+    if name in SCENE_NAMES:
+        check_target(out_dir, name, name, force)
+    recipe = scene_recipe(name, seed=seed, size=size)
     cache = cache_dir if cache_dir is not None else SCENES_ROOT / ".cache" / "hulls"
-    return build_recipe(recipe, out_dir, options, cache)
+    return build_recipe(recipe, out_dir, options, cache, force=force, progress=progress)
 
 
 def scene_recipe(name: str, seed: int | None = None, size: float | None = None):
@@ -125,26 +129,67 @@ def _is_current(directory: Path) -> bool:
 
 
 def load_scene(name_or_dir) -> Scene:
-    """A scene by catalogue name (built on demand into scenes_mjcf/NAME, rebuilt when it was made by an
-    older builder) or by folder path."""
+    """A scene by name (catalogue: built on demand into scenes_mjcf/NAME, rebuilt when it was made
+    by an older builder; imported: scenes_mjcf/NAME) or by folder path (see ``scene_directory``)."""
     return read_scene(scene_directory(name_or_dir))
 
 
-def scene_directory(name_or_dir) -> Path:
-    """The folder of a built scene (a catalogue scene is built or rebuilt there first, as ``load_scene``)."""
-    path = Path(name_or_dir)
-    if (path / "scene.json").is_file():
-        return path
-    name = str(name_or_dir)
-    if name in SCENE_NAMES:
-        directory = SCENES_ROOT / name
-        if not _is_current(directory):
-            SCENES_ROOT.mkdir(parents=True, exist_ok=True)
-            with open(SCENES_ROOT / f".{name}.lock", "w") as lock:
-                fcntl.flock(lock, fcntl.LOCK_EX)
-                if not _is_current(directory):
-                    build_scene(name, directory)
-        return directory
-    if path.exists() or "/" in name:
+def imported_names() -> list[str]:
+    """Names of the built scenes under scenes_mjcf/ that are not catalogue scenes (imports)."""
+    if not SCENES_ROOT.is_dir():
+        return []
+    return sorted(p.parent.name for p in SCENES_ROOT.glob("*/scene.json") if p.parent.name not in SCENE_NAMES)
+
+
+def _is_path(text: str) -> bool:
+    return any(sep in text for sep in ("/", os.sep)) or text in (".", "..")
+
+
+def resolve_scene(name_or_dir) -> tuple[str, Path]:
+    """The one name resolution of every entry point, building nothing: ``(kind, folder)`` with kind
+    "folder" (a text with a path separator, or a scene folder of that name in the working
+    directory), "catalogue" or "imported" (a scene under scenes_mjcf/ that is not in the
+    catalogue). An unknown name, or one that names more than one of these, is an L2SError."""
+    text = str(name_or_dir)
+    path = Path(text)
+    if _is_path(text):
+        if (path / "scene.json").is_file():
+            return "folder", path
         raise L2SError(f"scene folder {path}: no scene.json (not a built scene)")
-    raise L2SError(f"unknown scene {name!r}; known scenes: {', '.join(SCENE_NAMES)}")
+    stored = SCENES_ROOT / text
+    found = {}
+    if text in SCENE_NAMES:
+        found["catalogue"] = f"the catalogue scene {text!r}"
+    if (stored / "scene.json").is_file() and (text not in SCENE_NAMES or _stored_generator(stored) == "import"):
+        found["imported"] = f"the imported scene in {stored}"
+    if (path / "scene.json").is_file() and path.resolve() != stored.resolve():
+        found["folder"] = f"the folder ./{text}"
+    if len(found) > 1:
+        raise L2SError(f"scene name {text!r} is ambiguous: {' and '.join(found.values())}; "
+                       f"give a folder as a path (e.g. ./{text}) or import under another name")
+    if found:
+        kind = next(iter(found))
+        return kind, path if kind == "folder" else stored
+    if path.exists():
+        raise L2SError(f"scene folder {path}: no scene.json (not a built scene)")
+    raise L2SError(f"unknown scene {text!r}; known scenes: {', '.join(SCENE_NAMES + tuple(imported_names()))}")
+
+
+def scene_directory(name_or_dir) -> Path:
+    """The folder of a scene named as ``resolve_scene`` reads it; a catalogue scene is built (or
+    rebuilt, when an older builder made it) there first, one process at a time."""
+    kind, directory = resolve_scene(name_or_dir)
+    if kind == "catalogue" and not _is_current(directory):
+        from l2s_mj.scenes.folders import folder_lock
+
+        with folder_lock(directory, wait=True):
+            if not _is_current(directory):
+                build_scene(directory.name, directory)
+    return directory
+
+
+def _stored_generator(directory: Path) -> str | None:
+    try:
+        return json.loads((directory / "scene.json").read_text()).get("options", {}).get("generator")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
