@@ -41,10 +41,11 @@ class HullReport:
     dropped_hulls: int = 0
 
 
-def hull_vertices(points: np.ndarray, report: HullReport | None = None) -> np.ndarray | None:
+def hull_vertices(points: np.ndarray, report: HullReport | None = None, thicken: bool = True) -> np.ndarray | None:
     """Vertices of the convex hull of ``points``, thickened along the principal axes where it is
-    thinner than ``MIN_HULL_THICKNESS``; None for fewer than 3 points or a speck thinner than that
-    in every direction (counted in ``report``)."""
+    thinner than ``MIN_HULL_THICKNESS`` (without ``thicken``: None, for the slivers that a
+    decomposition leaves); None for fewer than 3 points or a speck thinner than that in every
+    direction (counted in ``report``)."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(points) < 3:
         if report is not None:
@@ -56,6 +57,8 @@ def hull_vertices(points: np.ndarray, report: HullReport | None = None) -> np.nd
     if thin.all():
         if report is not None:
             report.dropped_hulls += 1
+        return None
+    if thin.any() and not thicken:
         return None
     if thin.any():
         offsets = [np.zeros(3)]
@@ -140,7 +143,7 @@ def extrusion_pieces(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray
 def _fallback_hulls(vertices: np.ndarray, faces: np.ndarray, report: HullReport) -> list[np.ndarray]:
     """Hulls when coacd is not used or gives none: extruded-footprint pieces, else the convex hull."""
     try:
-        pieces = [h for h in (hull_vertices(p, report) for p in extrusion_pieces(vertices, faces)) if h is not None]
+        pieces = [h for h in (hull_vertices(p, thicken=False) for p in extrusion_pieces(vertices, faces)) if h is not None]
     except (ValueError, RuntimeError):
         pieces = []
     if pieces:
@@ -219,7 +222,7 @@ def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_l
     jobs: list[_Job] = []
     for index, part in enumerate(parts):
         if part.convex_pieces is not None:
-            hulls[index] = [[h for h in (hull_vertices(p, report) for p in part.convex_pieces) if h is not None]]
+            hulls[index] = [[h for h in (hull_vertices(p, thicken=False) for p in part.convex_pieces) if h is not None]]
             continue
         if is_convex(part.vertices, part.faces):
             own = hull_vertices(part.vertices, report)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import mujoco
@@ -105,18 +106,30 @@ def scene_xml(name: str, materials: list[str], visuals: list[VisualGeom], hulls:
     return "\n".join(lines)
 
 
+def _headless_gl() -> bool:
+    """Whether mujoco's renderer runs on a headless backend (MUJOCO_GL egl or osmesa, set before
+    mujoco was imported); other backends may need a display."""
+    from mujoco.rendering.classic import gl_context
+
+    backend = os.environ.get("MUJOCO_GL", "").strip().lower()
+    return backend in ("egl", "osmesa") and getattr(gl_context.GLContext, "__module__", "") == f"mujoco.{backend}"
+
+
 def check_model(xml_path, camera: CameraSpec) -> None:
     """Compile ``xml_path`` with MuJoCo, run one collision query (``mj_forward`` with the rig where
-    the MJCF puts it) and one depth frame from ``depth_cam`` (where no GL context can be made, one
-    ray along its axis). MuJoCo's errors pass through as ``ValueError``."""
+    the MJCF puts it) and one depth frame from ``depth_cam`` (without a headless GL backend, or
+    where its context cannot be made, one ray along the camera axis instead). MuJoCo's errors pass
+    through as ``ValueError``."""
     model = mujoco.MjModel.from_xml_path(str(xml_path))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     width, height = 32, max(1, round(32 * camera.height / camera.width))
-    try:
-        renderer = mujoco.Renderer(model, height=height, width=width)
-    except Exception:  # no GL context on this machine (the type depends on the backend)
-        renderer = None
+    renderer = None
+    if _headless_gl():
+        try:
+            renderer = mujoco.Renderer(model, height=height, width=width)
+        except Exception:  # no GL context on this machine (the type depends on the backend)
+            renderer = None
     if renderer is not None:
         with renderer:
             renderer.enable_depth_rendering()
