@@ -81,7 +81,7 @@ def _check_name(name: str) -> None:
 
 def _far_parts(parts: list[Part]) -> np.ndarray:
     """Mask of the parts far from the rest: farther from the face-weighted median centre than
-    twice the radius that holds 90 % of the faces, and at least ``FAR_GAP`` m beyond it."""
+    three times the radius that holds half of the faces, and at least ``FAR_GAP`` m beyond it."""
     centres = np.array([p.bounds.mean(axis=0) for p in parts])
     weights = np.array([len(p.faces) for p in parts], dtype=np.float64)
     order = np.argsort(centres, axis=0, kind="stable")
@@ -89,8 +89,8 @@ def _far_parts(parts: list[Part]) -> np.ndarray:
     median = centres[order[np.argmax(cumulative >= cumulative[-1] / 2, axis=0), range(3)], range(3)]
     reach = np.array([np.linalg.norm(np.clip(median, p.bounds[0], p.bounds[1]) - median) for p in parts])
     by_reach = np.argsort(reach, kind="stable")
-    radius = reach[by_reach[np.argmax(np.cumsum(weights[by_reach]) >= 0.9 * weights.sum())]]
-    return reach > max(2.0 * radius, radius + FAR_GAP)
+    radius = reach[by_reach[np.argmax(np.cumsum(weights[by_reach]) >= 0.5 * weights.sum())]]
+    return reach > max(3.0 * radius, radius + FAR_GAP)
 
 
 def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None, progress=None) -> SceneRecipe:
