@@ -150,7 +150,7 @@ def test_unusable_input_is_one_line_exit_2_nothing_left(tmp_path, capsys, text, 
     assert main(["scenes", "import", str(path), "--name", "bad", "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
-    assert not out.exists() and not list(out.parent.glob(".bad*")) if out.parent.exists() else True
+    assert not out.exists() and not list(tmp_path.rglob(".bad*"))
 
 
 def test_mujoco_check_failure_names_the_part_and_leaves_nothing(tmp_path, monkeypatch):

@@ -11,7 +11,7 @@ import numpy as np
 from l2s_mj.errors import L2SError
 from l2s_mj.scenes.build import BuildOptions, SceneRecipe, build_recipe
 from l2s_mj.scenes.folders import check_target
-from l2s_mj.scenes.mesh import Part, Repair, repair_mesh
+from l2s_mj.scenes.mesh import OBJ_DECIMALS, Part, Repair, repair_mesh
 from l2s_mj.scenes.textures import FACADE_VARIANTS
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf", ".dae")
@@ -95,8 +95,9 @@ def _far_parts(parts: list[Part]) -> np.ndarray:
 
 def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None, progress=None) -> SceneRecipe:
     """Parts of a mesh file or folder as a scene recipe (ground plane under the lowest point),
-    repaired (``mesh.repair_mesh``; parts with no usable face and parts far from the rest are
-    dropped) with what was repaired listed in ``recipe.repairs``."""
+    repaired (``mesh.repair_mesh`` on vertices rounded to the 0.1 mm that the scene's OBJ files
+    keep; parts with no usable face and parts far from the rest are dropped) with what was
+    repaired listed in ``recipe.repairs``."""
     path = Path(path)
     _check_name(name)
     if up not in ("z", "y"):
@@ -110,17 +111,18 @@ def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None,
             faces = np.asarray(faces)
             if faces.ndim != 2 or faces.shape[1] != 3:
                 raise L2SError(f"{file}: faces must be triangles, got shape {faces.shape}")
-            vertices, faces, double, repair = repair_mesh(vertices, faces)
+            vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3) * scale
+            if up == "y":
+                vertices = vertices @ Y_UP_TO_Z_UP.T
+            vertices, faces, double, repair = repair_mesh(np.round(vertices, OBJ_DECIMALS), faces)
             for key in vars(total):
                 setattr(total, key, getattr(total, key) + getattr(repair, key))
             if not len(faces):
                 unusable.append(part_name)
                 reasons.append(repair)
                 continue
-            if up == "y":
-                vertices = vertices @ Y_UP_TO_Z_UP.T
             material = f"facade_{zlib.crc32(part_name.encode()) % FACADE_VARIANTS}"
-            parts.append(Part(part_name, "part", vertices * scale, faces, material, double_sided=double))
+            parts.append(Part(part_name, "part", vertices, faces, material, double_sided=double))
         if progress is not None and (number % 500 == 0 or number == len(files)):
             progress(f"read {number:,}/{len(files):,} file(s): {len(parts):,} parts")
     if not parts:
@@ -157,7 +159,7 @@ def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None,
     if high[2] - low[2] < MIN_HEIGHT:
         raise L2SError(f"{path}: zero volume: every part lies at height {low[2]:g} (nothing rises above the ground)")
     if np.abs(np.concatenate([low[:2], high[:2]])).max() > FAR_ORIGIN:
-        shift = np.array([-(low[0] + high[0]) / 2, -(low[1] + high[1]) / 2, 0.0])
+        shift = np.round([-(low[0] + high[0]) / 2, -(low[1] + high[1]) / 2, 0.0])
         for part in parts:
             part.vertices = part.vertices + shift
         low, high = low + shift, high + shift

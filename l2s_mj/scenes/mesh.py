@@ -8,6 +8,7 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 
+OBJ_DECIMALS = 4
 PART_KINDS = ("building", "tree", "shrub", "pole", "wire", "part", "terrain")
 
 
@@ -175,7 +176,8 @@ def box_projection_uv(vertices: np.ndarray, faces: np.ndarray, tile: float) -> t
 
 def obj_text(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None) -> str:
     """Wavefront OBJ text (1-based indices; with ``vt`` lines when uv is given)."""
-    lines = ["\n".join(f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in vertices)]
+    d = OBJ_DECIMALS
+    lines = ["\n".join(f"v {x:.{d}f} {y:.{d}f} {z:.{d}f}" for x, y, z in vertices)]
     one = faces + 1
     if uv is not None:
         lines.append("\n".join(f"vt {u:.5f} {v:.5f}" for u, v in uv))
