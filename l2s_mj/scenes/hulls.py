@@ -182,19 +182,25 @@ def _load_cache(path: Path) -> list[np.ndarray] | None:
         return [data[f"arr_{i}"] for i in range(len(data.files))]
 
 
+def is_closed(faces: np.ndarray) -> bool:
+    """Whether every edge of the mesh (vertices merged by position) is shared by exactly two faces."""
+    edges = np.sort(np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    return bool(np.all(np.unique(edges, axis=0, return_counts=True)[1] == 2))
+
+
 def _pieces(vertices: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The connected pieces of a mesh (faces sharing a vertex position), each with its own vertices."""
+    """The connected pieces of a mesh (faces sharing a vertex position), each with its own vertices
+    merged by position."""
     merged, index = np.unique(vertices, axis=0, return_inverse=True)
-    labels = face_components(index.reshape(-1)[faces], len(merged))
-    if labels.max() == 0:
-        return [(vertices, faces)]
+    faces = index.reshape(-1)[faces]
+    labels = face_components(faces, len(merged))
     pieces = []
     order = np.argsort(labels, kind="stable")
     bounds = np.searchsorted(labels[order], np.arange(labels.max() + 2))
     for a, b in zip(bounds[:-1], bounds[1:]):
         piece = faces[order[a:b]]
         used, inverse = np.unique(piece.reshape(-1), return_inverse=True)
-        pieces.append((vertices[used], inverse.reshape(-1, 3)))
+        pieces.append((merged[used], inverse.reshape(-1, 3)))
     return pieces
 
 
@@ -211,8 +217,9 @@ def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_l
                     progress=None) -> HullReport:
     """Hull vertex sets per part. Parts that are no known convex set, convex or extruded footprint
     are split into connected pieces; a piece smaller than ``SMALL_PIECE`` m or thinner than a
-    hull takes its convex hull, one with more than ``COACD_MAX_FACES`` faces the fallback, any
-    other coacd's decomposition (in worker processes, cached by content; an empty entry records
+    hull takes its convex hull, an open piece (coacd makes a shell of many slivers of it, slowly)
+    or one with more than ``COACD_MAX_FACES`` faces the fallback, any other (closed) piece
+    coacd's decomposition (in worker processes, cached by content; an empty entry records
     that coacd gave no usable hull, so the fallback is taken again). ``time_limit`` (s) stops the
     build with an error instead of ever changing its result; ``progress(text)`` reports on the way."""
     from l2s_mj.errors import L2SError
@@ -239,7 +246,7 @@ def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_l
             if small or len(faces) < 4 or is_convex(vertices, faces) or len(vertices) < 4:
                 own = hull_vertices(vertices, report)
                 hulls[index][k] = [own] if own is not None else []
-            elif len(faces) > COACD_MAX_FACES:
+            elif len(faces) > COACD_MAX_FACES or not is_closed(faces):
                 hulls[index][k] = _fallback_hulls(vertices, faces, report)
                 report.fallback_parts += 1
             else:
