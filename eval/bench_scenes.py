@@ -1,20 +1,36 @@
-"""Scene build benchmark: cold (empty hull cache) and cached build time, parts, hulls, surface voxels.
+"""Scene build benchmark: cold (empty hull cache) and cached build time, parts, hulls, surface voxels;
+with --big-mesh, also the import of a ~1M-triangle crop (wall time and peak memory).
 
 Cold builds start from an empty hull cache in a temporary folder (numba's compiled kernels are
 cached on disk and reused); cached builds repeat the build with that cache filled.
 
-Usage: python eval/bench_scenes.py [--scenes NAME ...] [--size S]; prints one JSON object.
+The big import: no real mesh of about 1 M triangles is reachable from here, so one is made from a
+real one: the samurai monastery of the pybullet 3.2.7 wheel (124,542 triangles in 81 parts, Y up),
+every triangle split in four at its edge midpoints, twice (the second copy turned 90 degrees and
+placed 160 m east), 996,336 triangles in 162 parts. It runs as `l2s scenes import` in a
+subprocess (its progress lines pass through to stderr) with an empty hull cache; peak memory is
+the largest resident set of it and its coacd workers. Fetch the mesh with
+  pip download --no-deps pybullet==3.2.7 -d /tmp/pb
+  unzip -j /tmp/pb/pybullet-3.2.7-*.whl 'pybullet_data/samurai_monastry.*' -d /tmp/pb
+
+Usage: python eval/bench_scenes.py [--scenes NAME ...] [--size S] [--big-mesh /tmp/pb/samurai_monastry.obj];
+prints one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import resource
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from l2s_mj.scenes import SCENE_NAMES, build_scene, load_scene
 
@@ -33,21 +49,64 @@ def bench(name: str, size: float | None, root: Path) -> dict:
     return {"scene": name, "build_cold_s": round(cold, 2), "build_cached_s": round(cached, 2),
             "parts": counts["parts"], "hulls": counts["hulls"], "triangles": counts["triangles"],
             "surface_voxels": counts["surface_voxels"], "grid_shape": scene.meta["grid_shape"],
-            "hull_parts_by_route": {"coacd": cold_counts["coacd_parts"], "coacd_timeout": cold_counts["coacd_timeouts"],
+            "hull_parts_by_route": {"coacd": cold_counts["coacd_parts"], "fallback": cold_counts["fallback_hull_parts"],
                                     "extruded_footprint": counts["prism_parts"], "cached": counts["cached_hull_parts"]}}
+
+
+def big_mesh(samurai: Path, out: Path) -> int:
+    """Write the ~1M-triangle GLB described in the module docstring to ``out``; its triangle count."""
+    import trimesh
+
+    loaded = trimesh.load(str(samurai), process=False)
+    scene, count = trimesh.Scene(), 0
+    turn = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])
+    for copy, transform in enumerate((np.eye(4), trimesh.transformations.translation_matrix([160.0, 0, 0]) @ turn)):
+        for name in sorted(loaded.geometry):
+            mesh = loaded.geometry[name]
+            vertices, faces = trimesh.remesh.subdivide(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+            part = trimesh.Trimesh(vertices, faces, process=False)
+            part.apply_transform(transform)
+            scene.add_geometry(part, node_name=f"copy{copy}_{name}")
+            count += len(faces)
+    scene.export(str(out))
+    return count
+
+
+def bench_big_import(samurai: Path, root: Path) -> dict:
+    path = root / "city_1m.glb"
+    triangles = big_mesh(samurai, path)
+    command = [sys.executable, "-m", "l2s_mj", "scenes", "import", str(path), "--name", "city_1m", "--up", "y",
+               "--out", str(root / "city_1m")]
+    environment = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    started = time.perf_counter()
+    result = subprocess.run(command, stdout=sys.stderr, env=environment, cwd=root)
+    seconds = time.perf_counter() - started
+    peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    meta = json.loads((root / "city_1m" / "scene.json").read_text()) if result.returncode == 0 else {}
+    counts = meta.get("counts", {})
+    return {"source": "pybullet 3.2.7 samurai_monastry.obj, subdivided 1:4, two copies", "input_triangles": triangles,
+            "exit_code": result.returncode, "import_s": round(seconds, 1), "peak_rss_gib": round(peak_kib / 2**20, 2),
+            "parts": counts.get("parts"), "triangles": counts.get("triangles"), "hulls": counts.get("hulls"),
+            "coacd_pieces": counts.get("coacd_parts"), "grid_shape": meta.get("grid_shape"),
+            "surface_voxels": counts.get("surface_voxels"), "target": "<= 300 s and <= 8 GiB on 2 cores"}
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenes", nargs="+", default=list(SCENE_NAMES), choices=SCENE_NAMES)
+    parser.add_argument("--scenes", nargs="*", default=list(SCENE_NAMES), choices=SCENE_NAMES)
     parser.add_argument("--size", type=float, default=None, help="area side in metres (default: each scene's)")
+    parser.add_argument("--big-mesh", type=Path, default=None, help="samurai_monastry.obj: also run the ~1M-triangle import")
     args = parser.parse_args(argv)
-    rows = []
+    rows, big = [], None
     with tempfile.TemporaryDirectory(prefix="bench_scenes_") as tmp:
         for name in args.scenes:
             rows.append(bench(name, args.size, Path(tmp)))
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
-    header = json.dumps({"benchmark": "scenes", "machine": platform.processor() or platform.machine(), "size": args.size})
+        if args.big_mesh is not None:
+            big = bench_big_import(args.big_mesh, Path(tmp))
+            print(json.dumps(big), file=sys.stderr, flush=True)
+    header = json.dumps({"benchmark": "scenes", "machine": platform.processor() or platform.machine(), "size": args.size,
+                         "big_import": big})
     print(header[:-1] + ', "scenes": [\n  ' + ",\n  ".join(json.dumps(row) for row in rows) + "\n]}")
     return 0
 

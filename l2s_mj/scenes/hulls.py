@@ -206,11 +206,20 @@ def _pieces(vertices: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray, n
 
 @dataclass
 class _Job:
+    """One piece for coacd: its vertices in the world and relative to ``origin`` (its rounded
+    min corner), so that equal pieces anywhere share one run and one cache entry."""
+
     part: int
     piece: int
     vertices: np.ndarray
     faces: np.ndarray
+    origin: np.ndarray
     key: str
+
+    @classmethod
+    def of(cls, part: int, piece: int, vertices: np.ndarray, faces: np.ndarray) -> "_Job":
+        origin = np.round(vertices.min(axis=0), 3)
+        return cls(part, piece, vertices, faces, origin, _content_key(vertices - origin, faces))
 
 
 def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_limit: float | None = None,
@@ -250,17 +259,22 @@ def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_l
                 hulls[index][k] = _fallback_hulls(vertices, faces, report)
                 report.fallback_parts += 1
             else:
-                jobs.append(_Job(index, k, vertices, faces, _content_key(vertices, faces)))
-    pending = []
+                jobs.append(_Job.of(index, k, vertices, faces))
+    by_key: dict[str, list[_Job]] = {}
     for job in jobs:
-        cached = _load_cache(cache_dir / f"{job.key}.npz")
+        by_key.setdefault(job.key, []).append(job)
+    pending = []
+    for key, same in by_key.items():
+        cached = _load_cache(cache_dir / f"{key}.npz")
         if cached is None:
-            pending.append(job)
+            pending.append(same[0])
             continue
-        report.cached_parts += 1
-        hulls[job.part][job.piece] = _accept(cached, job, report)
+        report.cached_parts += len(same)
+        for job in same:
+            hulls[job.part][job.piece] = _accept(cached, job, report)
+    todo = len(pending)
     if progress is not None and pending:
-        progress(f"hulls: coacd on {len(pending)} piece(s), {len(jobs) - len(pending)} cached")
+        progress(f"hulls: coacd on {todo} piece(s) ({len(jobs)} with repeats), {len(jobs) - sum(len(by_key[j.key]) for j in pending)} cached")
     deadline = None if time_limit is None else time.monotonic() + time_limit
     context = multiprocessing.get_context("fork")
     running: dict[int, tuple] = {}
@@ -270,13 +284,13 @@ def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_l
             while pending and len(running) < max(workers, 1):
                 job = pending.pop(0)
                 receiver, sender = context.Pipe(duplex=False)
-                process = context.Process(target=_coacd_worker, args=(job.vertices, job.faces, sender))
+                process = context.Process(target=_coacd_worker, args=(job.vertices - job.origin, job.faces, sender))
                 process.start()
                 sender.close()
                 running[id(job)] = (process, receiver, job)
             if deadline is not None and time.monotonic() > deadline:
                 raise L2SError(f"collision hulls: coacd still running after the {time_limit:g} s time limit "
-                               f"({done} of {len(jobs)} pieces done); raise --hull-time-limit")
+                               f"({done} of {todo} pieces done); raise --hull-time-limit")
             for handle in list(running):
                 process, receiver, job = running[handle]
                 if not receiver.poll(0.02):
@@ -293,10 +307,11 @@ def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_l
                 del running[handle]
                 raw = [np.asarray(v, dtype=np.float64) for v in result if len(v) >= 3]
                 _save_cache(cache_dir / f"{job.key}.npz", raw)
-                hulls[job.part][job.piece] = _accept(raw, job, report)
+                for same in by_key[job.key]:
+                    hulls[same.part][same.piece] = _accept(raw, same, report)
                 done += 1
-                if progress is not None and (done % 25 == 0 or done == len(jobs) - report.cached_parts):
-                    progress(f"hulls: coacd {done}/{len(jobs) - report.cached_parts}")
+                if progress is not None and (done % 25 == 0 or done == todo):
+                    progress(f"hulls: coacd {done}/{todo}")
     finally:
         for process, receiver, _ in running.values():
             process.terminate()
@@ -307,8 +322,9 @@ def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_l
 
 
 def _accept(raw: list[np.ndarray], job: _Job, report: HullReport) -> list[np.ndarray]:
-    """coacd's hulls of one piece (thickened where thin), or the fallback when it gave none."""
-    good = [h for h in (hull_vertices(v, report) for v in raw) if h is not None]
+    """coacd's hulls of one piece (relative to its origin; thickened where thin), or the fallback
+    when it gave none."""
+    good = [h for h in (hull_vertices(v + job.origin, report) for v in raw) if h is not None]
     if good:
         report.coacd_parts += 1
         return good
