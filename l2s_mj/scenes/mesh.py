@@ -174,14 +174,24 @@ def box_projection_uv(vertices: np.ndarray, faces: np.ndarray, tile: float) -> t
     return flat, new_faces, np.stack([u, v], axis=1) / tile
 
 
+def _format_rows(template: str, rows: np.ndarray, chunk: int = 65536) -> str:
+    """``template`` (one line with a trailing newline) filled with each row of ``rows``, in chunks
+    (one %-format call per chunk: the same text as per-row f-strings, far faster)."""
+    parts = []
+    for start in range(0, len(rows), chunk):
+        block = rows[start:start + chunk]
+        parts.append((template * len(block)) % tuple(block.reshape(-1).tolist()))
+    return "".join(parts)
+
+
 def obj_text(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None) -> str:
     """Wavefront OBJ text (1-based indices; with ``vt`` lines when uv is given)."""
     d = OBJ_DECIMALS
-    lines = ["\n".join(f"v {x:.{d}f} {y:.{d}f} {z:.{d}f}" for x, y, z in vertices)]
-    one = faces + 1
+    text = _format_rows(f"v %.{d}f %.{d}f %.{d}f\n", np.asarray(vertices, dtype=np.float64))
+    one = np.asarray(faces, dtype=np.int64) + 1
     if uv is not None:
-        lines.append("\n".join(f"vt {u:.5f} {v:.5f}" for u, v in uv))
-        lines.append("\n".join(f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in one))
+        text += _format_rows("vt %.5f %.5f\n", np.asarray(uv, dtype=np.float64))
+        text += _format_rows("f %d/%d %d/%d %d/%d\n", np.repeat(one, 2, axis=1))
     else:
-        lines.append("\n".join(f"f {a} {b} {c}" for a, b, c in one))
-    return "\n".join(lines) + "\n"
+        text += _format_rows("f %d %d %d\n", one)
+    return text
