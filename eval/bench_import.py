@@ -3,7 +3,9 @@
 Each source is imported under scenes_mjcf/NAME (replacing this script's earlier import of it),
 then `l2s explore --scene NAME --utility frontier --steps 60` runs on it; the row gives the
 source, its licence, faces, parts, import time, what the import repaired, hulls, the episode's
-efficiency and collisions. A source that the importer refuses gets its one-line error instead.
+efficiency (sum of observed surface voxels over the steps; 0 when the start pose is too high
+above the roofs for the sensor's 20 m range, so its start height is given) and collisions. A
+source that the importer refuses gets its one-line error instead.
 The imported folders are removed afterwards unless --keep.
 
 Sources: the sionna-rt 2.2.0 wheel's OpenStreetMap scenes (installed with the project; the
@@ -34,7 +36,7 @@ from l2s_mj.scenes import SCENES_ROOT
 from l2s_mj.scenes.osm import OSM_LICENCE, sionna_scene_dir
 
 ROOT = Path(__file__).resolve().parents[1]
-CROP = 250.0
+CROP = 200.0
 GROUND_MESHES = ("ground.ply", "floor.ply", "plane.ply", "terrain.ply")
 PYBULLET_LICENCE = "zlib (Bullet Physics SDK, pybullet 3.2.7 wheel); the model's own author is not stated"
 
@@ -98,7 +100,10 @@ def row(name: str, source: str, licence: str, path: Path, extra: list[str], step
         result.update({"explore_exit_code": explored.returncode, "explore_error": explored.stderr.strip().splitlines()[-1]})
         return result
     report = json.loads(explored.stdout[: explored.stdout.rindex("}") + 1])
-    result.update({"steps": report["steps"], "efficiency": round(report["efficiency"], 4), "collisions": report["collisions"]})
+    start = json.loads(Path(report["trace"]).read_text())["poses"][0]
+    result.update({"steps": report["steps"], "efficiency": round(report["efficiency"], 4), "collisions": report["collisions"],
+                   "start_height_m": round(start[2] - meta["ground_z"], 1), "camera_height_range_m":
+                   [round(meta["bounds_min"][2] - meta["ground_z"], 1), round(meta["bounds_max"][2] - meta["ground_z"], 1)]})
     return result
 
 

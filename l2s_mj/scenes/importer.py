@@ -93,6 +93,20 @@ def _far_parts(parts: list[Part]) -> np.ndarray:
     return reach > max(3.0 * radius, radius + FAR_GAP)
 
 
+def _repair_lines(repairs: list[Repair]) -> list[str]:
+    """README lines for the repairs of the parts kept."""
+    lines = []
+    for key, text in (("non_finite_faces", "face(s) touching NaN or inf vertices dropped"),
+                      ("degenerate_faces", "zero-area face(s) dropped"), ("duplicate_faces", "repeated face(s) dropped"),
+                      ("merged_vertices", "duplicate vertices merged"),
+                      ("flipped_faces", "face(s) of closed pieces with inverted normals re-wound outward"),
+                      ("double_sided_faces", "face(s) of open pieces made double-sided (no outside to tell)")):
+        count = sum(getattr(r, key) for r in repairs)
+        if count:
+            lines.append(f"{count:,} {text}")
+    return lines
+
+
 def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None, progress=None) -> SceneRecipe:
     """Parts of a mesh file or folder as a scene recipe (ground plane under the lowest point),
     repaired (``mesh.repair_mesh`` on vertices rounded to the 0.1 mm that the scene's OBJ files
@@ -104,7 +118,7 @@ def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None,
         raise L2SError(f"--up: expected 'z' or 'y', got {up!r}")
     if not (np.isfinite(scale) and scale > 0):
         raise L2SError(f"--scale: must be a positive number, got {scale}")
-    parts, total, unusable, reasons = [], Repair(), [], []
+    parts, unusable, reasons = [], [], []
     files = _mesh_files(path)
     for number, file in enumerate(files, 1):
         for part_name, vertices, faces in load_mesh_parts(file):
@@ -115,31 +129,18 @@ def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None,
             if up == "y":
                 vertices = vertices @ Y_UP_TO_Z_UP.T
             vertices, faces, double, repair = repair_mesh(np.round(vertices, OBJ_DECIMALS), faces)
-            for key in vars(total):
-                setattr(total, key, getattr(total, key) + getattr(repair, key))
             if not len(faces):
                 unusable.append(part_name)
                 reasons.append(repair)
                 continue
             material = f"facade_{zlib.crc32(part_name.encode()) % FACADE_VARIANTS}"
-            parts.append(Part(part_name, "part", vertices, faces, material, double_sided=double))
+            parts.append(Part(part_name, "part", vertices, faces, material, double_sided=double, meta={"repair": repair}))
         if progress is not None and (number % 500 == 0 or number == len(files)):
             progress(f"read {number:,}/{len(files):,} file(s): {len(parts):,} parts")
     if not parts:
         nan = sum(r.non_finite_faces for r in reasons)
         flat = sum(r.degenerate_faces + r.duplicate_faces for r in reasons)
         raise L2SError(f"{path}: no usable face ({nan} touch NaN or inf vertices, {flat} are degenerate (zero area) or repeated)")
-    repairs = [line for count, line in (
-        (total.non_finite_faces, "face(s) touching NaN or inf vertices dropped"),
-        (total.degenerate_faces, "zero-area face(s) dropped"),
-        (total.duplicate_faces, "repeated face(s) dropped"),
-        (total.merged_vertices, "duplicate vertices merged"),
-        (total.flipped_faces, "face(s) of closed pieces with inverted normals re-wound outward"),
-        (total.double_sided_faces, "face(s) of open pieces made double-sided (no outside to tell)"),
-    ) for line in ([f"{count:,} {line}"] if count else [])]
-    if unusable:
-        repairs.append(f"{len(unusable)} part(s) with no usable face dropped: {', '.join(unusable[:5])}"
-                       + (", ..." if len(unusable) > 5 else ""))
     if crop is not None:
         xmin, ymin, xmax, ymax = (float(c) for c in crop)
         if not (xmin < xmax and ymin < ymax):
@@ -149,6 +150,10 @@ def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None,
         if not parts:
             raise L2SError(f"{path}: no part has its centre inside --crop {crop}")
     far = _far_parts(parts)
+    repairs = _repair_lines([p.meta.pop("repair") for p, f in zip(parts, far) if not f])
+    if unusable:
+        repairs.append(f"{len(unusable)} part(s) with no usable face dropped: {', '.join(unusable[:5])}"
+                       + (", ..." if len(unusable) > 5 else ""))
     if far.any():
         dropped = [p for p, f in zip(parts, far) if f]
         repairs.append(f"{len(dropped)} part(s) far from the rest dropped ({sum(len(p.faces) for p in dropped):,} faces): "
