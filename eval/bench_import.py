@@ -1,12 +1,13 @@
 """Real multi-part meshes through `l2s scenes import`, each explored once by name: the import table.
 
-Each source is imported under scenes_mjcf/NAME (replacing this script's earlier import of it),
-then `l2s explore --scene NAME --utility frontier --steps 60` runs on it; the row gives the
-source, its licence, faces, parts, import time, what the import repaired, hulls, the episode's
-efficiency (sum of observed surface voxels over the steps; 0 when the start pose is too high
-above the roofs for the sensor's 20 m range, so its start height is given) and collisions. A
-source that the importer refuses gets its one-line error instead.
-The imported folders are removed afterwards unless --keep.
+Each source is imported under scenes_mjcf/NAME (`import_scene`, as `l2s scenes import` does, with
+an empty hull cache; replacing this script's earlier import of it), then
+`l2s explore --scene NAME --utility frontier --steps 60` runs on it. A row gives the source, its
+licence, faces, parts, import time, what the import repaired, hulls, the episode's efficiency
+(sum of observed surface voxels over the steps; 0 when the start pose is too high above the roofs
+for the sensor's 20 m range, so the start height is given) and collisions; a source that the
+importer refuses gets its one-line error instead. The imported folders are removed afterwards
+unless --keep.
 
 Sources: the sionna-rt 2.2.0 wheel's OpenStreetMap scenes (installed with the project; the
 ground mesh is left out, the importer lays its own ground plane) and, with --pybullet-data, two
@@ -32,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from l2s_mj.scenes import SCENES_ROOT
+from l2s_mj.errors import L2SError
+from l2s_mj.scenes import SCENES_ROOT, import_scene
 from l2s_mj.scenes.osm import OSM_LICENCE, sionna_scene_dir
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,14 +81,16 @@ def _run(command: list[str]) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "l2s_mj", *command], capture_output=True, text=True, env=environment, cwd=ROOT)
 
 
-def row(name: str, source: str, licence: str, path: Path, extra: list[str], steps: int, runs: Path) -> dict:
-    result = {"scene": name, "source": source, "licence": licence, "input_faces": _faces(path)}
+def row(name: str, source: str, licence: str, path: Path, options: dict, steps: int, tmp: Path) -> dict:
+    """Import ``path`` (with an empty hull cache, so that coacd runs) and explore it by name."""
+    result = {"scene": name, "source": source, "licence": licence, "input_faces": _faces(path), "import_options": options}
     started = time.perf_counter()
-    imported = _run(["scenes", "import", str(path), "--name", name, "--force", "--quiet", *extra])
-    result["import_s"] = round(time.perf_counter() - started, 1)
-    if imported.returncode != 0:
-        result.update({"imported": False, "exit_code": imported.returncode, "error": imported.stderr.strip().splitlines()[-1]})
+    try:
+        import_scene(path, name, force=True, cache_dir=tmp / f"{name}.cache", **options)
+    except L2SError as error:
+        result.update({"import_s": round(time.perf_counter() - started, 1), "imported": False, "error": str(error)})
         return result
+    result["import_s"] = round(time.perf_counter() - started, 1)
     meta = json.loads((SCENES_ROOT / name / "scene.json").read_text())
     counts = meta["counts"]
     result.update({"imported": True, "parts": counts["parts"], "faces": counts["triangles"], "hulls": counts["hulls"],
@@ -94,7 +98,7 @@ def row(name: str, source: str, licence: str, path: Path, extra: list[str], step
                    "repairs": meta["repairs"], "grid_shape": meta["grid_shape"], "surface_voxels": counts["surface_voxels"]})
     started = time.perf_counter()
     explored = _run(["explore", "--scene", name, "--utility", "frontier", "--steps", str(steps), "--no-mesh",
-                     "--out", str(runs / name)])
+                     "--out", str(tmp / "runs" / name)])
     result["explore_s"] = round(time.perf_counter() - started, 1)
     if explored.returncode != 0:
         result.update({"explore_exit_code": explored.returncode, "explore_error": explored.stderr.strip().splitlines()[-1]})
@@ -120,25 +124,26 @@ def main(argv=None) -> int:
         for city, name in (("florence", "real_florence"), ("munich", "real_munich"),
                            ("simple_street_canyon_with_cars", "real_street_canyon")):
             folder, crop = _sionna_buildings(city, tmp / city)
-            extra = ["--crop", *map(str, crop)] if crop else []
+            options = {"crop": crop} if crop else {}
             label = f"sionna-rt 2.2.0 `scenes/{city}/meshes/*.ply` (ground left out)" + (f", {CROP:g} m crop" if crop else "")
             sources.append((name, label, OSM_LICENCE if city != "simple_street_canyon_with_cars" else
-                            "Apache-2.0 (sionna-rt 2.2.0 wheel, NVIDIA)", folder, extra))
+                            "Apache-2.0 (sionna-rt 2.2.0 wheel, NVIDIA)", folder, options))
         if args.pybullet_data is not None:
             sources.append(("real_samurai", "pybullet 3.2.7 `pybullet_data/samurai_monastry.obj` (Y up)", PYBULLET_LICENCE,
-                            args.pybullet_data / "samurai_monastry.obj", ["--up", "y"]))
+                            args.pybullet_data / "samurai_monastry.obj", {"up": "y"}))
             sources.append(("real_stadium", "pybullet 3.2.7 `roboschool/models_outdoor/stadium/stadium.obj`", PYBULLET_LICENCE,
-                            args.pybullet_data / "roboschool" / "models_outdoor" / "stadium" / "stadium.obj", []))
+                            args.pybullet_data / "roboschool" / "models_outdoor" / "stadium" / "stadium.obj", {}))
         try:
-            for name, label, licence, path, extra in sources:
-                rows.append(row(name, label, licence, path, extra, args.steps, tmp / "runs"))
+            for name, label, licence, path, options in sources:
+                rows.append(row(name, label, licence, path, options, args.steps, tmp))
                 print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
         finally:
             if not args.keep:
                 for name, *_ in sources:
                     shutil.rmtree(SCENES_ROOT / name, ignore_errors=True)
     header = {"benchmark": "import", "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
-              "command": "l2s scenes import PATH --name NAME; l2s explore --scene NAME --utility frontier --steps "
+              "command": " ".join(["python", "eval/bench_import.py", *(argv or sys.argv[1:])]),
+              "per_row": "import_scene(PATH, NAME, **import_options); l2s explore --scene NAME --utility frontier --steps "
                          f"{args.steps}", "note": "2-core Xeon shared with three other agents' jobs while measured"}
     print(json.dumps(header)[:-1] + ', "rows": [\n  ' + ",\n  ".join(json.dumps(r) for r in rows) + "\n]}")
     return 0

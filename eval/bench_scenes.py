@@ -105,7 +105,8 @@ def main(argv=None) -> int:
         if args.big_mesh is not None:
             big = bench_big_import(args.big_mesh, Path(tmp))
             print(json.dumps(big), file=sys.stderr, flush=True)
-    header = json.dumps({"benchmark": "scenes", "machine": platform.processor() or platform.machine(), "size": args.size,
+    header = json.dumps({"benchmark": "scenes", "command": " ".join(["python", "eval/bench_scenes.py", *(argv or sys.argv[1:])]),
+                         "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(), "size": args.size,
                          "big_import": big})
     print(header[:-1] + ', "scenes": [\n  ' + ",\n  ".join(json.dumps(row) for row in rows) + "\n]}")
     return 0
