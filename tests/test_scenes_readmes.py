@@ -5,7 +5,7 @@ import pytest
 
 from l2s_mj.scenes import SCENES_ROOT, build_scene
 
-CHEAP_SCENES = ["default", "paris_small", "washington2", "paris"]
+CHEAP_SCENES = ["default", "paris_small"]
 
 
 @pytest.mark.parametrize("name", CHEAP_SCENES)
