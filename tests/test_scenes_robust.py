@@ -159,10 +159,10 @@ def test_mujoco_check_failure_names_the_part_and_leaves_nothing(tmp_path, monkey
     real = build._visual_mesh
 
     def three_vertices(part):
-        vertices, faces, uv = real(part)
+        vertices, faces, uv, split = real(part)
         if part.name != "house1":
-            return vertices, faces, uv
-        return vertices[faces[0]], np.array([[0, 1, 2]]), uv[faces[0]]
+            return vertices, faces, uv, split
+        return vertices[faces[0]], np.array([[0, 1, 2]]), uv[faces[0]], False
 
     monkeypatch.setattr(build, "_visual_mesh", three_vertices)
     out = tmp_path / "scenes" / "broken"
@@ -272,3 +272,15 @@ def test_a_concurrent_build_of_the_same_folder_gets_one_line(tmp_path, capsys):
     started = time.monotonic()
     assert main(["scenes", "import", str(path), "--name", "busy", "--out", str(out), "--quiet"]) == 0
     assert time.monotonic() - started < 120
+
+
+def test_a_lone_triangle_with_texture_coordinates_is_split_for_mujoco(tmp_path):
+    from l2s_mj.scenes.build import SceneRecipe, build_recipe
+    from l2s_mj.scenes.mesh import Part
+
+    triangle = Part("sail", "part", [[0, 0, 0], [5, 0, 0], [0, 0, 6]], [[0, 1, 2]], uv=[[0, 0], [1, 0], [0, 1]])
+    recipe = SceneRecipe("sail", [triangle], np.array([-10.0, -10.0]), np.array([10.0, 10.0]))
+    scene = load_scene(build_recipe(recipe, tmp_path / "sail", cache_dir=tmp_path / "c"))
+    assert scene.meta["counts"]["split_single_triangles"] == 1
+    assert "split in four" in (scene.dir / "README.md").read_text()
+    assert mujoco.MjModel.from_xml_path(str(scene.xml_path)).nmesh == 2

@@ -95,10 +95,10 @@ def _safe_names(parts: list[Part], hull_counts: list[int]) -> list[str]:
     return names
 
 
-def _visual_mesh(part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(vertices, faces, uv) of a part's visual OBJ: double-sided faces also wound the other way
-    (with their own vertices), and at least the 4 vertices that MuJoCo needs (a lone triangle is
-    split in four)."""
+def _visual_mesh(part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """(vertices, faces, uv, split) of a part's visual OBJ: double-sided faces also wound the other
+    way (with their own vertices), and at least the 4 vertices that MuJoCo needs (a lone triangle
+    is split in four, and ``split`` says so)."""
     if part.uv is not None:
         vertices, faces, uv = part.vertices, part.faces, part.uv
     else:
@@ -113,7 +113,8 @@ def _visual_mesh(part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         vertices = np.concatenate([tri, (tri + np.roll(tri, -1, axis=0)) / 2])
         uv = np.concatenate([uv[faces[0]], (uv[faces[0]] + np.roll(uv[faces[0]], -1, axis=0)) / 2])
         faces = np.array([[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5]])
-    return vertices, faces, uv
+        return vertices, faces, uv, True
+    return vertices, faces, uv, False
 
 
 @dataclass
@@ -206,6 +207,8 @@ def _repairs_section(recipe: SceneRecipe, counts: dict) -> str:
     lines = list(recipe.repairs)
     if counts["dropped_degenerate_faces"]:
         lines.append(f"{counts['dropped_degenerate_faces']:,} zero-area face(s) dropped")
+    if counts["split_single_triangles"]:
+        lines.append(f"{counts['split_single_triangles']:,} single-triangle visual mesh(es) split in four (MuJoCo needs 4 vertices)")
     if counts["thickened_hulls"]:
         lines.append(f"{counts['thickened_hulls']:,} flat collision hull(s) thickened to {MIN_HULL_THICKNESS * 100:g} cm")
     if counts["dropped_hulls"]:
@@ -304,8 +307,11 @@ def _build(recipe: SceneRecipe, out_dir: Path, options: BuildOptions, cache_dir:
         for material in materials:
             (assets / f"{material}.png").write_bytes(png_bytes(texture_image(material, recipe.seed)))
         (assets / f"{mjcf.SKY_TEXTURE}.png").write_bytes(png_bytes(sky_texture(recipe.seed)))
+        split_triangles = 0
         for name, part, hulls in zip(names, recipe.parts, report.hulls):
-            (assets / f"{name}.obj").write_text(obj_text(*_visual_mesh(part)))
+            vertices, faces, uv, split = _visual_mesh(part)
+            split_triangles += split
+            (assets / f"{name}.obj").write_text(obj_text(vertices, faces, uv))
             visuals.append(mjcf.VisualGeom(name, f"{name}.obj", part.material))
             hull_entries += [(f"{name}_hull{k}", h) for k, h in enumerate(hulls)]
             owner.update({name: part.name, **{f"{name}_hull{k}": part.name for k in range(len(hulls))}})
@@ -337,7 +343,7 @@ def _build(recipe: SceneRecipe, out_dir: Path, options: BuildOptions, cache_dir:
                   "occupied_voxels": int(occupied.sum()), "coacd_parts": report.coacd_parts, "prism_parts": report.prism_parts,
                   "cached_hull_parts": report.cached_parts, "fallback_hull_parts": report.fallback_parts,
                   "thickened_hulls": report.thickened_hulls, "dropped_hulls": report.dropped_hulls,
-                  "dropped_degenerate_faces": dropped}
+                  "dropped_degenerate_faces": dropped, "split_single_triangles": int(split_triangles)}
         meta = {
             "name": recipe.name, "builder_version": BUILDER_VERSION, "seed": recipe.seed, "source": recipe.source, "licence": recipe.licence,
             "voxel_size": r, "grid_origin": layout.origin.tolist(), "grid_shape": layout.shape.tolist(),
