@@ -1,13 +1,13 @@
 """Real multi-part meshes through `l2s scenes import`, each explored once by name: the import table.
 
 Each source is imported under scenes_mjcf/NAME (`import_scene`, as `l2s scenes import` does, with
-an empty hull cache; replacing this script's earlier import of it), then
+an empty hull cache; an existing scene of that name is kept and the row says so), then
 `l2s explore --scene NAME --utility frontier --steps 60` runs on it. A row gives the source, its
 licence, faces, parts, import time, what the import repaired, hulls, the episode's efficiency
 (sum of observed surface voxels over the steps; 0 when the start pose is too high above the roofs
 for the sensor's 20 m range, so the start height is given) and collisions; a source that the
-importer refuses gets its one-line error instead. The imported folders are removed afterwards
-unless --keep.
+importer refuses gets its one-line error instead. The folders this run imported are removed
+afterwards unless --keep.
 
 Sources: the sionna-rt 2.2.0 wheel's OpenStreetMap scenes (installed with the project; the
 ground mesh is left out, the importer lays its own ground plane) and, with --pybullet-data, two
@@ -86,7 +86,7 @@ def row(name: str, source: str, licence: str, path: Path, options: dict, steps: 
     result = {"scene": name, "source": source, "licence": licence, "input_faces": _faces(path), "import_options": options}
     started = time.perf_counter()
     try:
-        import_scene(path, name, force=True, cache_dir=tmp / f"{name}.cache", **options)
+        import_scene(path, name, cache_dir=tmp / f"{name}.cache", **options)
     except L2SError as error:
         result.update({"import_s": round(time.perf_counter() - started, 1), "imported": False, "error": str(error)})
         return result
@@ -139,8 +139,9 @@ def main(argv=None) -> int:
                 print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
         finally:
             if not args.keep:
-                for name, *_ in sources:
-                    shutil.rmtree(SCENES_ROOT / name, ignore_errors=True)
+                for done in rows:
+                    if done.get("imported"):
+                        shutil.rmtree(SCENES_ROOT / done["scene"], ignore_errors=True)
     header = {"benchmark": "import", "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
               "command": " ".join(["python", "eval/bench_import.py", *(argv or sys.argv[1:])]),
               "per_row": "import_scene(PATH, NAME, **import_options); l2s explore --scene NAME --utility frontier --steps "
