@@ -1,10 +1,13 @@
 """Collision hulls per part: known convex pieces, the part's own hull when it is convex, the
-exact 2D decomposition of an extruded footprint with a flat roof, or, per connected piece,
-coacd's convex decomposition (bounded by its iteration parameters and seed, never by a clock,
-and cached by content hash), so that the same part gives the same hulls on any machine.
+exact 2D decomposition of an extruded footprint with a flat roof, or, per connected piece, its
+convex hull (small pieces), the footprint fallback (open or very large pieces) or coacd's convex
+decomposition (closed pieces; bounded by its iteration parameters and seed, never by a clock,
+and cached by a translation-invariant content hash), so that the same part gives the same hulls
+on any machine.
 
-Every hull has volume: a point set thinner than ``MIN_HULL_THICKNESS`` along a principal axis is
-thickened to it (a thin box, as MuJoCo asks for flat pieces)."""
+Every hull has volume: a flat part's or coacd's hull thinner than ``MIN_HULL_THICKNESS`` along a
+principal axis is thickened to it (a thin box, as MuJoCo asks for flat pieces); the slivers that
+a known decomposition leaves are dropped."""
 
 from __future__ import annotations
 
