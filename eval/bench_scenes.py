@@ -7,9 +7,11 @@ cached on disk and reused); cached builds repeat the build with that cache fille
 The big import: no real mesh of about 1 M triangles is reachable from here, so one is made from a
 real one: the samurai monastery of the pybullet 3.2.7 wheel (124,542 triangles in 81 parts, Y up),
 every triangle split in four at its edge midpoints, twice (the second copy turned 90 degrees and
-placed 160 m east), 996,336 triangles in 162 parts. It runs as `l2s scenes import` in a
-subprocess (its progress lines pass through to stderr) with an empty hull cache; peak memory is
-the largest resident set of it and its coacd workers. Fetch the mesh with
+placed 160 m east), about 1 M triangles in 162 parts. It is imported (`import_scene`, as
+`l2s scenes import`) in a fresh process, first with an empty hull cache, then with it filled;
+progress lines go to stderr; peak memory is the largest resident set of that process and its
+coacd workers (the cached run's peak is given only when it exceeds the cold one's). Fetch the
+mesh with
   pip download --no-deps pybullet==3.2.7 -d /tmp/pb
   unzip -j /tmp/pb/pybullet-3.2.7-*.whl 'pybullet_data/samurai_monastry.*' -d /tmp/pb
 
@@ -72,23 +74,37 @@ def big_mesh(samurai: Path, out: Path) -> int:
     return count
 
 
+IMPORT_SNIPPET = """
+import sys, time
+from l2s_mj.scenes import import_scene
+started = time.perf_counter()
+progress = lambda text: print(f"[{time.perf_counter() - started:6.1f} s] {text}", file=sys.stderr, flush=True)
+import_scene(sys.argv[1], "city_1m", up="y", out_dir=sys.argv[2], cache_dir=sys.argv[3], progress=progress)
+"""
+
+
 def bench_big_import(samurai: Path, root: Path) -> dict:
+    """The ~1M-triangle import in a fresh process with an empty hull cache (cold) and again with
+    that cache filled (cached): wall time and peak resident memory of each."""
     path = root / "city_1m.glb"
     triangles = big_mesh(samurai, path)
-    command = [sys.executable, "-m", "l2s_mj", "scenes", "import", str(path), "--name", "city_1m", "--up", "y",
-               "--out", str(root / "city_1m")]
     environment = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
-    started = time.perf_counter()
-    result = subprocess.run(command, stdout=sys.stderr, env=environment, cwd=root)
-    seconds = time.perf_counter() - started
-    peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    meta = json.loads((root / "city_1m" / "scene.json").read_text()) if result.returncode == 0 else {}
+    runs = {}
+    for run in ("cold", "cached"):
+        command = [sys.executable, "-c", IMPORT_SNIPPET, str(path), str(root / f"city_1m.{run}"), str(root / "city_1m.cache")]
+        started = time.perf_counter()
+        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        result = subprocess.run(command, env=environment, cwd=root)
+        peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        runs[run] = {"exit_code": result.returncode, "import_s": round(time.perf_counter() - started, 1),
+                     "peak_rss_gib": round(peak_kib / 2**20, 2) if peak_kib > before or run == "cold" else None}
+    meta = json.loads((root / "city_1m.cold" / "scene.json").read_text()) if runs["cold"]["exit_code"] == 0 else {}
     counts = meta.get("counts", {})
     return {"source": "pybullet 3.2.7 samurai_monastry.obj, subdivided 1:4, two copies", "input_triangles": triangles,
-            "exit_code": result.returncode, "import_s": round(seconds, 1), "peak_rss_gib": round(peak_kib / 2**20, 2),
+            **{f"{run}_{key}": value for run, row in runs.items() for key, value in row.items()},
             "parts": counts.get("parts"), "triangles": counts.get("triangles"), "hulls": counts.get("hulls"),
             "coacd_pieces": counts.get("coacd_parts"), "grid_shape": meta.get("grid_shape"),
-            "surface_voxels": counts.get("surface_voxels"), "target": "<= 300 s and <= 8 GiB on 2 cores"}
+            "surface_voxels": counts.get("surface_voxels"), "target": "cold <= 300 s and <= 8 GiB on 2 cores"}
 
 
 def main(argv=None) -> int:
