@@ -1,7 +1,13 @@
 """Collision hulls per part: known convex pieces, the part's own hull when it is convex, the
-exact 2D decomposition of an extruded footprint with a flat roof, or coacd's convex decomposition
-(time-bounded per part, cached by content hash; on timeout the part is read as an extruded
-footprint)."""
+exact 2D decomposition of an extruded footprint with a flat roof, or, per connected piece, its
+convex hull (small pieces), the footprint fallback (open or very large pieces) or coacd's convex
+decomposition (closed pieces; bounded by its iteration parameters and seed, never by a clock,
+and cached by a translation-invariant content hash), so that the same part gives the same hulls
+on any machine.
+
+Every hull has volume: a flat part's or coacd's hull thinner than ``MIN_HULL_THICKNESS`` along a
+principal axis is thickened to it (a thin box, as MuJoCo asks for flat pieces); the slivers that
+a known decomposition leaves are dropped."""
 
 from __future__ import annotations
 
@@ -16,11 +22,15 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from l2s_mj.io import atomic_write_bytes
-from l2s_mj.scenes.mesh import Part
+from l2s_mj.scenes.mesh import Part, face_components
 
 COACD_PARAMS = dict(threshold=0.2, max_convex_hull=-1, preprocess_resolution=20, resolution=500, mcts_nodes=10,
                     mcts_iterations=20, mcts_max_depth=1, merge=False, max_ch_vertex=64, seed=0)
 CONVEX_TOLERANCE = 1e-3
+CACHE_FORMAT = "deterministic-2"
+MIN_HULL_THICKNESS = 0.01
+SMALL_PIECE = 2.0
+COACD_MAX_FACES = 20_000
 
 
 @dataclass
@@ -29,14 +39,37 @@ class HullReport:
     coacd_parts: int = 0
     prism_parts: int = 0
     cached_parts: int = 0
-    timed_out_parts: int = 0
+    fallback_parts: int = 0
+    thickened_hulls: int = 0
+    dropped_hulls: int = 0
 
 
-def hull_vertices(points: np.ndarray) -> np.ndarray | None:
-    """Vertices of the convex hull of ``points``; None when the hull has no volume."""
-    points = np.asarray(points, dtype=np.float64)
-    if len(points) < 4:
+def hull_vertices(points: np.ndarray, report: HullReport | None = None, thicken: bool = True) -> np.ndarray | None:
+    """Vertices of the convex hull of ``points``, thickened along the principal axes where it is
+    thinner than ``MIN_HULL_THICKNESS`` (without ``thicken``: None, for the slivers that a
+    decomposition leaves); None for fewer than 3 points or a speck thinner than that in every
+    direction (counted in ``report``)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) < 3:
+        if report is not None:
+            report.dropped_hulls += 1
         return None
+    centred = points - points.mean(axis=0)
+    axes = np.linalg.svd(centred, full_matrices=True)[2]
+    thin = np.ptp(centred @ axes.T, axis=0) < MIN_HULL_THICKNESS
+    if thin.all():
+        if report is not None:
+            report.dropped_hulls += 1
+        return None
+    if thin.any() and not thicken:
+        return None
+    if thin.any():
+        offsets = [np.zeros(3)]
+        for axis in axes[thin]:
+            offsets = [o + sign * 0.5 * MIN_HULL_THICKNESS * axis for o in offsets for sign in (-1.0, 1.0)]
+        points = np.concatenate([points + o for o in offsets])
+        if report is not None:
+            report.thickened_hulls += 1
     try:
         hull = ConvexHull(points)
     except QhullError:
@@ -110,15 +143,15 @@ def extrusion_pieces(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray
     return pieces
 
 
-def _fallback_hulls(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
-    """Hulls when coacd fails or runs out of time: extruded-footprint pieces, else the convex hull."""
+def _fallback_hulls(vertices: np.ndarray, faces: np.ndarray, report: HullReport) -> list[np.ndarray]:
+    """Hulls when coacd is not used or gives none: extruded-footprint pieces, else the convex hull."""
     try:
-        pieces = [h for h in (hull_vertices(p) for p in extrusion_pieces(vertices, faces)) if h is not None]
+        pieces = [h for h in (hull_vertices(p, thicken=False) for p in extrusion_pieces(vertices, faces)) if h is not None]
     except (ValueError, RuntimeError):
         pieces = []
     if pieces:
         return pieces
-    own = hull_vertices(vertices)
+    own = hull_vertices(vertices, report)
     return [own] if own is not None else []
 
 
@@ -126,7 +159,7 @@ def _content_key(vertices: np.ndarray, faces: np.ndarray) -> str:
     digest = hashlib.sha256()
     digest.update(np.ascontiguousarray(np.round(vertices, 5)).tobytes())
     digest.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
-    digest.update(repr(sorted(COACD_PARAMS.items())).encode() + b"timeouts-stored-empty")
+    digest.update(repr(sorted(COACD_PARAMS.items())).encode() + CACHE_FORMAT.encode())
     return digest.hexdigest()[:32]
 
 
@@ -152,62 +185,151 @@ def _load_cache(path: Path) -> list[np.ndarray] | None:
         return [data[f"arr_{i}"] for i in range(len(data.files))]
 
 
-def collision_hulls(parts: list[Part], cache_dir: Path, time_limit: float = 20.0, workers: int = 2) -> HullReport:
-    """Hull vertex sets per part. coacd runs in worker processes; one that exceeds ``time_limit``
-    seconds is stopped and the part falls back to ``_fallback_hulls``; the cache then records an
-    empty entry, so a rebuild takes the fallback again without running coacd."""
-    hulls: list[list[np.ndarray] | None] = [None] * len(parts)
+def is_closed(faces: np.ndarray) -> bool:
+    """Whether every edge of the mesh (vertices merged by position) is shared by exactly two faces."""
+    edges = np.sort(np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    return bool(np.all(np.unique(edges, axis=0, return_counts=True)[1] == 2))
+
+
+def _pieces(vertices: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The connected pieces of a mesh (faces sharing a vertex position), each with its own vertices
+    merged by position."""
+    merged, index = np.unique(vertices, axis=0, return_inverse=True)
+    faces = index.reshape(-1)[faces]
+    labels = face_components(faces, len(merged))
+    pieces = []
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(labels.max() + 2))
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        piece = faces[order[a:b]]
+        used, inverse = np.unique(piece.reshape(-1), return_inverse=True)
+        pieces.append((merged[used], inverse.reshape(-1, 3)))
+    return pieces
+
+
+@dataclass
+class _Job:
+    """One piece for coacd: its vertices in the world and relative to ``origin`` (its rounded
+    min corner), so that equal pieces anywhere share one run and one cache entry."""
+
+    part: int
+    piece: int
+    vertices: np.ndarray
+    faces: np.ndarray
+    origin: np.ndarray
+    key: str
+
+    @classmethod
+    def of(cls, part: int, piece: int, vertices: np.ndarray, faces: np.ndarray) -> "_Job":
+        origin = np.round(vertices.min(axis=0), 3)
+        return cls(part, piece, vertices, faces, origin, _content_key(vertices - origin, faces))
+
+
+def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_limit: float | None = None,
+                    progress=None) -> HullReport:
+    """Hull vertex sets per part. Parts that are no known convex set, convex or extruded footprint
+    are split into connected pieces; a piece smaller than ``SMALL_PIECE`` m or thinner than a
+    hull takes its convex hull, an open piece (coacd makes a shell of many slivers of it, slowly)
+    or one with more than ``COACD_MAX_FACES`` faces the fallback, any other (closed) piece
+    coacd's decomposition (in worker processes, cached by content; an empty entry records
+    that coacd gave no usable hull, so the fallback is taken again). ``time_limit`` (s) stops the
+    build with an error instead of ever changing its result; ``progress(text)`` reports on the way."""
+    from l2s_mj.errors import L2SError
+
+    hulls: list[list] = [[] for _ in parts]
     report = HullReport(hulls)
-    pending = []
+    jobs: list[_Job] = []
     for index, part in enumerate(parts):
         if part.convex_pieces is not None:
-            hulls[index] = [h for h in (hull_vertices(p) for p in part.convex_pieces) if h is not None]
-        elif is_convex(part.vertices, part.faces):
-            own = hull_vertices(part.vertices)
-            hulls[index] = [own] if own is not None else []
-        elif is_flat_prism(part.vertices, part.faces):
-            hulls[index] = _fallback_hulls(part.vertices, part.faces)
+            hulls[index] = [[h for h in (hull_vertices(p, thicken=False) for p in part.convex_pieces) if h is not None]]
+            continue
+        if is_convex(part.vertices, part.faces):
+            own = hull_vertices(part.vertices, report)
+            hulls[index] = [[own] if own is not None else []]
+            continue
+        if is_flat_prism(part.vertices, part.faces):
+            hulls[index] = [_fallback_hulls(part.vertices, part.faces, report)]
             report.prism_parts += 1
-        else:
-            key = _content_key(part.vertices, part.faces)
-            cached = _load_cache(cache_dir / f"{key}.npz")
-            if cached is not None:
-                hulls[index] = cached or _fallback_hulls(part.vertices, part.faces)
-                report.cached_parts += 1
+            continue
+        pieces = _pieces(part.vertices, part.faces)
+        hulls[index] = [None] * len(pieces)
+        for k, (vertices, faces) in enumerate(pieces):
+            small = float(np.ptp(vertices, axis=0).max()) < SMALL_PIECE
+            if small or len(faces) < 4 or is_convex(vertices, faces) or len(vertices) < 4:
+                own = hull_vertices(vertices, report)
+                hulls[index][k] = [own] if own is not None else []
+            elif len(faces) > COACD_MAX_FACES or not is_closed(faces):
+                hulls[index][k] = _fallback_hulls(vertices, faces, report)
+                report.fallback_parts += 1
             else:
-                pending.append((index, key))
+                jobs.append(_Job.of(index, k, vertices, faces))
+    by_key: dict[str, list[_Job]] = {}
+    for job in jobs:
+        by_key.setdefault(job.key, []).append(job)
+    pending = []
+    for key, same in by_key.items():
+        cached = _load_cache(cache_dir / f"{key}.npz")
+        if cached is None:
+            pending.append(same[0])
+            continue
+        report.cached_parts += len(same)
+        for job in same:
+            hulls[job.part][job.piece] = _accept(cached, job, report)
+    todo = len(pending)
+    if progress is not None and pending:
+        progress(f"hulls: coacd on {todo} piece(s) ({len(jobs)} with repeats), {len(jobs) - sum(len(by_key[j.key]) for j in pending)} cached")
+    deadline = None if time_limit is None else time.monotonic() + time_limit
     context = multiprocessing.get_context("fork")
-    running = {}
-    while pending or running:
-        while pending and len(running) < max(workers, 1):
-            index, key = pending.pop(0)
-            receiver, sender = context.Pipe(duplex=False)
-            process = context.Process(target=_coacd_worker, args=(parts[index].vertices, parts[index].faces, sender))
-            process.start()
-            sender.close()
-            running[index] = (process, receiver, key, time.monotonic())
-        for index in list(running):
-            process, receiver, key, started = running[index]
-            result = None
-            if receiver.poll(0.02):
-                try:
-                    result = receiver.recv()
-                except EOFError:
+    running: dict[int, tuple] = {}
+    done = 0
+    try:
+        while pending or running:
+            while pending and len(running) < max(workers, 1):
+                job = pending.pop(0)
+                receiver, sender = context.Pipe(duplex=False)
+                process = context.Process(target=_coacd_worker, args=(job.vertices - job.origin, job.faces, sender))
+                process.start()
+                sender.close()
+                running[id(job)] = (process, receiver, job)
+            if deadline is not None and time.monotonic() > deadline:
+                raise L2SError(f"collision hulls: coacd still running after the {time_limit:g} s time limit "
+                               f"({done} of {todo} pieces done); raise --hull-time-limit")
+            for handle in list(running):
+                process, receiver, job = running[handle]
+                if not receiver.poll(0.02):
+                    if process.is_alive():
+                        continue
                     result = []
-            elif time.monotonic() - started < time_limit and process.is_alive():
-                continue
-            process.join(timeout=0 if result is not None else 0.1)
-            if process.is_alive():
-                process.terminate()
+                else:
+                    try:
+                        result = receiver.recv()
+                    except EOFError:
+                        result = []
                 process.join()
+                receiver.close()
+                del running[handle]
+                raw = [np.asarray(v, dtype=np.float64) for v in result if len(v) >= 3]
+                _save_cache(cache_dir / f"{job.key}.npz", raw)
+                for same in by_key[job.key]:
+                    hulls[same.part][same.piece] = _accept(raw, same, report)
+                done += 1
+                if progress is not None and (done % 25 == 0 or done == todo):
+                    progress(f"hulls: coacd {done}/{todo}")
+    finally:
+        for process, receiver, _ in running.values():
+            process.terminate()
+            process.join()
             receiver.close()
-            del running[index]
-            good = [h for h in (hull_vertices(v) for v in (result or [])) if h is not None]
-            _save_cache(cache_dir / f"{key}.npz", good)
-            if good:
-                report.coacd_parts += 1
-            else:
-                report.timed_out_parts += 1
-                good = _fallback_hulls(parts[index].vertices, parts[index].faces)
-            hulls[index] = good
+    report.hulls = [[h for piece in part for h in piece] for part in hulls]
     return report
+
+
+def _accept(raw: list[np.ndarray], job: _Job, report: HullReport) -> list[np.ndarray]:
+    """coacd's hulls of one piece (relative to its origin; thickened where thin), or the fallback
+    when it gave none."""
+    good = [h for h in (hull_vertices(v + job.origin, report) for v in raw) if h is not None]
+    if good:
+        report.coacd_parts += 1
+        return good
+    report.fallback_parts += 1
+    return _fallback_hulls(job.vertices, job.faces, report)
