@@ -24,7 +24,6 @@ criterion, in draw order, so a manifest is reproducible from its seed.
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 from dataclasses import dataclass
@@ -37,10 +36,10 @@ from l2s_mj.geometry import CameraSpec, Pose
 from l2s_mj.io import atomic_write_text
 from l2s_mj.planning import YAW_STEP_DEG, PoseLattice, within_bounds
 from l2s_mj.planning.lattice import YAW_STEPS
+from l2s_mj.scenes.folders import START_MANIFEST as MANIFEST_FILE
 
 START_POLICIES = ("manifest", "informative", "uniform")
 DEFAULT_START_POLICY = "manifest"
-MANIFEST_FILE = "starts.json"
 MANIFEST_VERSION = 1
 MANIFEST_STARTS = 50
 MANIFEST_SEED = 0
@@ -305,12 +304,14 @@ def read_manifest(path) -> StartManifest:
 
 
 def scene_manifest(scene) -> StartManifest:
-    """The scene's start manifest, checked against the scene; made and saved on first use."""
+    """The scene's start manifest, checked against the scene; made and saved on first use (under the
+    scene folder's lock, so no build replaces the folder meanwhile)."""
+    from l2s_mj.scenes.folders import folder_lock
+
     path = manifest_path(scene)
     if not path.exists():
         try:
-            with open(path.with_name(f".{MANIFEST_FILE}.lock"), "w") as lock:
-                fcntl.flock(lock, fcntl.LOCK_EX)
+            with folder_lock(Path(scene.dir), wait=True):
                 if not path.exists():
                     atomic_write_text(path, make_manifest(scene).to_json())
         except OSError as error:

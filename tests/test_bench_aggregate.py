@@ -137,8 +137,14 @@ def test_bootstrap_interval_on_known_data():
     needed = starts_needed([0.1, 0.3])
     sd = np.std([0.1, 0.3], ddof=1)
     assert stats.t.ppf(0.975, needed - 1) * sd / np.sqrt(needed) < 0.2 <= stats.t.ppf(0.975, needed - 2) * sd / np.sqrt(needed - 1)
-    few = paired_difference([0.9, 0.8, 0.7, 0.95], [0.6, 0.7, 0.72, 0.5])
-    assert few["resolved"] == (few["starts_needed"] <= 4), "the interval and the starts needed agree"
+    few = [0.9, 0.2, 0.7, 0.95]
+    low, high = bootstrap_ci(few)
+    assert min(few) <= low < np.mean(few) < high <= max(few), "a BCa interval of a mean stays within the data"
+    from l2s_mj.benchmark.statistics import ratio_of_sums
+
+    utility, oracle = np.array([50.0, 60.0, 80.0, 30.0]), np.array([100.0, 100.0, 120.0, 90.0])
+    low, high = bootstrap_ci(utility, oracle, statistic=ratio_of_sums)
+    assert low < utility.sum() / oracle.sum() < high and 0.25 < low and high < 0.75
 
 
 def test_paired_differences_against_the_best_baseline():

@@ -127,3 +127,16 @@ def test_every_utility_starts_from_the_manifest_pose(scene):
             np.testing.assert_array_equal(explorer.start_pose, expected)
         finally:
             explorer.close()
+
+
+def test_a_rebuilt_scene_keeps_its_start_manifest(tmp_path):
+    from l2s_mj.scenes import build_scene, read_scene
+    from l2s_mj.starts import manifest_path, scene_manifest
+
+    folder = build_scene("default", tmp_path / "small", size=40.0, cache_dir=tmp_path / "hulls")
+    made = scene_manifest(read_scene(folder))
+    before = manifest_path(read_scene(folder)).read_bytes()
+    build_scene("default", folder, size=40.0, cache_dir=tmp_path / "hulls")
+    assert manifest_path(read_scene(folder)).read_bytes() == before
+    np.testing.assert_array_equal(scene_manifest(read_scene(folder)).poses, made.poses)
+    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == []

@@ -12,7 +12,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, paired_difference, ratio_of_means
+from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, paired_difference, ratio_of_sums
 
 PHASES = ("render", "integrate", "score", "select")
 NOT_BASELINES = ("oracle", "learned", "random")
@@ -53,9 +53,9 @@ def efficiency_table(results: list[dict]) -> dict:
             cell = {"mean": float(values.mean()), "std": float(values.std()), "episodes": len(values)}
             paired = np.array([[runs[s]["efficiency"], oracle[s]["efficiency"]] for s in sorted(runs) if s in oracle])
             oracle_mean = float(paired[:, 1].mean()) if len(paired) else 0.0
-            cell["normalised"] = ratio_of_means(paired) if oracle_mean else None
+            cell["normalised"] = float(ratio_of_sums(paired[:, 0], paired[:, 1])) if oracle_mean else None
             cell["normalised_std"] = float(paired[:, 0].std() / oracle_mean) if oracle_mean else None
-            cell["normalised_ci95"] = bootstrap_ci(paired, ratio_of_means) if oracle_mean else None
+            cell["normalised_ci95"] = bootstrap_ci(paired[:, 0], paired[:, 1], statistic=ratio_of_sums) if oracle_mean else None
             ratios = [a / b for a, b in paired if b > 0]
             cell["per_start"] = mean_cell(ratios)
             table[scene][utility] = cell

@@ -194,7 +194,8 @@ def _paired_section(results: dict) -> list[str]:
              "Per scene, each utility minus the best hand-crafted utility (highest mean per-start normalised "
              "efficiency) over the same starts: mean [95 % bootstrap CI] (n). **resolved**: the interval excludes 0; "
              "otherwise the fewest starts at which a 95 % t interval would exclude 0 at the measured mean and spread. "
-             "Intervals of means are studentized bootstrap intervals (they stay near 95 % coverage with few starts).",
+             "Intervals are BCa bootstrap intervals; with 4-6 starts they cover less than 95 %, so read them beside "
+             "the starts needed.",
              ""]
     if not results["paired"]:
         return lines + ["No baseline in this config."]

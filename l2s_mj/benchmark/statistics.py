@@ -1,59 +1,56 @@
 """Confidence intervals over starts: bootstrap intervals, paired differences, starts needed.
 
-Every interval is a 95 % bootstrap over the episodes (starts) of a cell, with ``RESAMPLES``
-resamples from a fixed seed, so the same results give the same intervals. A mean gets the
-studentized (bootstrap-t) interval, which keeps close to its 95 % coverage with the few starts a
-benchmark cell has (a percentile interval of 4 starts covers about 80 %); other statistics (the
-paper's ratio of means) get the percentile interval. Paired statistics resample whole starts (a
-utility's and the oracle's run from the same start stay together). ``starts_needed`` is the
-smallest number of starts at which a t interval of a mean difference with the measured standard
-deviation would exclude 0 (about (1.96 sd / |d|)^2 for large n).
+Every interval is a 95 % bias-corrected and accelerated (BCa) bootstrap over the episodes
+(starts) of a cell, ``RESAMPLES`` resamples from a fixed seed, so the same results give the same
+intervals. BCa stays inside the range the resampled statistic can take (a studentized interval of
+4 starts can run to absurd values) and covers better than the plain percentile interval; with as
+few starts as a benchmark cell has, its coverage is still below 95 %, which ``starts_needed``
+(from a t interval) makes visible. Paired statistics resample whole starts (a utility's and the
+oracle's run from the same start stay together). ``starts_needed`` is the smallest number of
+starts at which a t interval of a mean difference with the measured standard deviation would
+exclude 0 (about (1.96 sd / |d|)^2 for large n).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable
-
+import warnings
 import numpy as np
 from scipy import stats
 
 CONFIDENCE = 0.95
 RESAMPLES = 4000
 SEED = 0
-TAIL = 100.0 * (1.0 - CONFIDENCE) / 2.0
 MAX_STARTS_NEEDED = 1_000_000
 
 
-def bootstrap_ci(rows, statistic: Callable[[np.ndarray], float] | None = None) -> tuple[float, float] | None:
-    """95 % interval over resampled rows: of the mean of a 1-D sample (studentized, the default) or
-    of ``statistic`` (percentile) of rows [n, k] (paired columns). None for fewer than 2 rows."""
-    rows = np.asarray(rows, dtype=np.float64)
-    if len(rows) < 2:
+def sample_mean(values, axis=-1):
+    return np.mean(values, axis=axis)
+
+
+def ratio_of_sums(numerator, denominator, axis=-1):
+    """sum(a) / sum(b) over paired samples (the paper's normalisation: mean / oracle mean)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.sum(numerator, axis=axis) / np.sum(denominator, axis=axis)
+
+
+def bootstrap_ci(*samples, statistic=sample_mean) -> tuple[float, float] | None:
+    """95 % BCa interval of ``statistic(*samples, axis=...)`` (default: the mean of one sample); several
+    samples are paired, resampled start by start. None for fewer than 2 starts or no finite interval."""
+    samples = tuple(np.asarray(sample, dtype=np.float64) for sample in samples)
+    if len(samples[0]) < 2:
         return None
-    picks = np.random.default_rng(SEED).integers(0, len(rows), size=(RESAMPLES, len(rows)))
-    if statistic is not None:
-        values = np.array([statistic(rows[pick]) for pick in picks])
-        values = values[np.isfinite(values)]
-        if len(values) == 0:
-            return None
-        low, high = np.percentile(values, [TAIL, 100.0 - TAIL])
-        return float(low), float(high)
-    mean, error = rows.mean(), rows.std(ddof=1) / math.sqrt(len(rows))
-    if error == 0.0:
-        return float(mean), float(mean)
-    samples = rows[picks]
-    errors = samples.std(axis=1, ddof=1) / math.sqrt(len(rows))
-    keep = errors > 0
-    pivots = (samples.mean(axis=1)[keep] - mean) / errors[keep]
-    upper_pivot, lower_pivot = np.percentile(pivots, [100.0 - TAIL, TAIL])
-    return float(mean - upper_pivot * error), float(mean - lower_pivot * error)
-
-
-def ratio_of_means(pairs: np.ndarray) -> float:
-    """sum(a) / sum(b) of paired rows [n, 2] (the paper's normalisation: mean / oracle mean)."""
-    total = pairs[:, 1].sum()
-    return float(pairs[:, 0].sum() / total) if total else math.nan
+    point = float(statistic(*samples))
+    if all(np.allclose(sample, sample[0], rtol=1e-12, atol=0.0) for sample in samples):
+        return (point, point) if math.isfinite(point) else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = stats.bootstrap(samples, statistic, n_resamples=RESAMPLES, confidence_level=CONFIDENCE,
+                                 method="BCa", paired=True, vectorized=True, random_state=np.random.default_rng(SEED))
+    low, high = result.confidence_interval
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return None
+    return float(low), float(high)
 
 
 def mean_cell(values) -> dict:
@@ -72,10 +69,11 @@ def starts_needed(differences) -> int | None:
     mean, std = float(differences.mean()), float(differences.std(ddof=1))
     if mean == 0.0:
         return None
-    z = stats.norm.ppf(1.0 - TAIL / 100.0)
+    tail = (1.0 - CONFIDENCE) / 2.0
+    z = stats.norm.ppf(1.0 - tail)
     starts = max(2, math.ceil((z * std / abs(mean)) ** 2))
     while starts <= MAX_STARTS_NEEDED:
-        if stats.t.ppf(1.0 - TAIL / 100.0, starts - 1) * std / math.sqrt(starts) < abs(mean):
+        if stats.t.ppf(1.0 - tail, starts - 1) * std / math.sqrt(starts) < abs(mean):
             return starts
         starts += 1
     return None

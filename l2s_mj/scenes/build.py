@@ -21,7 +21,7 @@ from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose
 from l2s_mj.io import atomic_dir
 from l2s_mj.scenes import mjcf, voxels
-from l2s_mj.scenes.folders import check_target, folder_lock
+from l2s_mj.scenes.folders import carry_start_manifest, check_target, folder_lock
 from l2s_mj.scenes.hulls import MIN_HULL_THICKNESS, collision_hulls
 from l2s_mj.scenes.mesh import Part, box_projection_uv, obj_text, validate_mesh
 from l2s_mj.scenes.textures import png_bytes, sky_texture, texture_image, tile_metres
@@ -360,6 +360,7 @@ def _build(recipe: SceneRecipe, out_dir: Path, options: BuildOptions, cache_dir:
         (tmp / "recipe.json").write_text(json.dumps({"name": recipe.name, "seed": recipe.seed, **recipe.options}, indent=1, sort_keys=True) + "\n")
         progress(f"scene {recipe.name}: checking it with MuJoCo (compile, collision query, one frame)")
         _check_loads(recipe.name, tmp / "scene.xml", options.camera, owner)
+        carry_start_manifest(out_dir, tmp)
     return out_dir
 
 

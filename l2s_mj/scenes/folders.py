@@ -2,8 +2,10 @@
 
 A build replaces its output folder whole (``io.atomic_dir``), so it first checks that the folder
 is absent, empty, or holds only what this tool writes into a scene folder; anything else is
-replaced only with ``force``. The lock keeps two builds (or a build and an on-demand load) of
-one folder apart.
+replaced only with ``force``. The folder's start manifest (``START_MANIFEST``, written by the
+episode level's ``l2s starts``) is carried over into the rebuilt folder, never removed: its digest
+tells whether it still fits the rebuilt scene. The lock keeps two builds (or a build and an
+on-demand load, or a manifest being written) of one folder apart.
 """
 
 from __future__ import annotations
@@ -17,14 +19,17 @@ from pathlib import Path
 
 from l2s_mj.errors import L2SError
 
-OUTPUT_ENTRIES = frozenset({"scene.xml", "assets", "surface_voxels.npz", "scene.json", "README.md", "recipe.json"})
+START_MANIFEST = "starts.json"
+OUTPUT_ENTRIES = frozenset({"scene.xml", "assets", "surface_voxels.npz", "scene.json", "README.md", "recipe.json",
+                            START_MANIFEST})
 MAX_FOLDER_NAME = 200
 _HELD: dict[str, int] = {}
 
 
 def folder_scene(path: Path) -> dict | None:
     """``{"name", "generator"}`` of a folder that holds only this tool's scene output (a built scene,
-    or the committed README.md and recipe.json of a catalogue scene); None for any other folder."""
+    or the committed README.md, recipe.json and starts.json of a catalogue scene); None for any other
+    folder."""
     entries = {entry.name for entry in path.iterdir()}
     if not entries or not entries <= OUTPUT_ENTRIES:
         return None
@@ -64,6 +69,13 @@ def check_target(out_dir: Path, name: str, generator: str, force: bool = False, 
     if replace_same and owner["name"] == name and owner["generator"] == generator:
         return
     raise L2SError(f"scene {owner['name']!r} already exists at {out_dir}; pass --force to replace it")
+
+
+def carry_start_manifest(old_dir: Path, new_dir: Path) -> None:
+    """Copy ``old_dir``'s start manifest (if any) into the folder about to replace it."""
+    manifest = old_dir / START_MANIFEST
+    if manifest.is_file():
+        (new_dir / START_MANIFEST).write_bytes(manifest.read_bytes())
 
 
 @contextlib.contextmanager
