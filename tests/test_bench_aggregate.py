@@ -145,6 +145,7 @@ def test_bootstrap_interval_on_known_data():
     utility, oracle = np.array([50.0, 60.0, 80.0, 30.0]), np.array([100.0, 100.0, 120.0, 90.0])
     low, high = bootstrap_ci(utility, oracle, statistic=ratio_of_sums)
     assert low < utility.sum() / oracle.sum() < high and 0.25 < low and high < 0.75
+    assert bootstrap_ci(oracle, oracle, statistic=ratio_of_sums) == (1.0, 1.0), "the oracle against itself"
 
 
 def test_paired_differences_against_the_best_baseline():

@@ -41,7 +41,9 @@ def bootstrap_ci(*samples, statistic=sample_mean) -> tuple[float, float] | None:
     if len(samples[0]) < 2:
         return None
     point = float(statistic(*samples))
-    if all(np.allclose(sample, sample[0], rtol=1e-12, atol=0.0) for sample in samples):
+    keep = ~np.eye(len(samples[0]), dtype=bool)
+    leave_one_out = np.array([statistic(*(sample[row] for sample in samples)) for row in keep])
+    if np.allclose(leave_one_out, point, rtol=1e-12, atol=0.0):
         return (point, point) if math.isfinite(point) else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
