@@ -4,6 +4,7 @@ collisions, the MuJoCo check removing a bad folder, deterministic hulls, and fol
 import json
 import multiprocessing
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -284,3 +285,16 @@ def test_a_lone_triangle_with_texture_coordinates_is_split_for_mujoco(tmp_path):
     assert scene.meta["counts"]["split_single_triangles"] == 1
     assert "split in four" in (scene.dir / "README.md").read_text()
     assert mujoco.MjModel.from_xml_path(str(scene.xml_path)).nmesh == 2
+
+
+def test_a_catalogue_scene_whose_generator_has_another_name_rebuilds_over_its_committed_files(tmp_path):
+    from l2s_mj.scenes import build_scene
+
+    folder = tmp_path / "paris_small"
+    folder.mkdir()
+    committed = Path(__file__).resolve().parents[1] / "scenes_mjcf" / "paris_small"
+    for name in ("README.md", "recipe.json", "starts.json"):
+        (folder / name).write_bytes((committed / name).read_bytes())
+    build_scene("paris_small", folder, size=60.0, cache_dir=tmp_path / "hulls")
+    assert (folder / "scene.json").is_file() and (folder / "starts.json").read_bytes() == (committed / "starts.json").read_bytes()
+    build_scene("paris_small", folder, size=60.0, cache_dir=tmp_path / "hulls")

@@ -89,11 +89,8 @@ def build_scene(name: str, out_dir=None, seed: int | None = None, size: float | 
     """Build a catalogue scene (procedural or OSM) into ``out_dir`` (default scenes_mjcf/NAME), which
     must be absent or this scene's own earlier output unless ``force``."""
     from l2s_mj.scenes.build import build_recipe
-    from l2s_mj.scenes.folders import check_target
 
     out_dir = Path(out_dir) if out_dir is not None else SCENES_ROOT / name
-    if name in SCENE_NAMES:
-        check_target(out_dir, name, name, force)
     recipe = scene_recipe(name, seed=seed, size=size)
     cache = cache_dir if cache_dir is not None else SCENES_ROOT / ".cache" / "hulls"
     return build_recipe(recipe, out_dir, options, cache, force=force, progress=progress)
