@@ -298,3 +298,21 @@ def test_a_catalogue_scene_whose_generator_has_another_name_rebuilds_over_its_co
     build_scene("paris_small", folder, size=60.0, cache_dir=tmp_path / "hulls")
     assert (folder / "scene.json").is_file() and (folder / "starts.json").read_bytes() == (committed / "starts.json").read_bytes()
     build_scene("paris_small", folder, size=60.0, cache_dir=tmp_path / "hulls")
+
+
+def test_a_part_of_walls_only_gets_hulls_that_follow_its_concave_outline():
+    import shapely
+
+    from l2s_mj.scenes.hulls import extrusion_pieces
+
+    outline = np.array([[0, 0], [20, 0], [20, 8], [8, 8], [8, 20], [0, 20]], dtype=float)  # an L, no roof
+    vertices, faces = [], []
+    for a, b in zip(outline, np.roll(outline, -1, axis=0)):
+        base = len(vertices)
+        vertices += [[*a, 0.0], [*b, 0.0], [*b, 12.0], [*a, 12.0]]
+        faces += [[base, base + 1, base + 2], [base, base + 2, base + 3]]
+    pieces = extrusion_pieces(np.asarray(vertices), np.asarray(faces))
+    footprints = [shapely.MultiPoint(piece[:, :2]).convex_hull for piece in pieces]
+    assert any(f.contains(shapely.Point(4, 16)) for f in footprints) and any(f.contains(shapely.Point(16, 4)) for f in footprints)
+    assert not any(f.contains(shapely.Point(15, 15)) for f in footprints), "the notch of the L stays free"
+    assert all(np.isclose(piece[:, 2].max(), 12.0) for piece in pieces)

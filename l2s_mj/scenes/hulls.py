@@ -128,6 +128,8 @@ def extrusion_pieces(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray
     upward = normal[:, 2] > 0.3 * np.maximum(length, 1e-12)
     shadows = [Polygon(t[:, :2]) for t in tris[upward] if abs(Polygon(t[:, :2]).area) > 1e-6]
     if not shadows:
+        shadows = _enclosed_by_walls(tris)
+    if not shadows:
         return []
     footprint = shapely.unary_union(shadows).buffer(0.05, join_style="mitre").buffer(-0.05, join_style="mitre").simplify(0.1)
     bottom = float(vertices[:, 2].min())
@@ -141,6 +143,20 @@ def extrusion_pieces(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray
             top = float(vertices[near, 2].max()) if near.any() else float(vertices[:, 2].max())
             pieces.append(np.concatenate([np.column_stack([corners, np.full(len(corners), z)]) for z in (bottom, top)]))
     return pieces
+
+
+def _enclosed_by_walls(tris: np.ndarray) -> list:
+    """The ground regions that a part of walls only (no upward face) encloses: its triangles' edges
+    projected on the ground, snapped to 1 cm, polygonised (empty when the walls enclose nothing)."""
+    import shapely
+    from shapely.geometry import LineString
+
+    edges = np.round(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])[:, :, :2], 2)
+    edges = edges[np.any(edges[:, 0] != edges[:, 1], axis=1)]
+    if len(edges) == 0:
+        return []
+    lines = shapely.unary_union([LineString(edge) for edge in np.unique(edges, axis=0)])
+    return [polygon for polygon in shapely.polygonize(getattr(lines, "geoms", [lines])).geoms if polygon.area > 1e-6]
 
 
 def _fallback_hulls(vertices: np.ndarray, faces: np.ndarray, report: HullReport) -> list[np.ndarray]:
