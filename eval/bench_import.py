@@ -145,7 +145,7 @@ def main(argv=None) -> int:
     header = {"benchmark": "import", "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
               "command": " ".join(["python", "eval/bench_import.py", *(argv or sys.argv[1:])]),
               "per_row": "import_scene(PATH, NAME, **import_options); l2s explore --scene NAME --utility frontier --steps "
-                         f"{args.steps}", "note": "2-core Xeon shared with three other agents' jobs while measured"}
+                         f"{args.steps}", "load_average_at_end": [round(v, 2) for v in os.getloadavg()]}
     print(json.dumps(header)[:-1] + ', "rows": [\n  ' + ",\n  ".join(json.dumps(r) for r in rows) + "\n]}")
     return 0
 

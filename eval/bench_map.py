@@ -260,6 +260,8 @@ def bench_memory() -> dict:
 
 def main(argv=None) -> int:
     import l2s_mj.sensor  # noqa: F401  (picks the GL backend before mujoco is imported)
+
+    # isort: split
     import mujoco
 
     from l2s_mj.errors import L2SError

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from l2s_mj.episode import EpisodeConfig, Explorer, Trace, replay_efficiency, run_episode
-from l2s_mj.starts import GroundTruthOccupancy, start_poses
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.planning import PoseLattice
+from l2s_mj.starts import GroundTruthOccupancy, start_poses
 
 CAMERA = CameraSpec(160, 120)
 STEPS = 8

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.learning.dataset import DatasetManifest, ShardedDataset, read_shard
 from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+from l2s_mj.learning.dataset import DatasetManifest, ShardedDataset, read_shard
 
 CAMERA = CameraSpec(160, 120, 90.0)
 STEPS = 2

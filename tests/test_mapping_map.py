@@ -5,8 +5,21 @@ import pytest
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
-from l2s_mj.mapping import (FREE, OCCUPIED, UNKNOWN, Grid, SensorModel, VoxelMap, log_camera_frustum,
-                            frame_rays, log_map, map_nbytes, rays_from_depth, reduce_rays, stride_rays)
+from l2s_mj.mapping import (
+    FREE,
+    OCCUPIED,
+    UNKNOWN,
+    Grid,
+    SensorModel,
+    VoxelMap,
+    frame_rays,
+    log_camera_frustum,
+    log_map,
+    map_nbytes,
+    rays_from_depth,
+    reduce_rays,
+    stride_rays,
+)
 
 GRID = Grid((0.0, 0.0, 0.0), (20, 12, 10), 0.5)
 X = np.array([1.0, 0.0, 0.0])

@@ -5,8 +5,7 @@ import pytest
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose
-from l2s_mj.mapping import (Grid, VoxelMap, obs_surf, oracle_gain, oracle_gains, rays_from_depth,
-                            surface_mask)
+from l2s_mj.mapping import Grid, VoxelMap, obs_surf, oracle_gain, oracle_gains, rays_from_depth, surface_mask
 
 GRID = Grid((0.0, 0.0, 0.0), (30, 20, 12), 0.4)
 SPEC = CameraSpec(40, 30, 90.0)

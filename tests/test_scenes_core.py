@@ -1,7 +1,7 @@
 """Scenes: MJCF contract, free rig, hull contacts, exact surface voxels, determinism."""
 
-import numpy as np
 import mujoco
+import numpy as np
 import pytest
 import shapely
 

@@ -1,7 +1,7 @@
 """Scenes importer: every format, multi-part scenes, and each bad input (one line, exit 2, nothing written)."""
 
-import numpy as np
 import mujoco
+import numpy as np
 import pytest
 import trimesh
 

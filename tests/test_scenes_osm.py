@@ -1,7 +1,7 @@
 """Scenes from the sionna-rt OpenStreetMap data: crop, terrain, licence."""
 
-import numpy as np
 import mujoco
+import numpy as np
 import pytest
 
 from l2s_mj.errors import L2SError

@@ -12,10 +12,10 @@ import pytest
 import trimesh
 
 from l2s_mj.cli import main
-from l2s_mj.starts import start_poses
 from l2s_mj.errors import L2SError
 from l2s_mj.scenes import build, import_scene, load_scene
 from l2s_mj.scenes.build import BuildOptions
+from l2s_mj.starts import start_poses
 
 
 def _obj(path, vertices, faces):

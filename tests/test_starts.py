@@ -10,7 +10,13 @@ import pytest
 
 from l2s_mj.errors import L2SError
 from l2s_mj.starts import (
-    FirstView, StartManifest, collision_free_draws, informative_starts, make_manifest, read_manifest, start_pose,
+    FirstView,
+    StartManifest,
+    collision_free_draws,
+    informative_starts,
+    make_manifest,
+    read_manifest,
+    start_pose,
 )
 
 

@@ -11,8 +11,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from l2s_mj.benchmark.config import (NUMBER_SETTINGS, BenchConfig, number_settings, settings_difference,
-                                     settings_digest)
+from l2s_mj.benchmark.config import NUMBER_SETTINGS, BenchConfig, number_settings, settings_difference, settings_digest
 from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs, utility_provenance
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_text, clean_stale_temps, die_with_parent, output_dir, stop_pool

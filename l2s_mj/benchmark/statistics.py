@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import warnings
+
 import numpy as np
 from scipy import stats
 

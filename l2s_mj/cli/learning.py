@@ -96,10 +96,9 @@ def run_datagen_command(args) -> int:
 def run_train_command(args) -> int:
     import torch
 
+    from l2s_mj.episode import MAX_SEED
     from l2s_mj.learning.model import NetConfig
     from l2s_mj.learning.train import TrainConfig, train
-
-    from l2s_mj.episode import MAX_SEED
 
     for name, low, high in (("blocks", 1, 4), ("units", 1, 16), ("features", 1, 256), ("epochs", 1, 100_000),
                             ("patience", 1, 100_000), ("batch_size", 1, 65_536)):

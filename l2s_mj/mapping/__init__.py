@@ -21,9 +21,17 @@ C order, flat index ``(i * ny + j) * nz + k``):
 
 from l2s_mj.mapping.grid import Grid
 from l2s_mj.mapping.multiscale import MultiScaleConfig, multiscale_input
-from l2s_mj.mapping.reduction import (DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, RAY_BIN_STATISTICS,
-                                      binned_depth_rays, frame_rays, rays_from_depth, reduce_rays,
-                                      resolve_ray_bin_statistic, stride_rays)
+from l2s_mj.mapping.reduction import (
+    DEFAULT_RAY_BIN_DEG,
+    DEFAULT_RAY_BIN_STATISTIC,
+    RAY_BIN_STATISTICS,
+    binned_depth_rays,
+    frame_rays,
+    rays_from_depth,
+    reduce_rays,
+    resolve_ray_bin_statistic,
+    stride_rays,
+)
 from l2s_mj.mapping.rerun_log import log_camera_frustum, log_map
 from l2s_mj.mapping.sensor_model import SensorModel
 from l2s_mj.mapping.surface import obs_surf, oracle_gain, oracle_gains, surface_mask

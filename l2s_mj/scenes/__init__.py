@@ -1,8 +1,17 @@
 """Scenes: procedural and OpenStreetMap cities and imported meshes as MJCF scenes with a
 free-floating camera rig, collision hulls and ground-truth surface voxels."""
 
-from l2s_mj.scenes.scene import (SCENE_NAMES, SCENES_ROOT, Scene, build_scene, imported_names, load_scene, read_scene,
-                                 resolve_scene, scene_directory)
+from l2s_mj.scenes.scene import (
+    SCENE_NAMES,
+    SCENES_ROOT,
+    Scene,
+    build_scene,
+    imported_names,
+    load_scene,
+    read_scene,
+    resolve_scene,
+    scene_directory,
+)
 
 __all__ = ["SCENE_NAMES", "SCENES_ROOT", "Scene", "build_scene", "import_scene", "imported_names", "load_scene", "read_scene",
            "resolve_scene", "scene_directory"]

@@ -23,8 +23,8 @@ from 1 m up), a 1e-5 px sample offset is 0.3-1.2 mm; from the scenes' lowest cam
 from __future__ import annotations
 
 import atexit
-import importlib
 import functools
+import importlib
 import math
 from dataclasses import dataclass
 
