@@ -14,7 +14,6 @@ output scales up (the candidate set grows over an episode, so this is a lower bo
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -39,7 +38,7 @@ def cpu_seconds(job: tuple) -> float:
 def main(argv=None) -> int:
     from l2s_mj.benchmark import load_config
     from l2s_mj.benchmark.jobs import plan_jobs
-    from l2s_mj.io import atomic_write_text
+    from l2s_mj.io import atomic_write_json
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default="washington2")
@@ -68,9 +67,7 @@ def main(argv=None) -> int:
         "note": "noise cases scale the frontier noise/clean cost ratio to each utility; Table 1's held-out "
                 "datagen is not included",
     }
-    text = json.dumps(report, indent=1)
-    atomic_write_text(args.out, text + "\n")
-    print(text)
+    print(atomic_write_json(args.out, report))
     return 0
 
 

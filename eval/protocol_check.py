@@ -50,7 +50,7 @@ def check(results: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    from l2s_mj.io import atomic_write_text
+    from l2s_mj.io import atomic_write_json
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", nargs="*", type=Path, default=DEFAULT_RESULTS)
@@ -63,9 +63,7 @@ def main(argv=None) -> int:
         except (OSError, ValueError, KeyError) as error:
             print(f"protocol_check: {path}: not a benchmark results.json of this version ({error})", file=sys.stderr)
             return 2
-    text = json.dumps(report, indent=1)
-    atomic_write_text(args.out, text + "\n")
-    print(text)
+    print(atomic_write_json(args.out, report))
     return 0
 
 

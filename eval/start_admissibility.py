@@ -14,7 +14,6 @@ candidate with the same score). Prints JSON and writes it to ``--out``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -76,7 +75,7 @@ def scene_report(scene: str, draws: int, per_band: int, steps: int) -> dict:
 
 
 def main(argv=None) -> int:
-    from l2s_mj.io import atomic_write_text
+    from l2s_mj.io import atomic_write_json
     from l2s_mj.scenes import SCENE_NAMES
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -91,9 +90,7 @@ def main(argv=None) -> int:
               "scenes": {scene: scene_report(scene, args.draws,
                                              args.per_band if scene in args.oracle_scenes.split(",") else 0, args.steps)
                          for scene in args.scenes.split(",")}}
-    text = json.dumps(report, indent=1)
-    atomic_write_text(args.out, text + "\n")
-    print(text)
+    print(atomic_write_json(args.out, report))
     return 0
 
 

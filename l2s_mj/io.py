@@ -53,6 +53,13 @@ def atomic_write_text(path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def atomic_write_json(path, data) -> str:
+    """Write ``data`` as indented JSON (atomically); returns the text, for printing."""
+    text = json.dumps(data, indent=1)
+    atomic_write_text(path, text + "\n")
+    return text
+
+
 def process_alive(pid: int) -> bool:
     """Whether a process with this id exists on this machine."""
     try:
