@@ -1,0 +1,28 @@
+"""A refactor changes no number: a tiny benchmark over every utility, noise kind and Table 1 gives
+exactly the committed ``eval/results/refactor_guard.json`` (rewrite it with
+``python eval/refactor_guard.py --write`` only for a change that is meant to move numbers)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _guard_module():
+    spec = importlib.util.spec_from_file_location("refactor_guard", ROOT / "eval" / "refactor_guard.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_tiny_benchmark_numbers_equal_the_committed_ones():
+    guard = _guard_module()
+    committed = json.loads(guard.COMMITTED.read_text())
+    fresh = json.loads(json.dumps(guard.guard_numbers(), sort_keys=True))
+    assert fresh["config"] == committed["config"]
+    assert sorted(fresh["episodes"]) == sorted(committed["episodes"])
+    for key, episode in committed["episodes"].items():
+        assert fresh["episodes"][key] == episode, key
+    for key in ("spearman", *guard.CELL_KEYS):
+        assert fresh[key] == committed[key], key
