@@ -1,0 +1,99 @@
+"""``EpisodeConfig``: everything that determines an episode, type- and range-checked."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec
+from l2s_mj.starts import DEFAULT_START_POLICY
+
+MAX_STEPS = 100_000  # episode length t_e; far above the paper's 200, far below what exhausts memory
+MAX_SEED = 2**32 - 1  # numpy's and dm_control's RandomState bound
+MAX_IMAGE_SIDE = 4096
+MAX_START_INDEX = 10_000
+
+
+def _check_episode_values(config: "EpisodeConfig") -> None:
+    """Types and ranges of every EpisodeConfig value (one L2SError line naming the value)."""
+    from l2s_mj.errors import check_bool, check_float, check_int, check_str
+
+    if isinstance(config.scene, Path):
+        config.scene = str(config.scene)
+    config.scene = check_str(config.scene, "episode: scene")
+    config.utility = check_str(config.utility, "episode: utility", max_length=100)
+    config.noise = check_str(config.noise, "episode: noise", max_length=100)
+    config.steps = check_int(config.steps, "episode: steps", 0, MAX_STEPS)
+    config.seed = check_int(config.seed, "episode: seed", 0, MAX_SEED)
+    config.start_index = check_int(config.start_index, "episode: start_index", 0, MAX_START_INDEX)
+    config.utility_stride = check_int(config.utility_stride, "episode: utility_stride", 1, MAX_IMAGE_SIDE)
+    config.rerun_every = check_int(config.rerun_every, "episode: rerun_every", 1)
+    config.max_visits = check_int(config.max_visits, "episode: max_visits", 1)
+    config.lazy = check_bool(config.lazy, "episode: lazy")
+    config.rerun_mesh = check_bool(config.rerun_mesh, "episode: rerun_mesh")
+    config.clear_box_m = check_float(config.clear_box_m, "episode: clear_box_m", 0.0)
+    config.collision_box_m = check_float(config.collision_box_m, "episode: collision_box_m", 0.0, open_low=True)
+    config.ray_bin_deg = check_float(config.ray_bin_deg, "episode: ray_bin_deg", 0.0, 90.0, open_low=True)
+    if not isinstance(config.camera, CameraSpec):
+        raise L2SError(f"episode: camera must be a CameraSpec, got {type(config.camera).__name__}")
+    check_int(config.camera.width, "episode: camera width", 1, MAX_IMAGE_SIDE)
+    check_int(config.camera.height, "episode: camera height", 1, MAX_IMAGE_SIDE)
+    check_float(config.camera.hfov_deg, "episode: camera hfov_deg", 0.0, 180.0, open_low=True)
+    for name in ("rerun_path", "checkpoint"):
+        value = getattr(config, name)
+        if value is not None:
+            setattr(config, name, check_str(str(value) if isinstance(value, Path) else value, f"episode: {name}"))
+    config.device = check_str(config.device, "episode: device", max_length=100)
+    config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
+
+
+@dataclass
+class EpisodeConfig:
+    """Everything that determines an episode; the same config gives the same trace."""
+
+    scene: str
+    utility: str
+    steps: int = 200
+    seed: int = 0
+    noise: str = "none"
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    utility_stride: int = 8
+    ray_bin_deg: float | None = None  # None: the mapping room's DEFAULT_RAY_BIN_DEG
+    ray_bin_statistic: str | None = None  # the ray kept per bin, "median" or "min"; None: the mapping room's default
+    lazy: bool = True
+    rerun_path: str | None = None
+    rerun_every: int = 1  # log the map at most every k steps (1: whenever it changes)
+    checkpoint: str | None = None
+    device: str = "cpu"
+    start_index: int = 0
+    starts: str = DEFAULT_START_POLICY  # start policy: "manifest", "informative" or "uniform" (l2s_mj.starts)
+    clear_box_m: float = 6.0
+    collision_box_m: float = 1.0
+    max_visits: int = 2
+    render_backend: str = "render"
+    rerun_mesh: bool = True
+    rerun_oracle: bool = False  # also log the oracle's scores of the candidates (never used to choose)
+
+    def __post_init__(self):
+        if isinstance(self.camera, dict):
+            self.camera = CameraSpec(**self.camera)
+        if self.ray_bin_deg is None:
+            from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG
+
+            self.ray_bin_deg = DEFAULT_RAY_BIN_DEG
+        _check_episode_values(self)
+        from l2s_mj.mapping import resolve_ray_bin_statistic
+
+        self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
+        if self.utility_stride < 1 or self.rerun_every < 1:
+            raise L2SError("episode: utility_stride and rerun_every must be >= 1")
+        from l2s_mj.sensor import SENSOR_NOISES
+
+        if self.noise not in SENSOR_NOISES:
+            raise L2SError(f"noise level {self.noise!r}: unknown (choose from {', '.join(SENSOR_NOISES)})")
+
+    def to_dict(self) -> dict:
+        values = asdict(self)
+        values["camera"] = asdict(self.camera)
+        return values

@@ -1,0 +1,111 @@
+"""``Trace``: a finished episode's poses, ObsSurf curve and timings, and its JSON form."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from l2s_mj.errors import L2SError
+
+TRACE_VERSION = 2
+
+
+@dataclass
+class Trace:
+    """A finished episode: per step t = 0..T the pose, ObsSurf(M_t), candidate count, phase times."""
+
+    scene: str
+    scene_fingerprint: str
+    utility: str
+    seed: int
+    start_index: int
+    noise: str
+    config: dict
+    poses: np.ndarray
+    obs_surf: np.ndarray
+    candidate_counts: np.ndarray
+    phase_times: dict
+    collision_steps: list
+    lazy: dict
+    surface_voxels: int
+    wall_seconds: float = 0.0
+
+    @property
+    def efficiency(self) -> float:
+        """sum_t ObsSurf(M_t), the paper's (unnormalised) exploration efficiency."""
+        return float(np.sum(self.obs_surf))
+
+    @property
+    def coverage(self) -> np.ndarray:
+        """C_t = ObsSurf(M_t) / |Surf|, the fraction of the ground-truth surface observed (0-1)."""
+        return np.asarray(self.obs_surf, dtype=np.float64) / max(int(self.surface_voxels), 1)
+
+    @property
+    def plateau_steps(self) -> list:
+        """Steps on which every active candidate had the same score (the planner's tie-break chose)."""
+        return list(self.lazy.get("plateau_steps", []))
+
+    @property
+    def collisions(self) -> int:
+        return len(self.collision_steps)
+
+    @property
+    def lazy_savings(self) -> int:
+        return int(self.lazy.get("saved", 0))
+
+    def to_json(self) -> str:
+        return json.dumps({
+            "version": TRACE_VERSION,
+            "scene": self.scene,
+            "scene_fingerprint": self.scene_fingerprint,
+            "utility": self.utility,
+            "seed": self.seed,
+            "start_index": self.start_index,
+            "noise": self.noise,
+            "config": self.config,
+            "steps": len(self.poses) - 1,
+            "poses": np.asarray(self.poses).tolist(),
+            "obs_surf": np.asarray(self.obs_surf).tolist(),
+            "efficiency": self.efficiency,
+            "candidate_counts": np.asarray(self.candidate_counts).tolist(),
+            "phase_times": {k: list(map(float, v)) for k, v in self.phase_times.items()},
+            "collisions": self.collisions,
+            "collision_steps": list(self.collision_steps),
+            "lazy": self.lazy,
+            "surface_voxels": int(self.surface_voxels),
+            "wall_seconds": self.wall_seconds,
+        }, indent=1)
+
+    @classmethod
+    def from_json(cls, text: str, source: str = "trace") -> "Trace":
+        try:
+            data = json.loads(text)
+            poses = np.asarray(data["poses"], dtype=np.float64)
+            obs_surf = np.asarray(data["obs_surf"], dtype=np.float64)
+            trace = cls(
+                scene=str(data["scene"]), scene_fingerprint=str(data["scene_fingerprint"]),
+                utility=str(data["utility"]), seed=int(data["seed"]),
+                start_index=int(data["start_index"]), noise=str(data["noise"]),
+                config=dict(data["config"]), poses=poses, obs_surf=obs_surf,
+                candidate_counts=np.asarray(data["candidate_counts"], dtype=np.int64),
+                phase_times={k: list(v) for k, v in data["phase_times"].items()},
+                collision_steps=list(data["collision_steps"]), lazy=dict(data["lazy"]),
+                surface_voxels=int(data["surface_voxels"]), wall_seconds=float(data.get("wall_seconds", 0.0)),
+            )
+            steps = int(data["steps"])
+        except (ValueError, KeyError, TypeError, AttributeError) as error:
+            raise L2SError(f"{source}: truncated or not an l2s trace ({type(error).__name__}: {error})") from None
+        if poses.ndim != 2 or poses.shape != (steps + 1, 6) or obs_surf.shape != (steps + 1,):
+            raise L2SError(f"{source}: truncated trace (expected {steps + 1} poses and ObsSurf values)")
+        return trace
+
+    @classmethod
+    def load(cls, path) -> "Trace":
+        try:
+            text = Path(path).read_text()
+        except OSError as error:
+            raise L2SError(f"trace {path}: cannot read ({error.strerror})") from None
+        return cls.from_json(text, source=f"trace {path}")
