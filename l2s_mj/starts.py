@@ -27,12 +27,13 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from l2s_mj.errors import L2SError
-from l2s_mj.geometry import CameraSpec, Pose
+from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import atomic_write_text
 from l2s_mj.planning import YAW_STEP_DEG, PoseLattice, within_bounds
 from l2s_mj.planning.lattice import YAW_STEPS
@@ -128,25 +129,23 @@ class FirstView:
     def __init__(self, scene, camera: CameraSpec = CRITERION_CAMERA):
         import mujoco
 
-        from l2s_mj.mapping import Grid, VoxelMap
-        from l2s_mj.sensor import DepthCamera
+        from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, Grid, VoxelMap, frame_rays
+        from l2s_mj.sensor import Sensor
 
         model = mujoco.MjModel.from_xml_path(str(scene.xml_path))
-        self.camera = DepthCamera(model, camera)
+        reduce = partial(frame_rays, bin_deg=DEFAULT_RAY_BIN_DEG, statistic=DEFAULT_RAY_BIN_STATISTIC)
+        self.sensor = Sensor(model, camera, reduce=reduce)
         grid = Grid.from_scene(scene)
         self.map = VoxelMap(grid, n_levels=1)
         self.surface = np.zeros(grid.size, dtype=bool)
         self.surface[scene.surface_flat] = True
 
     def surface_voxels(self, pose) -> int:
-        from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, frame_rays
-
-        frame = self.camera.render(Pose.from_array(pose))
-        rays = frame_rays(frame, DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC)
+        rays = self.sensor.reduce(self.sensor.truth(pose))
         return int(self.surface[self.map.observed_voxels(rays).flat].sum())
 
     def close(self) -> None:
-        self.camera.close()
+        self.sensor.close()
 
 
 @dataclass

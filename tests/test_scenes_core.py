@@ -8,7 +8,7 @@ import shapely
 from l2s_mj.geometry import CameraSpec, Pose
 from l2s_mj.scenes import build_scene, load_scene
 from l2s_mj.scenes.build import BuildOptions, SceneRecipe, build_recipe
-from l2s_mj.scenes.mjcf import rig_quaternion
+from l2s_mj.scenes.rig import rig_quaternion
 from l2s_mj.scenes.shapes import make_part, prism
 
 

@@ -108,7 +108,7 @@ def test_raycast_sees_visual_geoms_outside_their_hulls(blocks_model):
 
 
 def test_rig_quaternion_is_the_pose_rotation():
-    from l2s_mj.sensor import rig_quaternion
+    from l2s_mj.scenes.rig import rig_quaternion
 
     rng = np.random.default_rng(0)
     for yaw, pitch, roll in rng.uniform(-360, 360, (200, 3)):
@@ -218,25 +218,54 @@ def test_sensor_check_on_a_small_scene(tmp_path):
     assert len(flagged["pose_problems"]) == 2
 
 
-def test_ray_source_is_seeded_and_strided(blocks_model):
-    from l2s_mj.sensor import depth_rays
+def test_sensor_is_seeded_and_reduced(blocks_model):
+    from l2s_mj.sensor import Sensor
 
     poses = [Pose(0, 0, 3, 10), Pose(1, 0, 3, 20)]
-    first = depth_rays(blocks_model, SMALL, noise="medium", stride=2, seed=5)
-    second = depth_rays(blocks_model, SMALL, noise="medium", stride=2, seed=5)
-    other = depth_rays(blocks_model, SMALL, noise="medium", stride=2, seed=6)
-    for pose in poses:
-        a, b, c = first(pose), second(pose), other(pose)
-        assert len(a) == 80 * 60
-        assert np.array_equal(a.ranges, b.ranges, equal_nan=True)
-        assert not np.array_equal(a.ranges, c.ranges, equal_nan=True)
-        np.testing.assert_allclose(np.linalg.norm(a.directions, axis=1), 1.0, rtol=1e-6)
-        assert 0.35 < np.isnan(a.ranges).mean() < 0.45
-    stereo = depth_rays(blocks_model, SMALL, noise="stereo", stride=4)(poses[0])
-    truth = depth_rays(blocks_model, SMALL, stride=4)(poses[0])
+    strided = lambda frame: frame.to_rays(2)  # noqa: E731
+    with Sensor(blocks_model, SMALL, noise="medium", reduce=strided) as sensor:
+        for step, pose in enumerate(poses):
+            a, b, c = sensor.rays(pose, [5, step]), sensor.rays(pose.as_array(), [5, step]), sensor.rays(pose, [6, step])
+            assert len(a) == 80 * 60
+            assert np.array_equal(a.ranges, b.ranges, equal_nan=True)
+            assert not np.array_equal(a.ranges, c.ranges, equal_nan=True)
+            np.testing.assert_allclose(np.linalg.norm(a.directions, axis=1), 1.0, rtol=1e-6)
+            assert 0.35 < np.isnan(a.ranges).mean() < 0.45
+            assert not sensor.truth(pose).dropped.any() and 0.35 < sensor.frame(pose, 1).dropped.mean() < 0.45
+    every_fourth = lambda frame: frame.to_rays(4)  # noqa: E731
+    with Sensor(blocks_model, SMALL, backend="raycast", noise="stereo", reduce=every_fourth) as stereo:
+        assert stereo.camera.backend == "render"
+        frame = stereo.frame(poses[0], 0)
+        assert frame.stereo_pair is not None and frame.stereo_pair[0].shape == (SMALL.height, SMALL.width, 3)
+        rays, truth = stereo.reduce(frame), every_fourth(stereo.truth(poses[0]))
     far_or_sky = truth.no_return | (np.nan_to_num(truth.ranges, nan=np.inf) > 50.0)
-    assert len(stereo) == 40 * 30 and (stereo.no_return & ~far_or_sky).mean() <= 0.005
-    with pytest.raises(L2SError, match="unknown noise"):
-        depth_rays(blocks_model, SMALL, noise="fog")
-    for source in (first, second, other):
-        source.close()
+    assert len(rays) == 40 * 30 and (rays.no_return & ~far_or_sky).mean() <= 0.005
+    with Sensor(blocks_model, SMALL) as clean:
+        assert len(clean.rays(poses[0], 0)) == SMALL.width * SMALL.height
+        assert clean.frame(poses[0], 0).stereo_pair is None
+    for bad in ("fog", None, ["none"]):
+        with pytest.raises(L2SError, match="noise .*unknown"):
+            Sensor(blocks_model, SMALL, noise=bad)
+
+
+def test_a_new_noise_kind_is_one_registry_entry(blocks_model, monkeypatch):
+    from l2s_mj.episode import EpisodeConfig
+    from l2s_mj.sensor import NOISES, DepthNoise, Sensor
+
+    class Halved(DepthNoise):
+        backend = "raycast"
+
+        def bind(self, camera):
+            def measure(pose, rng):
+                frame = camera.render(pose)
+                frame.planar *= 0.5
+                return frame
+            return measure
+
+    monkeypatch.setitem(NOISES, "halved", Halved())
+    pose = Pose(0, 0, 3, 10)
+    with Sensor(blocks_model, SMALL, noise="halved") as halved, Sensor(blocks_model, SMALL) as clean:
+        assert halved.camera.backend == "raycast"
+        np.testing.assert_allclose(halved.frame(pose, 0).planar, 0.5 * halved.truth(pose).planar, rtol=1e-6)
+        np.testing.assert_allclose(halved.truth(pose).planar, clean.truth(pose).planar, atol=2e-3)
+    assert EpisodeConfig(scene="default", utility="frontier", noise="halved").noise == "halved"

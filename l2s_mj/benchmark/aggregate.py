@@ -13,6 +13,7 @@ from collections import defaultdict
 import numpy as np
 
 from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, paired_difference, ratio_of_sums
+from l2s_mj.sensor.noises import NOISE_FREE
 
 PHASES = ("render", "integrate", "score", "select")
 NOT_BASELINES = ("oracle", "learned", "random")
@@ -30,7 +31,7 @@ def _clean_by_start(results: list[dict]) -> dict:
     """{scene: {utility: {start_index: result}}} of the noise-free episodes."""
     table = defaultdict(lambda: defaultdict(dict))
     for result in results:
-        if result["noise"] == "none":
+        if result["noise"] == NOISE_FREE:
             table[result["scene"]][result["utility"]][result["start_index"]] = result
     return table
 
@@ -152,7 +153,7 @@ def oracle_check(results: list[dict]) -> dict:
 def timing_table(results: list[dict]) -> dict:
     """Per utility: mean seconds per step, total and per phase, over all noise-free episodes (the
     step's interval over episodes)."""
-    clean = [r for r in results if r["noise"] == "none"]
+    clean = [r for r in results if r["noise"] == NOISE_FREE]
     table = {}
     for (utility,), group in sorted(_by(clean, "utility").items()):
         phases = {phase: float(np.mean([r["phase_times"].get(phase, 0.0) for r in group])) for phase in PHASES}
@@ -165,9 +166,9 @@ def timing_table(results: list[dict]) -> dict:
 def noise_table(results: list[dict]) -> dict:
     """Per noise case and utility: efficiency of the noisy run's viewpoints replayed with true depth,
     divided by the noise-free run from the same start (mean over scenes and episodes)."""
-    clean = {(r["scene"], r["utility"], r["start_index"]): r["efficiency"] for r in results if r["noise"] == "none"}
+    clean = {(r["scene"], r["utility"], r["start_index"]): r["efficiency"] for r in results if r["noise"] == NOISE_FREE}
     table = defaultdict(dict)
-    for (noise, utility), group in sorted(_by([r for r in results if r["noise"] != "none"], "noise", "utility").items()):
+    for (noise, utility), group in sorted(_by([r for r in results if r["noise"] != NOISE_FREE], "noise", "utility").items()):
         ratios = [
             r["replay_efficiency"] / clean[(r["scene"], r["utility"], r["start_index"])]
             for r in group
@@ -186,7 +187,7 @@ def noise_table(results: list[dict]) -> dict:
 def obs_surf_curves(results: list[dict]) -> dict:
     """Per scene and utility: mean and std of ObsSurf(M_t) over episodes (noise-free), per step."""
     curves = defaultdict(dict)
-    for (scene, utility), group in sorted(_by([r for r in results if r["noise"] == "none"], "scene", "utility").items()):
+    for (scene, utility), group in sorted(_by([r for r in results if r["noise"] == NOISE_FREE], "scene", "utility").items()):
         values = np.array([r["obs_surf"] for r in group], dtype=np.float64)
         curves[scene][utility] = {"mean": values.mean(axis=0).tolist(), "std": values.std(axis=0).tolist()}
     return dict(curves)

@@ -13,7 +13,6 @@ from pathlib import Path
 from l2s_mj.errors import L2SError, check_bool, check_float, check_int, check_str
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
-NOISE_LEVELS = ("none", "low", "medium", "high", "very_high", "stereo")
 
 
 @dataclass(frozen=True)
@@ -165,9 +164,12 @@ def _validate(config: BenchConfig, source: str) -> None:
     missing = sorted(set(config.noise_utilities) - set(config.utilities))
     if missing:
         raise L2SError(f"config {source}: noise utility {missing[0]!r} is not among the utilities")
+    from l2s_mj.sensor.noises import NOISE_FREE, NOISES
+
     for level in config.noise_levels:
-        if level not in NOISE_LEVELS or level == "none":
-            raise L2SError(f"config {source}: unknown noise level {level!r}")
+        if level not in NOISES or level == NOISE_FREE:
+            raise L2SError(f"config {source}: unknown noise level {level!r} (choose from "
+                           f"{', '.join(name for name in NOISES if name != NOISE_FREE)})")
     if "oracle" not in config.utilities:
         raise L2SError(f"config {source}: utilities must include 'oracle' (efficiency is normalised by it)")
     if config.noise_episodes is not None and not config.noise_episodes <= config.episodes:

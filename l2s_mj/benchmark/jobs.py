@@ -11,6 +11,7 @@ from pathlib import Path
 import l2s_mj
 from l2s_mj.benchmark.config import BenchConfig
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
+from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.utilities.registry import UTILITIES
 
 EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "starts")
@@ -21,11 +22,11 @@ class EpisodeJob:
     scene: str
     utility: str
     start_index: int
-    noise: str = "none"
+    noise: str = NOISE_FREE
 
     @property
     def label(self) -> str:
-        return self.utility if self.noise == "none" else f"{self.utility}.{self.noise}"
+        return self.utility if self.noise == NOISE_FREE else f"{self.utility}.{self.noise}"
 
     def folder(self, out_dir: Path) -> Path:
         return Path(out_dir) / "episodes" / Path(self.scene).name / self.label / str(self.start_index)

@@ -15,6 +15,7 @@ from l2s_mj.benchmark.config import NUMBER_SETTINGS, BenchConfig, number_setting
 from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs, utility_provenance
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_text, clean_stale_temps, die_with_parent, output_dir, stop_pool
+from l2s_mj.sensor.noises import NOISE_FREE
 
 RESULT_FILE = "result.json"
 RESULTS_FILE = "results.json"
@@ -71,7 +72,7 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         "collisions": int(trace.collisions),
         "lazy_savings": int(trace.lazy_savings),
     }
-    if job.noise != "none":
+    if job.noise != NOISE_FREE:
         result["replay_efficiency"] = float(replay_efficiency(trace))
     atomic_write_text(folder / RESULT_FILE, json.dumps(result))
     return result

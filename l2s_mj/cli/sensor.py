@@ -53,7 +53,7 @@ def run_check(args) -> int:
     from l2s_mj.geometry import Pose
     from l2s_mj.scenes import load_scene
     from l2s_mj.sensor.check import DEFAULT_RESOLUTIONS, parse_resolution, sensor_check
-    from l2s_mj.sensor.noise import NOISE_LEVELS
+    from l2s_mj.sensor.noises import NOISE_LEVELS
 
     check_int(args.poses, "--poses", 1, MAX_POSES)
     check_int(args.seed, "--seed", 0, MAX_SEED)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec
+from l2s_mj.sensor.noises import NOISE_FREE, noise_kind
 from l2s_mj.starts import DEFAULT_START_POLICY
 
 MAX_STEPS = 100_000  # episode length t_e; far above the paper's 200, far below what exhausts memory
@@ -56,7 +57,7 @@ class EpisodeConfig:
     utility: str
     steps: int = 200
     seed: int = 0
-    noise: str = "none"
+    noise: str = NOISE_FREE
     camera: CameraSpec = field(default_factory=CameraSpec)
     utility_stride: int = 8
     ray_bin_deg: float | None = None  # None: the mapping room's DEFAULT_RAY_BIN_DEG
@@ -88,10 +89,7 @@ class EpisodeConfig:
         self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
         if self.utility_stride < 1 or self.rerun_every < 1:
             raise L2SError("episode: utility_stride and rerun_every must be >= 1")
-        from l2s_mj.sensor import SENSOR_NOISES
-
-        if self.noise not in SENSOR_NOISES:
-            raise L2SError(f"noise level {self.noise!r}: unknown (choose from {', '.join(SENSOR_NOISES)})")
+        noise_kind(self.noise)
 
     def to_dict(self) -> dict:
         values = asdict(self)

@@ -8,13 +8,14 @@ from l2s_mj.episode.config import EpisodeConfig
 from l2s_mj.episode.trace import Trace
 from l2s_mj.episode.world import World
 from l2s_mj.errors import L2SError
+from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.starts import scene_fingerprint
 
 
 def replay(trace: Trace, scene: str | None = None) -> np.ndarray:
     """ObsSurf(M_t) of the trace's viewpoints re-integrated with noise-free depth."""
     config_values = dict(trace.config)
-    config_values.update(noise="none", rerun_path=None)
+    config_values.update(noise=NOISE_FREE, rerun_path=None)
     if scene is not None:
         config_values["scene"] = scene
     try:
@@ -29,7 +30,7 @@ def replay(trace: Trace, scene: str | None = None) -> np.ndarray:
         world.reset_map(trace.poses[0])
         curve = []
         for step, pose in enumerate(trace.poses):
-            _, rays, _ = world.measure(pose, step, noise="none")
+            _, rays, _ = world.measure(pose, step)
             world.integrate(rays)
             curve.append(world.obs_surf())
         return np.asarray(curve)

@@ -1,19 +1,18 @@
-"""``World``: a scene, its depth camera (with the noise level), the map and the rig collision check."""
+"""``World``: a scene, its sensor (with the noise kind), the map and the rig collision check."""
 
 from __future__ import annotations
 
 import time
 from collections import OrderedDict
+from functools import partial
 
 import numpy as np
 
 from l2s_mj.episode.config import EpisodeConfig
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import Pose
+from l2s_mj.scenes.rig import HULL_GROUP, RIG_GEOM, RIG_JOINT, place_rig
 
-RIG_GEOM = "rig_box"
-RIG_JOINT = "rig_joint"
-HULL_GROUP = 3
 GROUND_TRUTH_CACHE = 1024
 
 
@@ -36,11 +35,7 @@ class RigCollision:
 
     def place(self, data, pose) -> None:
         """Set the rig's free joint to ``pose`` (the rig body frame is the RDF camera frame)."""
-        pose = Pose.from_array(pose)
-        quat = np.zeros(4)
-        self._mujoco.mju_mat2Quat(quat, pose.rotation().reshape(-1))
-        data.qpos[self.qpos_address:self.qpos_address + 3] = pose.position
-        data.qpos[self.qpos_address + 3:self.qpos_address + 7] = quat
+        place_rig(data.qpos, self.qpos_address, Pose.from_array(pose))
 
     def contacts(self, pose) -> int:
         """Number of penetrating contacts between the rig box and a hull at ``pose``."""
@@ -56,7 +51,7 @@ class RigCollision:
 
 
 class World:
-    """A scene, its depth camera (with the noise level), the map and the rig collision check.
+    """A scene, its sensor (with the noise kind), the map and the rig collision check.
 
     ``map`` exists after ``reset_map(start_pose)``.
     """
@@ -64,16 +59,15 @@ class World:
     def __init__(self, config: EpisodeConfig, model=None):
         import mujoco
 
-        from l2s_mj.mapping import Grid
+        from l2s_mj.mapping import Grid, frame_rays
         from l2s_mj.scenes import load_scene
-        from l2s_mj.sensor import DepthCamera, StereoDepth
+        from l2s_mj.sensor import Sensor
 
         self.config = config
         self.scene = load_scene(config.scene)
         self.model = model if model is not None else mujoco.MjModel.from_xml_path(str(self.scene.xml_path))
-        backend = "render" if config.noise == "stereo" else config.render_backend
-        self.camera = DepthCamera(self.model, config.camera, backend=backend)
-        self.stereo = StereoDepth(self.camera) if config.noise == "stereo" else None
+        reduce = partial(frame_rays, bin_deg=config.ray_bin_deg, statistic=config.ray_bin_statistic)
+        self.sensor = Sensor(self.model, config.camera, config.render_backend, config.noise, reduce)
         self.stereo_pair = None
         self.rig = RigCollision(self.model)
         self.grid = Grid.from_scene(self.scene)
@@ -87,29 +81,14 @@ class World:
         self.map = VoxelMap(self.grid)
         self.map.clear_box(np.asarray(start_pose[:3], float), self.config.clear_box_m)
 
-    def measure(self, pose, step: int, noise: str | None = None):
-        """Render depth at ``pose`` (with noise), reduce it to rays; returns (frame, rays, seconds)."""
-        from l2s_mj.sensor import apply_noise
-
-        noise = self.config.noise if noise is None else noise
+    def measure(self, pose, step: int):
+        """Measure at ``pose`` (noise seeded by episode seed, start index and ``step``) and reduce
+        the frame to rays; returns (frame, rays, seconds)."""
         start = time.perf_counter()
-        self.stereo_pair = None
-        if noise == "stereo":
-            self.stereo_pair = self.camera.render_stereo(Pose.from_array(pose))
-            frame = self.stereo.depth_from_pair(*self.stereo_pair, Pose.from_array(pose))
-        else:
-            frame = self.camera.render(Pose.from_array(pose))
-        if noise not in ("none", "stereo"):
-            rng = np.random.default_rng([self.config.seed, self.config.start_index, step])
-            frame = apply_noise(frame, noise, seed=rng)
-        rays = self.reduce(frame)
+        frame = self.sensor.frame(pose, [self.config.seed, self.config.start_index, step])
+        self.stereo_pair = frame.stereo_pair
+        rays = self.sensor.reduce(frame)
         return frame, rays, time.perf_counter() - start
-
-    def reduce(self, frame):
-        """The rays a depth frame inserts into the map (the configured ray reduction)."""
-        from l2s_mj.mapping import frame_rays
-
-        return frame_rays(frame, self.config.ray_bin_deg, self.config.ray_bin_statistic)
 
     def ground_truth_rays(self, pose):
         """Noise-free rays measured at ``pose`` (a Pose or [6]; the oracle's and datagen's ray source).
@@ -121,7 +100,7 @@ class World:
         key = pose.as_array().tobytes()
         rays = self._ground_truth_cache.get(key)
         if rays is None:
-            rays = self.reduce(self.camera.render(pose))
+            rays = self.sensor.reduce(self.sensor.truth(pose))
             self._ground_truth_cache[key] = rays
             if len(self._ground_truth_cache) > GROUND_TRUTH_CACHE:
                 self._ground_truth_cache.popitem(last=False)
@@ -143,4 +122,4 @@ class World:
         return self.map.collides(np.asarray(positions, float), size=self.config.collision_box_m)
 
     def close(self) -> None:
-        self.camera.close()
+        self.sensor.close()

@@ -24,6 +24,7 @@ from l2s_mj.scenes import mjcf, voxels
 from l2s_mj.scenes.folders import carry_start_manifest, check_target, folder_lock
 from l2s_mj.scenes.hulls import MIN_HULL_THICKNESS, collision_hulls
 from l2s_mj.scenes.mesh import Part, box_projection_uv, obj_text, validate_mesh
+from l2s_mj.scenes.rig import RIG_BODY, RIG_GEOM
 from l2s_mj.scenes.textures import png_bytes, sky_texture, texture_image, tile_metres
 
 BUILDER_VERSION = 4
@@ -34,7 +35,7 @@ XY_MARGIN = 2.0
 GROUND_LAYERS = 2
 RIG_CLEARANCE = 1.0
 HFIELD_CELL = 1.0
-RESERVED_NAMES = frozenset({"ground", "terrain", "terrain_collision", "rig", "rig_box"})
+RESERVED_NAMES = frozenset({"ground", "terrain", "terrain_collision", RIG_BODY, RIG_GEOM})
 MAX_PART_NAME = 80
 
 

@@ -9,6 +9,21 @@ import mujoco
 import numpy as np
 
 from l2s_mj.geometry import CameraSpec, Pose
+from l2s_mj.scenes.rig import (
+    DEPTH_CAMERA,
+    GROUND_GROUP,
+    HULL_GROUP,
+    LEFT_CAMERA,
+    RIG_BODY,
+    RIG_BOX_HALF_SIZE,
+    RIG_GEOM,
+    RIG_GROUP,
+    RIG_JOINT,
+    RIGHT_CAMERA,
+    STEREO_BASELINE,
+    VISUAL_GROUP,
+    rig_quaternion,
+)
 
 NEAR_M = 0.1
 FAR_M = 400.0
@@ -20,7 +35,7 @@ class VisualGeom:
     name: str
     mesh_file: str
     material: str
-    group: int = 1
+    group: int = VISUAL_GROUP
 
 
 def _number(value: float) -> str:
@@ -32,21 +47,18 @@ def _fmt(values) -> str:
     return " ".join(_number(float(v)) for v in np.ravel(values))
 
 
-def rig_quaternion(pose: Pose) -> np.ndarray:
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, pose.rotation().reshape(-1))
-    return quat
-
-
 def rig_xml(pose: Pose, camera: CameraSpec) -> str:
     fovy = f"{camera.vfov_deg:.6f}"
+    half = _number(0.5 * STEREO_BASELINE)
+    box = _fmt([RIG_BOX_HALF_SIZE] * 3)
     return "\n".join([
-        f'    <body name="rig" pos="{_fmt(pose.position)}" quat="{_fmt(rig_quaternion(pose))}">',
-        '      <freejoint name="rig_joint"/>',
-        f'      <camera name="depth_cam" pos="0 0 0" quat="0 1 0 0" fovy="{fovy}"/>',
-        f'      <camera name="left_cam" pos="-0.25 0 0" quat="0 1 0 0" fovy="{fovy}"/>',
-        f'      <camera name="right_cam" pos="0.25 0 0" quat="0 1 0 0" fovy="{fovy}"/>',
-        '      <geom name="rig_box" type="box" size="0.5 0.5 0.5" group="4" contype="2" conaffinity="1" rgba="1 0.5 0 0.4"/>',
+        f'    <body name="{RIG_BODY}" pos="{_fmt(pose.position)}" quat="{_fmt(rig_quaternion(pose))}">',
+        f'      <freejoint name="{RIG_JOINT}"/>',
+        f'      <camera name="{DEPTH_CAMERA}" pos="0 0 0" quat="0 1 0 0" fovy="{fovy}"/>',
+        f'      <camera name="{LEFT_CAMERA}" pos="-{half} 0 0" quat="0 1 0 0" fovy="{fovy}"/>',
+        f'      <camera name="{RIGHT_CAMERA}" pos="{half} 0 0" quat="0 1 0 0" fovy="{fovy}"/>',
+        f'      <geom name="{RIG_GEOM}" type="box" size="{box}" group="{RIG_GROUP}" contype="2" conaffinity="1" '
+        'rgba="1 0.5 0 0.4"/>',
         "    </body>",
     ])
 
@@ -70,8 +82,9 @@ def scene_xml(name: str, materials: list[str], visuals: list[VisualGeom], hulls:
         "  </visual>",
         "  <default>",
         '    <mesh inertia="shell"/>',
-        '    <default class="visual"><geom type="mesh" group="1" contype="0" conaffinity="0"/></default>',
-        '    <default class="hull"><geom type="mesh" group="3" contype="1" conaffinity="2" rgba="0.4 0.5 0.9 0.3"/></default>',
+        f'    <default class="visual"><geom type="mesh" group="{VISUAL_GROUP}" contype="0" conaffinity="0"/></default>',
+        f'    <default class="hull"><geom type="mesh" group="{HULL_GROUP}" contype="1" conaffinity="2" '
+        'rgba="0.4 0.5 0.9 0.3"/></default>',
         "  </default>",
         "  <asset>",
         f'    <texture name="{SKY_TEXTURE}" type="skybox" file="{SKY_TEXTURE}.png"/>',
@@ -92,13 +105,13 @@ def scene_xml(name: str, materials: list[str], visuals: list[VisualGeom], hulls:
         cx, cy = ground["centre"]
         lines.append(
             f'    <geom name="ground" type="plane" pos="{_fmt([cx, cy, ground["z"]])}" size="{_fmt([hx, hy, 1.0])}" '
-            f'material="ground" group="0" contype="1" conaffinity="2"/>')
+            f'material="ground" group="{GROUND_GROUP}" contype="1" conaffinity="2"/>')
     else:
         lines.append(
             f'    <geom name="terrain_collision" type="hfield" hfield="terrain" pos="{_fmt(ground["pos"])}" '
-            'group="3" contype="1" conaffinity="2"/>')
+            f'group="{HULL_GROUP}" contype="1" conaffinity="2"/>')
     for visual in visuals:
-        group = "" if visual.group == 1 else f' group="{visual.group}"'
+        group = "" if visual.group == VISUAL_GROUP else f' group="{visual.group}"'
         lines.append(f'    <geom name="{visual.name}" class="visual" mesh="{visual.name}" material="{visual.material}"{group}/>')
     for hull_name, _ in hulls:
         lines.append(f'    <geom name="{hull_name}" class="hull" mesh="{hull_name}"/>')
@@ -133,9 +146,9 @@ def check_model(xml_path, camera: CameraSpec) -> None:
     if renderer is not None:
         with renderer:
             renderer.enable_depth_rendering()
-            renderer.update_scene(data, camera="depth_cam")
+            renderer.update_scene(data, camera=DEPTH_CAMERA)
             renderer.render()
         return
-    cam = data.cam("depth_cam")
+    cam = data.cam(DEPTH_CAMERA)
     mujoco.mj_ray(model, data, cam.xpos.copy(), -cam.xmat.reshape(3, 3)[:, 2].copy(), np.array([1, 1, 0, 0, 0, 0], np.uint8),
-                  1, model.body("rig").id, np.zeros(1, np.int32))
+                  1, model.body(RIG_BODY).id, np.zeros(1, np.int32))

@@ -8,25 +8,13 @@ from l2s_mj.sensor.gl import choose_gl_backend
 
 choose_gl_backend()
 
-from l2s_mj.sensor.camera import (  # noqa: E402
-    BACKENDS,
-    DEPTH_CAMERA,
-    LEFT_CAMERA,
-    RIG_BODY,
-    RIG_JOINT,
-    RIGHT_CAMERA,
-    STEREO_BASELINE,
-    DepthCamera,
-    DepthFrame,
-    rig_quaternion,
-)
-from l2s_mj.sensor.noise import NOISE_LEVELS, SENSOR_NOISES, NoiseModel, apply_noise, noise_model  # noqa: E402
-from l2s_mj.sensor.source import RaySource, depth_rays  # noqa: E402
-from l2s_mj.sensor.stereo import SGBMParameters, StereoDepth  # noqa: E402
+from l2s_mj.sensor.camera import BACKENDS, DepthCamera, DepthFrame  # noqa: E402
+from l2s_mj.sensor.measurement import Sensor  # noqa: E402
+from l2s_mj.sensor.noise import DepthNoise, NoiseModel  # noqa: E402
+from l2s_mj.sensor.noises import NOISE_FREE, NOISE_LEVELS, NOISES, apply_noise, noise_kind, noise_model  # noqa: E402
+from l2s_mj.sensor.stereo import SGBMParameters, StereoDepth, StereoNoise  # noqa: E402
 
 __all__ = [
-    "BACKENDS", "DEPTH_CAMERA", "LEFT_CAMERA", "RIGHT_CAMERA", "RIG_BODY", "RIG_JOINT",
-    "STEREO_BASELINE", "DepthCamera", "DepthFrame", "rig_quaternion", "NOISE_LEVELS",
-    "SENSOR_NOISES", "NoiseModel", "apply_noise", "noise_model", "RaySource", "depth_rays",
-    "SGBMParameters", "StereoDepth",
+    "BACKENDS", "DepthCamera", "DepthFrame", "Sensor", "DepthNoise", "NoiseModel", "NOISE_FREE", "NOISE_LEVELS",
+    "NOISES", "apply_noise", "noise_kind", "noise_model", "SGBMParameters", "StereoDepth", "StereoNoise",
 ]

@@ -2,8 +2,8 @@
 
 Camera frame (binding, see ``l2s_mj.geometry``): RDF, x right, y down, z forward. The rig body's
 frame is this camera frame, so its world quaternion is the one of ``Pose.rotation()``; the
-cameras ``depth_cam`` (rig origin), ``left_cam`` (x = -0.25 m) and ``right_cam`` (x = +0.25 m)
-look along the rig's +z. Pixel (u, v) = (column, row) has its centre at (u + 0.5, v + 0.5); a
+cameras of the rig contract (``l2s_mj.scenes.rig``: the depth camera at the rig origin, the stereo
+pair half the baseline either side of it) look along the rig's +z. Pixel (u, v) = (column, row) has its centre at (u + 0.5, v + 0.5); a
 point (X, Y, Z) in the camera frame projects to u = fx X / Z + cx, v = fy Y / Z + cy with the
 ``CameraSpec`` intrinsics (cx = W / 2, cy = H / 2, fx = fy).
 
@@ -25,7 +25,6 @@ from __future__ import annotations
 import atexit
 import functools
 import importlib
-import math
 from dataclasses import dataclass
 
 import mujoco
@@ -33,15 +32,10 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
+from l2s_mj.scenes.rig import DEPTH_CAMERA, LEFT_CAMERA, RIG_BODY, RIG_JOINT, RIGHT_CAMERA, place_rig
 from l2s_mj.sensor.gl import INSTALL_HINT, select_gl_backend
 from l2s_mj.sensor.raycast import SENSED_GEOM_GROUPS, RayCaster
 
-RIG_BODY = "rig"
-RIG_JOINT = "rig_joint"
-DEPTH_CAMERA = "depth_cam"
-LEFT_CAMERA = "left_cam"
-RIGHT_CAMERA = "right_cam"
-STEREO_BASELINE = 0.5
 BACKENDS = ("render", "raycast")
 # Depth at or beyond this fraction of the far plane cannot be told from the background.
 FAR_FRACTION = 0.99
@@ -53,7 +47,8 @@ class DepthFrame:
 
     planar: [H, W] float32 metres, NaN where invalid. no_return: [H, W] bool, the pixel saw
     nothing (sky). dropped: [H, W] bool, the pixel was lost (noise dropout, no disparity).
-    A pixel is valid when it is neither no_return nor dropped.
+    A pixel is valid when it is neither no_return nor dropped. stereo_pair: the left and right
+    RGB images a stereo depth frame was matched from (None for other frames).
     """
 
     planar: np.ndarray
@@ -61,6 +56,7 @@ class DepthFrame:
     dropped: np.ndarray
     pose: Pose
     spec: CameraSpec
+    stereo_pair: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -105,41 +101,12 @@ def _unit_pixel_directions(spec: CameraSpec, stride: int) -> tuple[np.ndarray, n
     return (camera_dirs / norms[:, None]).astype(np.float32), norms.astype(np.float32)
 
 
-def _quat_multiply(a: tuple, b: tuple) -> tuple:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
-def _axis_quat(axis: int, angle_rad: float) -> tuple:
-    half = 0.5 * angle_rad
-    quat = [math.cos(half), 0.0, 0.0, 0.0]
-    quat[1 + axis] = math.sin(half)
-    return tuple(quat)
-
-
-# Rig orientation at yaw = pitch = roll = 0: camera x right = -Y, y down = -Z, z forward = +X.
-_RDF_AT_ZERO = (0.5, -0.5, 0.5, -0.5)
-
-
-def rig_quaternion(pose: Pose) -> np.ndarray:
-    """World quaternion (w, x, y, z) of the rig body for ``pose``; its matrix is ``pose.rotation()``.
-
-    R = Rz(yaw) Ry(-pitch) R0 Rz(roll): yaw about world Z, pitch about the horizontal right axis,
-    roll about the viewing axis (the composition ``camera_rotation`` spells out with vectors).
-    """
-    quat = _quat_multiply(_axis_quat(2, math.radians(pose.yaw)), _axis_quat(1, -math.radians(pose.pitch)))
-    quat = _quat_multiply(_quat_multiply(quat, _RDF_AT_ZERO), _axis_quat(2, math.radians(pose.roll)))
-    return np.array(quat)
-
-
 def _name_id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
     index = mujoco.mj_name2id(model, kind, name)
     if index < 0:
         raise L2SError(f"scene model: no {kind.name[6:].lower()} named {name!r} (the rig contract "
-                       "of docs/ARCHITECTURE.md needs body rig, freejoint rig_joint, cameras "
-                       "depth_cam/left_cam/right_cam)")
+                       f"of docs/ARCHITECTURE.md needs body {RIG_BODY}, freejoint {RIG_JOINT}, cameras "
+                       f"{DEPTH_CAMERA}/{LEFT_CAMERA}/{RIGHT_CAMERA})")
     return index
 
 
@@ -279,8 +246,7 @@ class DepthCamera:
     def set_pose(self, pose: Pose) -> None:
         """Move the rig to ``pose`` and update kinematics and camera poses."""
         self.model.cam_fovy[self.camera_ids] = self.spec.vfov_deg
-        self._data.qpos[self._qpos:self._qpos + 3] = pose.position
-        self._data.qpos[self._qpos + 3:self._qpos + 7] = rig_quaternion(pose)
+        place_rig(self._data.qpos, self._qpos, pose)
         mujoco.mj_kinematics(self.model, self._data)
         mujoco.mj_camlight(self.model, self._data)
 

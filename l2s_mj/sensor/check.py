@@ -15,9 +15,10 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose
-from l2s_mj.sensor.camera import DEPTH_CAMERA, DepthCamera, DepthFrame
+from l2s_mj.scenes.rig import DEPTH_CAMERA
+from l2s_mj.sensor.camera import DepthCamera, DepthFrame
 from l2s_mj.sensor.gl import current_gl_strings, select_gl_backend
-from l2s_mj.sensor.noise import NOISE_LEVELS, apply_noise, noise_model
+from l2s_mj.sensor.noises import NOISE_LEVELS, apply_noise, noise_model
 from l2s_mj.sensor.stereo import SGBMParameters, StereoDepth
 
 DEFAULT_RESOLUTIONS = ((160, 120), (320, 240), (640, 480))

@@ -1,23 +1,43 @@
-"""The paper's depth noise (Table 4): pixel dropout plus Gaussian noise on planar depth.
+"""What a kind of depth noise is (``DepthNoise``), and the paper's kind: pixel dropout plus Gaussian
+noise on planar depth (``NoiseModel``, Table 4).
 
-Levels: ``none``; ``low``, ``medium``, ``high``, ``very_high`` drop 40 % of the pixels and add
-zero-mean Gaussian noise with sigma 0.1 / 0.2 / 0.5 / 1.0 m to the planar depth of the others.
-Dropout picks pixels uniformly among all pixels (a dropped sky pixel is simply lost); a noisy
-depth that falls to or below zero is dropped as well. Same seed, same image.
+A ``DepthNoise`` binds to a ``DepthCamera`` and then turns a pose and a random generator into a
+depth frame. The kinds are named in the registry ``l2s_mj.sensor.noises``; a new kind is one file
+with a ``DepthNoise`` subclass and one line there.
+
+``NoiseModel(dropout, sigma)`` drops that fraction of the pixels and adds zero-mean Gaussian noise
+with sigma (m) to the planar depth of the others. Dropout picks pixels uniformly among all
+pixels (a dropped sky pixel is simply lost); a noisy depth that falls to or below zero is
+dropped as well. Same generator state, same image.
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from l2s_mj.errors import L2SError
-from l2s_mj.sensor.camera import DepthFrame
+from l2s_mj.geometry import Pose
+from l2s_mj.sensor.camera import DepthCamera, DepthFrame
+
+Measure = Callable[[Pose, np.random.Generator], DepthFrame]
+
+
+class DepthNoise(ABC):
+    """A kind of depth noise: how the sensor turns the camera at a pose into a depth frame."""
+
+    backend: str | None = None  # the camera backend the kind needs (None: the configured one)
+
+    @abstractmethod
+    def bind(self, camera: DepthCamera) -> Measure:
+        """The measurement ``(pose, rng) -> DepthFrame`` of this kind with ``camera``."""
 
 
 @dataclass(frozen=True)
-class NoiseModel:
+class NoiseModel(DepthNoise):
     """Fraction of pixels dropped and sigma (m) of the Gaussian noise on the rest."""
 
     dropout: float = 0.0
@@ -29,41 +49,23 @@ class NoiseModel:
         if not (np.isfinite(self.sigma) and self.sigma >= 0.0):
             raise L2SError(f"noise: sigma must be a non-negative number of metres, got {self.sigma}")
 
+    @property
+    def noise_free(self) -> bool:
+        return self.dropout == 0.0 and self.sigma == 0.0
 
-NOISE_LEVELS = {
-    "none": NoiseModel(0.0, 0.0),
-    "low": NoiseModel(0.4, 0.1),
-    "medium": NoiseModel(0.4, 0.2),
-    "high": NoiseModel(0.4, 0.5),
-    "very_high": NoiseModel(0.4, 1.0),
-}
-SENSOR_NOISES = (*NOISE_LEVELS, "stereo")
+    def bind(self, camera: DepthCamera) -> Measure:
+        if self.noise_free:
+            return lambda pose, rng: camera.render(pose)
+        return lambda pose, rng: self.apply(camera.render(pose), rng)
 
-
-def noise_model(level: str) -> NoiseModel:
-    """The NoiseModel of a named level."""
-    try:
-        return NOISE_LEVELS[level]
-    except KeyError:
-        raise L2SError(f"noise: unknown level {level!r}; choose one of {', '.join(NOISE_LEVELS)}") from None
-
-
-def apply_noise(frame: DepthFrame, level: str | None = None, *, dropout: float | None = None,
-                sigma: float | None = None, seed: int | np.random.Generator = 0) -> DepthFrame:
-    """A noisy copy of ``frame``: a named ``level``, or ``dropout`` and ``sigma`` set directly.
-
-    Given both, ``dropout``/``sigma`` override the level's values.
-    """
-    base = noise_model(level) if level is not None else NoiseModel()
-    model = NoiseModel(base.dropout if dropout is None else float(dropout),
-                       base.sigma if sigma is None else float(sigma))
-    if model.dropout == 0.0 and model.sigma == 0.0:
-        return replace(frame, planar=frame.planar.copy(), no_return=frame.no_return.copy(),
-                       dropped=frame.dropped.copy())
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    shape = frame.planar.shape
-    lost = rng.random(shape) < model.dropout
-    planar = frame.planar + (rng.standard_normal(shape) * model.sigma).astype(np.float32)
-    dropped = frame.dropped | lost | ((planar <= 0.0) & ~frame.no_return)
-    planar[dropped | frame.no_return] = np.nan
-    return replace(frame, planar=planar, no_return=frame.no_return & ~lost, dropped=dropped)
+    def apply(self, frame: DepthFrame, rng: np.random.Generator) -> DepthFrame:
+        """A noisy copy of ``frame`` (a copy of it without noise)."""
+        if self.noise_free:
+            return replace(frame, planar=frame.planar.copy(), no_return=frame.no_return.copy(),
+                           dropped=frame.dropped.copy())
+        shape = frame.planar.shape
+        lost = rng.random(shape) < self.dropout
+        planar = frame.planar + (rng.standard_normal(shape) * self.sigma).astype(np.float32)
+        dropped = frame.dropped | lost | ((planar <= 0.0) & ~frame.no_return)
+        planar[dropped | frame.no_return] = np.nan
+        return replace(frame, planar=planar, no_return=frame.no_return & ~lost, dropped=dropped)

@@ -14,8 +14,10 @@ import copy
 import mujoco
 import numpy as np
 
-# Geom groups the sensor sees: 0 ground, 1 visual meshes (3 hulls and 4 rig are not seen).
-SENSED_GEOM_GROUPS = np.array([1, 1, 0, 0, 0, 0], dtype=np.uint8)
+from l2s_mj.scenes.rig import GROUND_GROUP, VISUAL_GROUP
+
+# Geom groups the sensor sees: the ground and the visual meshes (hulls and the rig are not seen).
+SENSED_GEOM_GROUPS = np.array([group in (GROUND_GROUP, VISUAL_GROUP) for group in range(6)], dtype=np.uint8)
 _UNBOUNDED_RADIUS = 1e10
 
 

@@ -34,7 +34,9 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import Pose
-from l2s_mj.sensor.camera import FAR_FRACTION, STEREO_BASELINE, DepthCamera, DepthFrame
+from l2s_mj.scenes.rig import STEREO_BASELINE
+from l2s_mj.sensor.camera import FAR_FRACTION, DepthCamera, DepthFrame
+from l2s_mj.sensor.noise import DepthNoise, Measure
 
 SGBM_MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
               "hh": cv2.STEREO_SGBM_MODE_HH, "hh4": cv2.STEREO_SGBM_MODE_HH4}
@@ -177,9 +179,22 @@ class StereoDepth:
         missing = ~np.isfinite(planar)
         no_return = missing & sky
         planar[missing] = np.nan
-        return DepthFrame(planar.astype(np.float32), no_return, missing & ~sky, pose, self.camera.spec)
+        return DepthFrame(planar.astype(np.float32), no_return, missing & ~sky, pose, self.camera.spec,
+                          (left_rgb, right_rgb))
 
     def render(self, pose: Pose) -> DepthFrame:
         """Render the rig's stereo pair at ``pose`` and compute its depth frame."""
         left, right = self.camera.render_stereo(pose)
         return self.depth_from_pair(left, right, pose)
+
+
+@dataclass(frozen=True)
+class StereoNoise(DepthNoise):
+    """Depth matched from the rig's rendered stereo pair (``StereoDepth``) instead of rendered depth."""
+
+    params: SGBMParameters = SGBMParameters()
+    backend = "render"
+
+    def bind(self, camera: DepthCamera) -> Measure:
+        stereo = StereoDepth(camera, self.params)
+        return lambda pose, rng: stereo.render(pose)
