@@ -18,6 +18,9 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 
+YAW_STEP_DEG = 5  # the yaw grid of every planned or sampled pose (the paper's lattice)
+YAW_STEPS = 360 // YAW_STEP_DEG
+
 
 @dataclass(frozen=True)
 class Pose:

@@ -33,10 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError
-from l2s_mj.geometry import CameraSpec
+from l2s_mj.geometry import YAW_STEP_DEG, YAW_STEPS, CameraSpec
 from l2s_mj.io import atomic_write_text
-from l2s_mj.planning import YAW_STEP_DEG, PoseLattice, within_bounds
-from l2s_mj.planning.lattice import YAW_STEPS
+from l2s_mj.planning import NEIGHBOUR_NAMES, PoseLattice, within_bounds
 from l2s_mj.scenes.folders import START_MANIFEST as MANIFEST_FILE
 
 START_POLICIES = ("manifest", "informative", "uniform")
@@ -107,7 +106,7 @@ def collision_free_draws(scene, seed: int, lattice: PoseLattice | None = None,
         all_poses = lattice.poses(everything.reshape(-1, 4))
         ok = within_bounds(all_poses, scene.bounds_min, scene.bounds_max)
         ok &= ~truth.collides(all_poses[:, :3], collision_box_m)
-        yield from poses[ok.reshape(len(poses), 10).all(axis=1)]
+        yield from poses[ok.reshape(len(poses), 1 + len(NEIGHBOUR_NAMES)).all(axis=1)]
 
 
 def start_poses(scene, count: int, seed: int, lattice: PoseLattice | None = None,

@@ -21,8 +21,11 @@ from dm_env import specs
 from l2s_mj.episode import EpisodeConfig, Explorer
 from l2s_mj.errors import L2SError, check_bool, check_int
 from l2s_mj.geometry import CameraSpec
+from l2s_mj.mapping import MultiScaleConfig, multiscale_input
+from l2s_mj.planning import NEIGHBOUR_NAMES
+from l2s_mj.scenes.rig import RIG_JOINT
 
-INPUT_SHAPE = (6, 8, 16, 16)
+INPUT_SHAPE = MultiScaleConfig().input_shape
 MAX_OBSERVATION_BYTES = 4 * 2**30  # the padded candidate observations are allocated at every step
 
 
@@ -47,7 +50,7 @@ class Physics(mujoco.Physics):
         return cls.from_xml_path(str(scene.xml_path))
 
     def rig_position(self) -> np.ndarray:
-        return self.named.data.qpos["rig_joint"][:3].copy()
+        return self.named.data.qpos[RIG_JOINT][:3].copy()
 
 
 class Explore(base.Task):
@@ -57,7 +60,7 @@ class Explore(base.Task):
                  scores: bool = True, random=None):
         super().__init__(random=random)
         self.config = config
-        self.max_candidates = 1 + 9 * config.steps if max_candidates is None else \
+        self.max_candidates = 1 + len(NEIGHBOUR_NAMES) * config.steps if max_candidates is None else \
             check_int(max_candidates, "explore task: max_candidates", 1)
         self.multiscale = check_bool(multiscale, "explore task: multiscale")
         self.scores = check_bool(scores, "explore task: scores")
@@ -119,8 +122,6 @@ class Explore(base.Task):
             depth=self._depth.copy(), candidate_poses=padded, candidate_mask=mask,
             obs_surf=np.float64(self._obs_surf))
         if self.multiscale:
-            from l2s_mj.mapping import multiscale_input
-
             inputs = np.zeros((self.max_candidates, *INPUT_SHAPE), dtype=np.float32)
             if count:
                 inputs[:count] = np.asarray(multiscale_input(explorer.map, poses[:count]), dtype=np.float32)

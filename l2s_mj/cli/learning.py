@@ -20,20 +20,20 @@ def register(subparsers) -> None:
     parallel.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
     parallel.add_argument("--ray", default=None, metavar="ADDRESS",
                           help="run episodes as Ray tasks: a cluster address, or 'local' (2 CPUs)")
-    datagen.add_argument("--seed", type=int, default=0, help="base seed; episode i gets its own seed from it")
-    datagen.add_argument("--steps", type=int, default=200, help="episode length t_e (default 200)")
+    datagen.add_argument("--seed", type=int, help="base seed; episode i gets its own seed from it (default 0)")
+    datagen.add_argument("--steps", type=int, help="episode length t_e (default: DatagenConfig's, the paper's)")
     datagen.add_argument("--episodes", type=int, default=None, help="stop after this many episodes in total")
-    datagen.add_argument("--width", type=int, default=640, help="depth image width (default 640)")
-    datagen.add_argument("--height", type=int, default=480, help="depth image height (default 480)")
-    datagen.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view in degrees")
+    datagen.add_argument("--width", type=int, help="depth image width (default: CameraSpec's)")
+    datagen.add_argument("--height", type=int, help="depth image height (default: CameraSpec's)")
+    datagen.add_argument("--hfov", type=float, help="horizontal field of view in degrees (default: CameraSpec's)")
     datagen.add_argument("--ray-bin-deg", type=float, default=None,
                          help="bin depth rays on a yaw/pitch grid of this many degrees (default: the map's)")
     datagen.add_argument("--ray-bin-statistic", default=None,
                          help="the ray kept per bin: median range (default) or minimum range (the authors')")
-    datagen.add_argument("--policy", default="oracle", help="utility that drives the episodes: oracle "
-                         "(the paper) or learned (DAgger-style on-policy states; needs --checkpoint)")
+    datagen.add_argument("--policy", help="utility that drives the episodes: oracle (default) "
+                         "(the paper's) or learned (DAgger-style on-policy states; needs --checkpoint)")
     datagen.add_argument("--checkpoint", default=None, help="weights of the learned policy")
-    datagen.add_argument("--starts", default="informative",
+    datagen.add_argument("--starts",
                          help="start policy: informative (default; each episode's seed draws its start) or uniform")
     datagen.add_argument("--quiet", action="store_true", help="no progress bar")
     datagen.set_defaults(func=run_datagen_command)
@@ -41,13 +41,13 @@ def register(subparsers) -> None:
     train = subparsers.add_parser("train", help="train the ScoreNet on datagen folders")
     train.add_argument("--data", nargs="+", required=True, help="dataset folder(s)")
     train.add_argument("--out", required=True, help="checkpoint path (.pt); logs and plot go beside it")
-    train.add_argument("--epochs", type=int, default=100, help="maximum epochs (default 100)")
-    train.add_argument("--patience", type=int, default=5, help="early-stopping patience in epochs (default 5)")
-    train.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
-    train.add_argument("--batch-size", type=int, default=128, help="mini-batch size (default 128)")
-    train.add_argument("--weight-reg", type=float, default=1e-4, help="L2 weight regularisation lambda")
-    train.add_argument("--seed", type=int, default=0, help="seed of the split, init and batch order")
-    train.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    train.add_argument("--epochs", type=int, help="maximum epochs (default: TrainConfig's, the paper's)")
+    train.add_argument("--patience", type=int, help="early-stopping patience in epochs")
+    train.add_argument("--lr", type=float, help="Adam learning rate")
+    train.add_argument("--batch-size", type=int, help="mini-batch size")
+    train.add_argument("--weight-reg", type=float, help="L2 weight regularisation lambda")
+    train.add_argument("--seed", type=int, help="seed of the split, init and batch order")
+    train.add_argument("--device", help="torch device (default cpu)")
     train.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     train.add_argument("--fresh", action="store_true", help="ignore a resumable state beside --out")
     train.add_argument("--init", default=None, metavar="CHECKPOINT",
@@ -55,9 +55,9 @@ def register(subparsers) -> None:
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.add_argument("--bf16", action="store_true",
                        help="bfloat16 autocast for forward and backward passes (float32 weights)")
-    train.add_argument("--blocks", type=int, default=2, help="convolutional blocks N_c (paper: 2)")
-    train.add_argument("--units", type=int, default=4, help="units per block N_u (paper: 4)")
-    train.add_argument("--features", type=int, default=8, help="feature maps added per conv N_f (paper: 8)")
+    train.add_argument("--blocks", type=int, help="convolutional blocks N_c (default: NetConfig's, the paper's)")
+    train.add_argument("--units", type=int, help="units per block N_u")
+    train.add_argument("--features", type=int, help="feature maps added per conv N_f")
     train.set_defaults(func=run_train_command)
 
     evaluate = subparsers.add_parser("eval-model", help="Spearman's rho and loss of a checkpoint per dataset")
@@ -76,11 +76,12 @@ def run_datagen_command(args) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise L2SError(f"datagen: --workers must be >= 1, got {args.workers}")
-    config = DatagenConfig(scene=args.scene, samples=args.samples, steps=args.steps, seed=args.seed,
-                           camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes,
-                           ray_bin_deg=args.ray_bin_deg,
-                           ray_bin_statistic=args.ray_bin_statistic, policy=args.policy, checkpoint=args.checkpoint,
-                           starts=args.starts)
+    camera = {key: value for key, value in (("width", args.width), ("height", args.height), ("hfov_deg", args.hfov))
+              if value is not None}
+    config = DatagenConfig(scene=args.scene, samples=args.samples, camera=CameraSpec(**camera),
+                           max_episodes=args.episodes, ray_bin_deg=args.ray_bin_deg,
+                           ray_bin_statistic=args.ray_bin_statistic, checkpoint=args.checkpoint,
+                           **_given(args, steps="steps", seed="seed", policy="policy", starts="starts"))
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                          force=args.force)
     print(json.dumps({
@@ -101,18 +102,20 @@ def run_train_command(args) -> int:
     from l2s_mj.learning.train import TrainConfig, train
 
     for name, low, high in (("blocks", 1, 4), ("units", 1, 16), ("features", 1, 256), ("epochs", 1, 100_000),
-                            ("patience", 1, 100_000), ("batch_size", 1, 65_536)):
-        check_int(getattr(args, name), f"--{name.replace('_', '-')}", low, high)
-    check_int(args.seed, "--seed", 0, MAX_SEED)
-    check_float(args.lr, "--lr", 0.0, 1.0, open_low=True)
-    check_float(args.weight_reg, "--weight-reg", 0.0)
+                            ("patience", 1, 100_000), ("batch_size", 1, 65_536), ("seed", 0, MAX_SEED)):
+        if getattr(args, name) is not None:
+            check_int(getattr(args, name), f"--{name.replace('_', '-')}", low, high)
+    if args.lr is not None:
+        check_float(args.lr, "--lr", 0.0, 1.0, open_low=True)
+    if args.weight_reg is not None:
+        check_float(args.weight_reg, "--weight-reg", 0.0)
     if args.threads is not None:
         torch.set_num_threads(check_int(args.threads, "--threads", 1, 1024))
-    net = NetConfig(blocks=args.blocks, units=args.units, features=args.features)
-    config = TrainConfig(lr=args.lr, batch_size=args.batch_size, weight_reg=args.weight_reg,
-                         max_epochs=args.epochs, patience=args.patience, seed=args.seed, device=args.device,
-                         bfloat16=args.bf16, init_checkpoint=args.init, net=net)
-    _check_device(args.device)
+    net = NetConfig(**_given(args, blocks="blocks", units="units", features="features"))
+    config = TrainConfig(bfloat16=args.bf16, init_checkpoint=args.init, net=net,
+                         **_given(args, lr="lr", batch_size="batch_size", weight_reg="weight_reg",
+                                  max_epochs="epochs", patience="patience", seed="seed", device="device"))
+    _check_device(config.device)
     check_writable_file(args.out, "train: --out")
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,
@@ -134,6 +137,11 @@ def run_eval_command(args) -> int:
     sys.stdout.write(markdown_table(result))
     print(json.dumps(result))
     return 0
+
+
+def _given(args, **fields) -> dict:
+    """The config fields (field name -> option name) the command line gave; the rest keep the defaults."""
+    return {field: getattr(args, option) for field, option in fields.items() if getattr(args, option) is not None}
 
 
 def _check_device(device: str) -> None:

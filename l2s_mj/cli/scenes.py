@@ -8,14 +8,16 @@ from pathlib import Path
 
 
 def _add_build_options(parser) -> None:
-    parser.add_argument("--voxel-size", type=float, default=0.4, help="ground-truth voxel size in metres (0.4)")
-    parser.add_argument("--voxel-budget", type=int, default=150_000_000, help="largest grid allowed (voxels)")
-    parser.add_argument("--top-margin", type=float, default=10.0, help="grid height above the tallest part (m)")
-    parser.add_argument("--max-height", type=float, default=None, help="cap the grid height above the ground (m)")
-    parser.add_argument("--include-ground", action="store_true", help="count the ground/terrain as surface voxels")
-    parser.add_argument("--hull-time-limit", type=float, default=None,
+    """The build options; each one left out keeps the default of ``BuildOptions``."""
+    parser.add_argument("--voxel-size", type=float, help="ground-truth voxel size in metres")
+    parser.add_argument("--voxel-budget", type=int, help="largest grid allowed (voxels)")
+    parser.add_argument("--top-margin", type=float, help="grid height above the tallest part (m)")
+    parser.add_argument("--max-height", type=float, help="cap the grid height above the ground (m)")
+    parser.add_argument("--include-ground", action="store_true", default=None,
+                        help="count the ground/terrain as surface voxels")
+    parser.add_argument("--hull-time-limit", type=float,
                         help="stop with an error when the collision hulls take longer (s); never changes the result")
-    parser.add_argument("--hfov", type=float, default=90.0, help="camera horizontal field of view (deg)")
+    parser.add_argument("--hfov", type=float, help="camera horizontal field of view (deg)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default scenes_mjcf/NAME)")
     parser.add_argument("--force", action="store_true",
                         help="replace an existing scene or other folder at the output (its contents are deleted)")
@@ -26,9 +28,12 @@ def _options(args):
     from l2s_mj.geometry import CameraSpec
     from l2s_mj.scenes.build import BuildOptions
 
-    return BuildOptions(voxel_size=args.voxel_size, voxel_budget=args.voxel_budget, top_margin=args.top_margin,
-                        max_height=args.max_height, include_ground=args.include_ground,
-                        camera=CameraSpec(hfov_deg=args.hfov), hull_time_limit=args.hull_time_limit)
+    given = {key: getattr(args, key) for key in ("voxel_size", "voxel_budget", "top_margin", "max_height",
+                                                 "include_ground", "hull_time_limit")
+             if getattr(args, key) is not None}
+    if args.hfov is not None:
+        given["camera"] = CameraSpec(hfov_deg=args.hfov)
+    return BuildOptions(**given)
 
 
 def _progress(args):

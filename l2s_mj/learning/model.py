@@ -7,7 +7,8 @@ FC ``hidden[0]`` -> ReLU -> dropout -> FC ``hidden[1]`` -> ReLU -> dropout -> li
 
 A checkpoint holds the weights and a ``CheckpointMeta``: network config, target normalisation,
 input layout (scales, grid, voxel size, channel order), dataset manifest hash and code version.
-This module imports only torch, numpy, the standard library and ``l2s_mj.errors``.
+This module imports only torch, numpy, the standard library, ``l2s_mj.errors`` and the mapping
+room's ``MultiScaleConfig`` (the input it reads, whose shape is the default ``NetConfig``).
 """
 
 from __future__ import annotations
@@ -23,19 +24,21 @@ import torch
 from torch import nn
 
 from l2s_mj.errors import L2SError
+from l2s_mj.mapping.multiscale import MultiScaleConfig
 
 CHECKPOINT_FORMAT = "l2s-scorenet"
 CHECKPOINT_VERSION = 1
 MAX_PARAMETERS = 50_000_000  # the paper's network has about 1 M; a checkpoint above this is refused
 MAX_GRID_SIDE = 256
+DEFAULT_INPUT_SHAPE = MultiScaleConfig().input_shape
 
 
 @dataclass(frozen=True)
 class NetConfig:
     """Sizes of the ConvNet; the defaults are the paper's best model."""
 
-    in_channels: int = 6
-    grid: tuple[int, int, int] = (8, 16, 16)
+    in_channels: int = DEFAULT_INPUT_SHAPE[0]
+    grid: tuple[int, int, int] = DEFAULT_INPUT_SHAPE[1:]
     blocks: int = 2
     units: int = 4
     features: int = 8
@@ -321,10 +324,9 @@ def multiscale_layout(multiscale, voxel_size: float) -> dict:
     The mapping room's size is (forward, left, up); the network sees (D, H, W) = (up, left, forward).
     Datagen records this layout and the ``learned`` utility checks a checkpoint against it.
     """
-    forward, left, up = (int(n) for n in multiscale.size)
     return make_input_layout(
         len(multiscale.levels),
-        (up, left, forward),
+        multiscale.input_shape[1:],
         voxel_size,
         levels=[int(level) for level in multiscale.levels],
         forward_shift=float(multiscale.forward_shift),

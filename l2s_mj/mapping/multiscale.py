@@ -50,6 +50,12 @@ class MultiScaleConfig:
     def channels(self) -> int:
         return 2 * len(self.levels)
 
+    @property
+    def input_shape(self) -> tuple[int, int, int, int]:
+        """One pose's input (channels, up, left, forward): the network's (C, D, H, W)."""
+        forward, left, up = (int(n) for n in self.size)
+        return (self.channels, up, left, forward)
+
 
 def grid_axes(poses: np.ndarray) -> np.ndarray:
     """[K, 3, 3] world-from-grid rotations: columns forward, left, up (``camera_rotation``, batched)."""

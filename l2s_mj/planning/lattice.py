@@ -11,10 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from l2s_mj.errors import L2SError
-from l2s_mj.geometry import camera_rotation
+from l2s_mj.geometry import YAW_STEP_DEG, YAW_STEPS, camera_rotation
 
-YAW_STEP_DEG = 5
-YAW_STEPS = 360 // YAW_STEP_DEG
 NEIGHBOUR_NAMES = (
     "right", "left", "down", "up", "forward", "backward", "yaw_left", "yaw_right", "turn_around",
 )

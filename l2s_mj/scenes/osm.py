@@ -13,13 +13,9 @@ import numpy as np
 from l2s_mj.errors import L2SError
 from l2s_mj.scenes.build import SceneRecipe
 from l2s_mj.scenes.mesh import Part
+from l2s_mj.scenes.scene import OSM_SCENES
 from l2s_mj.scenes.textures import FACADE_VARIANTS
 
-OSM_SCENES = {
-    "osm_munich": ("munich", "Munich (Germany), old town around the Marienplatz"),
-    "osm_paris": ("etoile", "Paris (France), around the Place Charles-de-Gaulle (Etoile)"),
-    "osm_sanfrancisco": ("san_francisco", "San Francisco (USA), hilly streets with terrain"),
-}
 GROUND_STEMS = ("ground", "plane")
 TERRAIN_STEMS = ("terrain",)
 OSM_LICENCE = ("Geometry (c) OpenStreetMap contributors, Open Database License (ODbL) 1.0, "

@@ -12,8 +12,15 @@ import numpy as np
 from l2s_mj.errors import L2SError
 
 SCENES_ROOT = Path(__file__).resolve().parents[2] / "scenes_mjcf"
+# The catalogue. Procedural scenes: each name is its generator function in ``procedural``.
 PROCEDURAL_NAMES = ("default", "paris_small", "washington2", "washington1", "paris", "sanfrancisco", "neighborhood")
-OSM_NAMES = ("osm_munich", "osm_paris", "osm_sanfrancisco")
+# OpenStreetMap crops (``osm``): name -> (city of the sionna-rt mesh set, place).
+OSM_SCENES = {
+    "osm_munich": ("munich", "Munich (Germany), old town around the Marienplatz"),
+    "osm_paris": ("etoile", "Paris (France), around the Place Charles-de-Gaulle (Etoile)"),
+    "osm_sanfrancisco": ("san_francisco", "San Francisco (USA), hilly streets with terrain"),
+}
+OSM_NAMES = tuple(OSM_SCENES)
 SCENE_NAMES = PROCEDURAL_NAMES + OSM_NAMES
 
 

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 
 import manifold3d
 import numpy as np
-import shapely
 import trimesh
 from shapely.geometry import Polygon
 from shapely.geometry.polygon import orient
@@ -264,7 +263,3 @@ def wire(start: np.ndarray, end: np.ndarray, sag: float = 0.6, segments: int = 6
         pieces.append(_local_piece(box, "metal", transform))
     return merge_pieces(pieces)
 
-
-def footprint_box(cx: float, cy: float, sx: float, sy: float, angle: float = 0.0) -> Polygon:
-    box = shapely.box(cx - sx / 2, cy - sy / 2, cx + sx / 2, cy + sy / 2)
-    return shapely.affinity.rotate(box, angle, origin=(cx, cy), use_radians=True) if angle else box

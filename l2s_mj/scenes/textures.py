@@ -20,10 +20,6 @@ TILE_METRES = {"facade": 12.8, "ground": 8.0, "foliage": 3.0, "bark": 2.0, "meta
 FACADE_COLOURS = [(196, 170, 140), (160, 150, 140), (205, 195, 175), (150, 95, 75), (185, 185, 190), (120, 110, 100)]
 
 
-def material_names() -> list[str]:
-    return [f"facade_{i}" for i in range(FACADE_VARIANTS)] + ["ground", "foliage", "bark", "metal"]
-
-
 def tile_metres(material: str) -> float:
     return TILE_METRES[material.split("_")[0]]
 

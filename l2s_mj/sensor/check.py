@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from l2s_mj.errors import L2SError
-from l2s_mj.geometry import CameraSpec, Pose
+from l2s_mj.geometry import YAW_STEP_DEG, YAW_STEPS, CameraSpec, Pose
 from l2s_mj.scenes.rig import DEPTH_CAMERA
 from l2s_mj.sensor.camera import DepthCamera, DepthFrame
 from l2s_mj.sensor.gl import current_gl_strings, select_gl_backend
@@ -69,7 +69,7 @@ def sample_poses(scene, count: int, seed: int = 0) -> list[Pose]:
         if len(poses) == count:
             break
         position = rng.uniform(low, high)
-        pose = Pose(*position, yaw=5.0 * rng.integers(0, 72))
+        pose = Pose(*position, yaw=float(YAW_STEP_DEG) * rng.integers(0, YAW_STEPS))
         if not pose_problems(scene, pose):
             poses.append(pose)
     if len(poses) < count:

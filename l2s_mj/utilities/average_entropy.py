@@ -45,7 +45,6 @@ def _ray_sums(args, steps):
 class AverageEntropyUtility(RayUtility):
     """Mean entropy of the voxels on rays that end on an occupied voxel."""
 
-    name = "average_entropy"
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         sums = per_pose_sum(_ray_sums(*self._kernel_inputs(arrays, rays, max_range)), rays)

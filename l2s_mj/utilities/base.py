@@ -20,6 +20,7 @@ from l2s_mj.utilities.raycast import (
     map_arrays,
     max_steps,
 )
+from l2s_mj.utilities.registry import utility_name
 
 
 def _number(utility: str, key: str, value) -> float:
@@ -32,9 +33,13 @@ def _number(utility: str, key: str, value) -> float:
 class Utility(ABC):
     """Scores candidate poses against the current map: ``score(map, poses [K, 6]) -> float64 [K]``."""
 
-    name = ""
     rescore_batch = 1  # poses the lazy planner re-scores at a time (more where a batch costs about one)
     score_floor: float | None = None  # a score the utility never goes below (None: not known)
+
+    @property
+    def name(self) -> str:
+        """The utility's registry key (``UTILITIES``); a class outside the registry: its class path."""
+        return utility_name(type(self))
 
     def score(self, voxel_map, poses) -> np.ndarray:
         poses = check_poses(poses)

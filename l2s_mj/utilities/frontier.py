@@ -18,7 +18,6 @@ from l2s_mj.utilities.raycast import UNKNOWN, count_distinct
 class FrontierUtility(RayUtility):
     """Distinct unknown voxels visible from the pose."""
 
-    name = "frontier"
     score_floor = 0.0
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:

@@ -28,7 +28,6 @@ BATCH = 256
 class LearnedUtility(Utility):
     """ScoreNet prediction of the oracle's score from the multi-scale map input."""
 
-    name = "learned"
     rescore_batch = 4  # a CPU forward pass of 4 poses costs about one of 1 (oneDNN conv3d)
 
     def __init__(self, checkpoint=None, device="cpu", bfloat16: bool = False):

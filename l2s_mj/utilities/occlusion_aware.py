@@ -45,7 +45,6 @@ def _ray_gains(args, steps):
 class OcclusionAwareUtility(RayUtility):
     """Visibility-weighted entropy of every traversed voxel."""
 
-    name = "occlusion_aware"
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         return per_pose_sum(_ray_gains(*self._kernel_inputs(arrays, rays, max_range)), rays)

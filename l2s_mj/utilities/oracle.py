@@ -19,7 +19,6 @@ from l2s_mj.utilities.base import Utility
 class OracleUtility(Utility):
     """Ground-truth ObsSurf gain of each pose's measurement."""
 
-    name = "oracle"
     score_floor = 0.0
 
     def __init__(self, surface_flat=None, ray_source=None):

@@ -48,7 +48,6 @@ def _ray_gains(args, steps, occlusion_distance, max_distance):
 class ProximityCountUtility(RayUtility):
     """Unknown voxels weighted by their closeness behind observed surfaces."""
 
-    name = "proximity_count"
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         distance = occlusion_distances(voxel_map, arrays)

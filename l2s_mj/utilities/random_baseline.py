@@ -28,7 +28,6 @@ def _splitmix64(x: np.ndarray) -> np.ndarray:
 class RandomUtility(Utility):
     """Uniform pseudo-random score per (seed, pose)."""
 
-    name = "random"
 
     def __init__(self, seed: int = 0):
         try:

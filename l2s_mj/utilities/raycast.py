@@ -36,6 +36,7 @@ from numba import njit, prange
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, camera_rotations
+from l2s_mj.mapping.sensor_model import logit
 from l2s_mj.mapping.traversal import max_voxels_per_ray
 
 FREE_BELOW = 0.2
@@ -50,10 +51,6 @@ TARGET_RAYS_ACROSS = 80
 def default_stride(spec: CameraSpec) -> int:
     """Stride giving about 80 rays across the image (8 at 640 x 480: 80 x 60 rays)."""
     return max(1, spec.width // TARGET_RAYS_ACROSS)
-
-
-def logit(p: float) -> float:
-    return float(np.log(p / (1.0 - p)))
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,6 @@ def _ray_gains(args, steps):
 class RearSideEntropyUtility(RayUtility):
     """Entropy of the unknown run in front of each occupied ray end."""
 
-    name = "rear_side_entropy"
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         args, steps = self._kernel_inputs(arrays, rays, max_range)

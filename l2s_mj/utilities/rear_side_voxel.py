@@ -39,7 +39,6 @@ def _ray_gains(args, steps):
 class RearSideVoxelUtility(RayUtility):
     """Rays ending on an occupied voxel seen right behind an unknown one."""
 
-    name = "rear_side_voxel"
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         args, steps = self._kernel_inputs(arrays, rays, max_range)

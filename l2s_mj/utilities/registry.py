@@ -24,10 +24,18 @@ UTILITIES: dict[str, str] = {
     "learned": "l2s_mj.utilities.learned:LearnedUtility",
 }
 
+_NAMES = {path: name for name, path in UTILITIES.items()}
+
 CONTEXT_KEYS = (
     "camera_spec", "stride", "max_range", "free_below", "occupied_above",
     "surface_flat", "ray_source", "checkpoint", "device", "bfloat16", "seed",
 )
+
+
+def utility_name(cls: type) -> str:
+    """The registry key of a utility class (a class outside the registry: its ``module:Class`` path)."""
+    path = f"{cls.__module__}:{cls.__qualname__}"
+    return _NAMES.get(path, path)
 
 
 def utility_class(name: str):

@@ -47,7 +47,6 @@ def _ray_gains(args, steps):
 class UnobservedVoxelUtility(RayUtility):
     """Visibility-weighted entropy of the traversed unknown voxels."""
 
-    name = "unobserved_voxel"
     score_floor = 0.0
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:

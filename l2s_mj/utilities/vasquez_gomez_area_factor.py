@@ -77,7 +77,6 @@ def area_factor(x: np.ndarray, alpha: float) -> np.ndarray:
 class VasquezGomezAreaFactorUtility(RayUtility):
     """Area factor of the occupied and occlusion-plane ray fractions."""
 
-    name = "vasquez_gomez_area_factor"
 
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
         distance = occlusion_distances(voxel_map, arrays)
