@@ -306,12 +306,3 @@ def die_with_parent(parent_pid: int) -> None:
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     if os.getppid() != parent_pid:
         os._exit(1)
-
-
-def stop_pool(pool, finished: bool) -> None:
-    """Shut a process pool down; while work still runs (an error or an interrupt), kill its workers
-    first, so that none goes on writing into the output folder."""
-    if not finished:
-        for process in list((getattr(pool, "_processes", None) or {}).values()):
-            process.kill()
-    pool.shutdown(wait=True, cancel_futures=True)

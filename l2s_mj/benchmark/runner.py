@@ -1,20 +1,18 @@
-"""Runs a benchmark's episodes (process pool or Ray) and its held-out datagen, resumable from disk."""
+"""Runs a benchmark's episodes (``l2s_mj.executor``: process pool or Ray) and its held-out datagen, resumable
+from disk."""
 
 from __future__ import annotations
 
 import json
-import multiprocessing
-import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from l2s_mj.benchmark.config import NUMBER_SETTINGS, BenchConfig, number_settings, settings_difference, settings_digest
 from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs, utility_provenance
 from l2s_mj.errors import L2SError
-from l2s_mj.io import atomic_write_text, clean_stale_temps, die_with_parent, output_dir, stop_pool
+from l2s_mj.executor import Executor
+from l2s_mj.io import atomic_write_text, clean_stale_temps, output_dir
 from l2s_mj.sensor.noises import NOISE_FREE
 
 RESULT_FILE = "result.json"
@@ -118,10 +116,6 @@ def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
     return settings
 
 
-def _worker_setup(parent_pid: int) -> None:
-    die_with_parent(parent_pid)
-
-
 def _prepare_starts(config: BenchConfig) -> None:
     """Check (or make, on first use) each scene's start manifest before the job keys hash it."""
     if config.starts != "manifest":
@@ -134,59 +128,6 @@ def _prepare_starts(config: BenchConfig) -> None:
         if len(manifest) < config.episodes:
             raise L2SError(f"bench: scene {scene!r}'s start manifest has {len(manifest)} starts, fewer than the "
                            f"config's {config.episodes} episodes (make a longer one with `l2s starts make --count`)")
-
-
-def _run_pool(jobs, config, out_dir, workers, progress):
-    if workers <= 1:
-        for job in jobs:
-            yield execute_job(job, config, str(out_dir))
-            progress.update()
-        return
-    # spawn, not fork: a forked child of a process that has used torch's OpenMP pool can deadlock
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_worker_setup, initargs=(os.getpid(),))
-    futures = [pool.submit(execute_job, job, config, str(out_dir)) for job in jobs]
-    finished = False
-    try:
-        for future in as_completed(futures):
-            try:
-                result = future.result()
-            except BrokenProcessPool:
-                raise L2SError(f"bench {out_dir}: a worker process died; run again to resume") from None
-            yield result
-            progress.update()
-        finished = True
-    finally:
-        stop_pool(pool, finished)
-
-
-def _run_ray(jobs, config, out_dir, address, progress):
-    """Episodes as Ray tasks; a Ray session started here is shut down at the end."""
-    import ray
-
-    started_here = not ray.is_initialized()
-    if started_here:
-        env = {"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}}
-        try:
-            if address == "local":
-                ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False, runtime_env=env)
-            else:
-                ray.init(address=address, log_to_driver=False, runtime_env=env)
-        except (ConnectionError, RuntimeError, ValueError) as error:
-            raise L2SError(f"bench: cannot connect to Ray at {address!r} ({error})") from None
-    pending = []
-    try:
-        remote = ray.remote(execute_job)
-        pending = [remote.remote(job, config, str(out_dir)) for job in jobs]
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
-            progress.update()
-    finally:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        if started_here:
-            ray.shutdown()
 
 
 def run_benchmark(
@@ -217,9 +158,11 @@ def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | No
     started = time.perf_counter()
     progress = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep",
                     disable=not show_progress, file=sys.stderr)
-    runner = _run_ray(todo, config, out_dir, ray_address, progress) if ray_address else \
-        _run_pool(todo, config, out_dir, workers, progress)
-    fresh = list(runner)
+    fresh = []
+    with Executor(execute_job, workers, ray_address, label="bench", config=config, out_dir=str(out_dir)) as executor:
+        for result in executor.results((job,) for job in todo):
+            fresh.append(result)
+            progress.update()
     progress.close()
     for result in fresh:
         job = EpisodeJob(result["scene"], result["utility"], result["start_index"], result["noise"])

@@ -19,7 +19,7 @@ def register(subparsers) -> None:
     parallel = datagen.add_mutually_exclusive_group()
     parallel.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
     parallel.add_argument("--ray", default=None, metavar="ADDRESS",
-                          help="run episodes as Ray tasks: a cluster address, or 'local' (2 CPUs)")
+                          help="run episodes as Ray tasks: a cluster address, or 'local' (all cores)")
     datagen.add_argument("--seed", type=int, help="base seed; episode i gets its own seed from it (default 0)")
     datagen.add_argument("--steps", type=int, help="episode length t_e (default: DatagenConfig's, the paper's)")
     datagen.add_argument("--episodes", type=int, default=None, help="stop after this many episodes in total")

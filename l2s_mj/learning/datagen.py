@@ -8,8 +8,8 @@ the oracle score s(M_t, p) = ObsSurf(M_t after measuring at p) - ObsSurf(M_t), m
 ground-truth ray source of the episode's utility context. Episodes are the unit of work and of
 storage: episode i runs with its own seed, its samples land in one shard atomically, and a
 restarted run skips the episodes its manifest (or shard folder) already holds. Episodes run in a
-local process pool or as Ray tasks; both call ``generate_episode``, so the same seeds give the same
-samples.
+local process pool or as Ray tasks (``l2s_mj.executor``); both call ``generate_episode``, so the
+same seeds give the same samples.
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError, check_float, check_int
+from l2s_mj.executor import Executor
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.io import die_with_parent, output_dir, stop_pool
+from l2s_mj.io import output_dir
 from l2s_mj.learning.dataset import MANIFEST, DatasetManifest, EpisodeSamples, shard_name, write_shard
 
 ORACLE = "oracle"
@@ -225,103 +226,6 @@ def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
     return recorder.samples(load_scene(config.scene).name, episode, time.perf_counter() - started)
 
 
-class _PoolRunner:
-    """Episodes in a local process pool (spawned workers), or inline for one worker."""
-
-    def __init__(self, config: DatagenConfig, workers: int):
-        self.config = config
-        self.workers = workers
-        self.pool = None
-        if workers > 1:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=_worker_setup, initargs=(os.getpid(),))
-        self.pending: dict = {}
-        self.inline: list[int] = []
-
-    @property
-    def slots(self) -> int:
-        return self.workers
-
-    def submit(self, episode: int) -> None:
-        if self.pool is None:
-            self.inline.append(episode)
-        else:
-            self.pending[self.pool.submit(generate_episode, self.config, episode)] = episode
-
-    def busy(self) -> int:
-        return len(self.pending) + len(self.inline)
-
-    def next_result(self) -> EpisodeSamples:
-        if self.pool is None:
-            return generate_episode(self.config, self.inline.pop(0))
-        from concurrent.futures import FIRST_COMPLETED, wait
-
-        done, _ = wait(list(self.pending), return_when=FIRST_COMPLETED)
-        future = min(done, key=lambda f: self.pending[f])
-        del self.pending[future]
-        return future.result()
-
-    def close(self) -> None:
-        if self.pool is not None:
-            stop_pool(self.pool, finished=not self.pending)
-
-
-WORKER_ENV = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
-
-
-def _worker_setup(parent_pid: int) -> None:
-    """One thread per worker process (the pool already uses every core); die with the parent."""
-    die_with_parent(parent_pid)
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.update(WORKER_ENV)
-
-
-class _RayRunner:
-    """Episodes as Ray tasks (``address``: a cluster address, or ``local`` for a 2-CPU local instance)."""
-
-    def __init__(self, config: DatagenConfig, address: str):
-        import ray
-
-        self.ray = ray
-        if not ray.is_initialized():
-            env = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **WORKER_ENV}
-            try:
-                if address == "local":
-                    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": env},
-                             log_to_driver=False)
-                else:
-                    ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
-            except (ConnectionError, RuntimeError, ValueError) as error:
-                raise L2SError(f"datagen: cannot connect to Ray at {address!r} ({error})") from None
-        self.task = ray.remote(num_cpus=1)(generate_episode)
-        self.config_ref = ray.put(config)
-        self.pending: dict = {}
-
-    @property
-    def slots(self) -> int:
-        return max(1, int(self.ray.cluster_resources().get("CPU", 1)))
-
-    def submit(self, episode: int) -> None:
-        self.pending[self.task.remote(self.config_ref, episode)] = episode
-
-    def busy(self) -> int:
-        return len(self.pending)
-
-    def next_result(self) -> EpisodeSamples:
-        done, _ = self.ray.wait(list(self.pending), num_returns=1)
-        ref = done[0]
-        del self.pending[ref]
-        return self.ray.get(ref)
-
-    def close(self) -> None:
-        for ref in self.pending:
-            self.ray.cancel(ref, force=True)
-        self.pending.clear()
-
-
 @dataclass
 class DatagenResult:
     out: Path
@@ -358,7 +262,7 @@ def _generate(config: DatagenConfig, out: Path, manifest: DatasetManifest, scene
     from tqdm import tqdm
 
     finished = manifest.finished_episodes(scene_name)
-    runner = _RayRunner(config, ray_address) if ray_address else _PoolRunner(config, max(1, workers or os.cpu_count() or 1))
+    runner = Executor(generate_episode, workers or os.cpu_count() or 1, ray_address, label="datagen", config=config)
     cores = runner.slots
     start_samples = manifest.samples
     next_episode = 0
@@ -383,7 +287,7 @@ def _generate(config: DatagenConfig, out: Path, manifest: DatasetManifest, scene
                 if next_episode > MAX_EPISODE_INDEX:
                     raise L2SError(f"datagen {out}: episode numbers are exhausted ({MAX_EPISODE_INDEX})")
                 manifest.begin(shard_name(scene_name, next_episode))
-                runner.submit(next_episode)
+                runner.submit(episode=next_episode)
                 next_episode += 1
             if not runner.busy():
                 break
