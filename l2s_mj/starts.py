@@ -68,27 +68,18 @@ class GroundTruthOccupancy:
     """Box queries against a scene's solid ground-truth occupancy (``Scene.occupied``)."""
 
     def __init__(self, scene):
-        self.occupied = np.asarray(scene.occupied, dtype=bool)
-        self.shape = np.asarray(self.occupied.shape)
-        self.origin = np.asarray(scene.grid_origin, dtype=np.float64)
-        self.voxel_size = float(scene.voxel_size)
+        from l2s_mj.mapping import Grid
+
+        self.solid = np.ascontiguousarray(scene.occupied, dtype=bool).view(np.uint8)
+        self.grid = Grid(tuple(scene.grid_origin), self.solid.shape, float(scene.voxel_size))
 
     def collides(self, positions, size: float = 1.0) -> np.ndarray:
         """bool [K]: a cube of edge ``size`` centred at each position overlaps an occupied voxel
-        (or leaves the grid)."""
-        rel = (np.atleast_2d(np.asarray(positions, dtype=np.float64)) - self.origin) / self.voxel_size
-        half = 0.5 * size / self.voxel_size
-        lo = np.floor(rel - half).astype(np.int64)
-        hi = np.ceil(rel + half).astype(np.int64)
-        outside = np.any((lo < 0) | (hi > self.shape), axis=1)
-        span = int(np.ceil(2.0 * half)) + 1
-        steps = np.arange(span)
-        offsets = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), axis=-1).reshape(-1, 3)
-        cells = lo[:, None, :] + offsets[None, :, :]
-        inside = np.all(cells < hi[:, None, :], axis=2)
-        cells = np.clip(cells, 0, self.shape - 1)
-        hit = self.occupied[cells[..., 0], cells[..., 1], cells[..., 2]] & inside
-        return outside | hit.any(axis=1)
+        (or leaves the grid); the map's box test (``Grid.box_ranges``, ``boxes_collide``)."""
+        from l2s_mj.mapping import kernels
+
+        lo, hi = self.grid.box_ranges(np.atleast_2d(np.asarray(positions, dtype=np.float64)), size)
+        return kernels.boxes_collide(lo, hi, self.solid, 0)
 
 
 def collision_free_draws(scene, seed: int, lattice: PoseLattice | None = None,

@@ -7,15 +7,14 @@ FC ``hidden[0]`` -> ReLU -> dropout -> FC ``hidden[1]`` -> ReLU -> dropout -> li
 
 A checkpoint holds the weights and a ``CheckpointMeta``: network config, target normalisation,
 input layout (scales, grid, voxel size, channel order), dataset manifest hash and code version.
-This module imports only torch, numpy, the standard library, ``l2s_mj.errors`` and the mapping
-room's ``MultiScaleConfig`` (the input it reads, whose shape is the default ``NetConfig``).
+This module imports only torch, numpy, the standard library, ``l2s_mj.errors``, ``l2s_mj.io``
+(atomic writes) and the mapping room's ``MultiScaleConfig`` (the input it reads, whose shape is
+the default ``NetConfig``).
 """
 
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import torch
 from torch import nn
 
 from l2s_mj.errors import L2SError
+from l2s_mj.io import atomic_write_bytes
 from l2s_mj.mapping.multiscale import MultiScaleConfig
 
 CHECKPOINT_FORMAT = "l2s-scorenet"
@@ -221,20 +221,6 @@ class CheckpointMeta:
         )
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_checkpoint(path, model: ScoreNet, meta: CheckpointMeta) -> None:
     """Write weights and meta to ``path`` atomically (temp file + rename)."""
     if meta.net != model.config:
@@ -245,7 +231,7 @@ def save_checkpoint(path, model: ScoreNet, meta: CheckpointMeta) -> None:
         {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "meta": meta.to_dict(), "state_dict": state},
         buffer,
     )
-    _atomic_write(Path(path), buffer.getvalue())
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_checkpoint(path, device="cpu") -> tuple[ScoreNet, CheckpointMeta]:

@@ -35,6 +35,14 @@ class Grid:
         object.__setattr__(self, "shape", tuple(int(v) for v in shape))
         object.__setattr__(self, "resolution", float(self.resolution))
 
+    def box_ranges(self, centers: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
+        """Inclusive voxel index ranges [K, 3] (lo, hi) of the voxels overlapping the open cubes of
+        edge ``size`` centred at ``centers`` [K, 3] (indices may fall outside the grid)."""
+        half = 0.5 * size
+        lo = np.floor((centers - half - self.origin_array) / self.resolution).astype(np.int64)
+        hi = np.ceil((centers + half - self.origin_array) / self.resolution).astype(np.int64) - 1
+        return lo, hi
+
     @classmethod
     def from_bounds(cls, bounds_min, bounds_max, resolution: float = 0.4) -> "Grid":
         """Smallest grid with voxel faces on multiples of ``resolution`` covering the bounds."""

@@ -435,8 +435,9 @@ def sample_level(occ, unc, grid_origin, cell, centers, axes, offsets, outside_oc
 
 
 @njit(cache=True)
-def boxes_collide(lo, hi, states):
-    """Whether each voxel index box [lo, hi] (inclusive) leaves the grid or holds a non-free voxel."""
+def boxes_collide(lo, hi, states, free):
+    """Whether each voxel index box [lo, hi] (inclusive) leaves the grid or holds a voxel whose
+    state is not ``free`` (the map's states, or a solid occupancy grid as uint8 with free = 0)."""
     nx, ny, nz = states.shape[0], states.shape[1], states.shape[2]
     k_total = lo.shape[0]
     result = np.zeros(k_total, np.bool_)
@@ -449,7 +450,7 @@ def boxes_collide(lo, hi, states):
         for ix in range(lo[k, 0], hi[k, 0] + 1):
             for iy in range(lo[k, 1], hi[k, 1] + 1):
                 for iz in range(lo[k, 2], hi[k, 2] + 1):
-                    if states[ix, iy, iz] != FREE:
+                    if states[ix, iy, iz] != free:
                         hit = True
                         break
                 if hit:

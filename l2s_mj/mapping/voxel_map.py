@@ -202,15 +202,6 @@ class VoxelMap:
             views.append(view)
         return views[0], views[1]
 
-    def _box_indices(self, centers: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
-        """Inclusive voxel index ranges of the voxels overlapping open boxes of edge ``size``."""
-        half = 0.5 * size
-        origin = self.grid.origin_array
-        r = self.grid.resolution
-        lo = np.floor((centers - half - origin) / r).astype(np.int64)
-        hi = np.ceil((centers + half - origin) / r).astype(np.int64) - 1
-        return lo, hi
-
     def collides(self, positions, size: float = 1.0) -> np.ndarray:
         """bool [K]: the box of edge ``size`` centred at each position touches a non-free voxel or leaves the grid."""
         positions = np.asarray(positions, dtype=np.float64)
@@ -222,8 +213,8 @@ class VoxelMap:
             raise L2SError("collides: positions must be finite")
         if not (np.isfinite(size) and size > 0):
             raise L2SError(f"collides: size must be positive, got {size}")
-        lo, hi = self._box_indices(positions, size)
-        return kernels.boxes_collide(lo, hi, self._states)
+        lo, hi = self.grid.box_ranges(positions, size)
+        return kernels.boxes_collide(lo, hi, self._states, FREE)
 
     def clear_box(self, center, size: float) -> int:
         """Set the voxels overlapping the cube to free (log-odds at the lower clamp); returns how many.
@@ -236,7 +227,7 @@ class VoxelMap:
             raise L2SError(f"clear_box: center must be 3 finite numbers, got {center.tolist()}")
         if not (np.isfinite(size) and size > 0):
             raise L2SError(f"clear_box: size must be positive, got {size}")
-        lo, hi = self._box_indices(center.reshape(1, 3), size)
+        lo, hi = self.grid.box_ranges(center.reshape(1, 3), size)
         lo = np.maximum(lo[0], 0)
         hi = np.minimum(hi[0], self.grid.shape_array - 1)
         if np.any(hi < lo):

@@ -70,23 +70,24 @@ def hull_vertices(points: np.ndarray, report: HullReport | None = None, thicken:
         points = np.concatenate([points + o for o in offsets])
         if report is not None:
             report.thickened_hulls += 1
+    hull = _solid_hull(points)
+    return None if hull is None else points[np.sort(hull.vertices)]
+
+
+def _solid_hull(points: np.ndarray) -> ConvexHull | None:
+    """The convex hull of ``points``; None where Qhull fails or it has no volume."""
     try:
         hull = ConvexHull(points)
     except QhullError:
         return None
-    if hull.volume < 1e-9:
-        return None
-    return points[np.sort(hull.vertices)]
+    return None if hull.volume < 1e-9 else hull
 
 
 def is_convex(vertices: np.ndarray, faces: np.ndarray) -> bool:
     """True when the part's surface lies on its convex hull (every face on a hull facet plane);
     an open part (no bottom face) counts as convex too, its hull closing it."""
-    try:
-        hull = ConvexHull(vertices)
-    except QhullError:
-        return False
-    if hull.volume < 1e-9:
+    hull = _solid_hull(vertices)
+    if hull is None:
         return False
     scale = float(np.ptp(vertices, axis=0).max())
     tris = vertices[faces]
