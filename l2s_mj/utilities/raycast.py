@@ -37,7 +37,7 @@ from numba import njit, prange
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, camera_rotations
 from l2s_mj.mapping.sensor_model import logit
-from l2s_mj.mapping.traversal import max_voxels_per_ray
+from l2s_mj.mapping.traversal import dda_init, max_voxels_per_ray
 
 FREE_BELOW = 0.2
 OCCUPIED_ABOVE = 0.8
@@ -173,17 +173,6 @@ def ray_world(origins, rotations, directions, ray):
     return origins[k, 0], origins[k, 1], origins[k, 2], dx, dy, dz
 
 
-@njit(cache=True, inline="always")
-def _axis_start(o, d, lo, resolution):
-    """DDA set-up along one axis: (voxel index, step, distance to the next boundary, distance per voxel)."""
-    i = int(math.floor((o - lo) / resolution))
-    if d > 0.0:
-        return i, 1, (lo + (i + 1) * resolution - o) / d, resolution / d
-    if d < 0.0:
-        return i, -1, (lo + i * resolution - o) / d, -resolution / d
-    return i, 0, np.inf, np.inf
-
-
 @njit(cache=True)
 def trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, logodds, occupied_above, voxels):
     """Write the flat indices of the voxels the ray traverses into ``voxels``.
@@ -195,9 +184,8 @@ def trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape,
     axis at a time, x before y before z.
     """
     nx, ny, nz = shape[0], shape[1], shape[2]
-    ix, sx, tx, ddx = _axis_start(ox, dx, grid_origin[0], resolution)
-    iy, sy, ty, ddy = _axis_start(oy, dy, grid_origin[1], resolution)
-    iz, sz, tz, ddz = _axis_start(oz, dz, grid_origin[2], resolution)
+    ix, iy, iz, sx, sy, sz, tx, ty, tz, ddx, ddy, ddz = dda_init(ox, oy, oz, dx, dy, dz, grid_origin[0],
+                                                                  grid_origin[1], grid_origin[2], resolution)
     if ix < 0 or iy < 0 or iz < 0 or ix >= nx or iy >= ny or iz >= nz:
         return 0, False
     count = 0
