@@ -13,6 +13,11 @@ def logit(p: float) -> float:
     return float(np.log(p / (1.0 - p)))
 
 
+def _log_odds(field: str) -> property:
+    """A read-only float32 log-odds of the probability ``field``."""
+    return property(lambda self: np.float32(logit(getattr(self, field))), doc=f"log-odds of ``{field}`` (float32)")
+
+
 @dataclass(frozen=True)
 class SensorModel:
     """Hit/miss probabilities, clamps, state thresholds, eta (u = exp(-eta n)) and max range (m)."""
@@ -46,29 +51,12 @@ class SensorModel:
         if not (np.isfinite(self.max_range) and self.max_range > 0):
             raise L2SError(f"sensor model: max_range must be positive, got {self.max_range}")
 
-    @property
-    def log_hit(self) -> np.float32:
-        return np.float32(logit(self.p_hit))
-
-    @property
-    def log_miss(self) -> np.float32:
-        return np.float32(logit(self.p_miss))
-
-    @property
-    def log_min(self) -> np.float32:
-        return np.float32(logit(self.clamp_min))
-
-    @property
-    def log_max(self) -> np.float32:
-        return np.float32(logit(self.clamp_max))
-
-    @property
-    def log_free_below(self) -> np.float32:
-        return np.float32(logit(self.free_below))
-
-    @property
-    def log_occupied_above(self) -> np.float32:
-        return np.float32(logit(self.occupied_above))
+    log_hit = _log_odds("p_hit")
+    log_miss = _log_odds("p_miss")
+    log_min = _log_odds("clamp_min")
+    log_max = _log_odds("clamp_max")
+    log_free_below = _log_odds("free_below")
+    log_occupied_above = _log_odds("occupied_above")
 
     def uncertainty_table(self, max_count: int) -> np.ndarray:
         """u = exp(-eta n) for n = 0..max_count, float64."""

@@ -21,7 +21,11 @@ into a per-chunk scratch buffer and reduces the traversed flat voxel indices; re
 written per ray and summed per pose in a fixed order, so scores are deterministic. Each metric
 keeps its own short ``prange`` loop around ``cast``: a shared driver taking the per-ray gain as a
 jitted-function argument would be recompiled in every process (numba's cache cannot key such a
-specialisation), seconds per utility at each worker's start. Counting
+specialisation), seconds per utility at each worker's start. These per-metric loops, and the DDA
+step written out once per axis (x, y and z branches of the same shape) in the casters
+(``trace_ray`` here, ``mapping.kernels``' integration and ``mapping.traversal``), are the
+repetitions that ``duplicates`` lists on purpose: a per-axis helper would pass and return the
+whole traversal state at every voxel of the innermost loop. Counting
 distinct voxels (``count_distinct``) runs in parallel over poses instead, each pose with its own
 bit set.
 """
