@@ -38,8 +38,9 @@ from l2s_mj.io import atomic_write_text
 from l2s_mj.planning import NEIGHBOUR_NAMES, PoseLattice, within_bounds
 from l2s_mj.scenes.folders import START_MANIFEST as MANIFEST_FILE
 
-START_POLICIES = ("manifest", "informative", "uniform")
-DEFAULT_START_POLICY = "manifest"
+MANIFEST, INFORMATIVE, UNIFORM = "manifest", "informative", "uniform"
+START_POLICIES = (MANIFEST, INFORMATIVE, UNIFORM)
+DEFAULT_START_POLICY = MANIFEST
 MANIFEST_VERSION = 1
 MANIFEST_STARTS = 50
 MANIFEST_SEED = 0
@@ -315,8 +316,8 @@ def start_pose(scene, policy: str, index: int, seed: int, collision_box_m: float
     """The start pose ``index`` of ``scene`` under ``policy`` (seed: the episode's; the collision
     box applies to the uniform policy, the others use the criterion's)."""
     check_start_policy(policy)
-    if policy == "manifest":
+    if policy == MANIFEST:
         return scene_manifest(scene).pose(index)
-    if policy == "informative":
+    if policy == INFORMATIVE:
         return informative_starts(scene, index + 1, seed).poses[index]
     return start_poses(scene, index + 1, seed, collision_box_m=collision_box_m)[index]

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from l2s_mj.errors import L2SError, check_bool, check_float, check_int, check_str
+from l2s_mj.geometry import CameraSpec
+from l2s_mj.starts import DEFAULT_START_POLICY, START_POLICIES
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
 
@@ -25,9 +27,9 @@ class BenchConfig:
     episodes: int = 2
     steps: int = 200
     seed: int = 0
-    width: int = 640
-    height: int = 480
-    hfov_deg: float = 90.0
+    width: int = CameraSpec.width
+    height: int = CameraSpec.height
+    hfov_deg: float = CameraSpec.hfov_deg
     noise_levels: tuple[str, ...] = ()
     noise_utilities: tuple[str, ...] = ()
     noise_episodes: int | None = None  # noise cases run from the first this many starts (None: all)
@@ -37,7 +39,7 @@ class BenchConfig:
     checkpoint: str | None = None
     lazy: bool = True
     rerun: bool = True
-    starts: str = "manifest"  # start policy (l2s_mj.starts): "manifest", "informative" or "uniform"
+    starts: str = DEFAULT_START_POLICY  # start policy (l2s_mj.starts.START_POLICIES)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -174,7 +176,5 @@ def _validate(config: BenchConfig, source: str) -> None:
         raise L2SError(f"config {source}: utilities must include 'oracle' (efficiency is normalised by it)")
     if config.noise_episodes is not None and not config.noise_episodes <= config.episodes:
         raise L2SError(f"config {source}: noise_episodes must be between 1 and episodes ({config.episodes})")
-    from l2s_mj.starts import START_POLICIES
-
     if config.starts not in START_POLICIES:
         raise L2SError(f"config {source}: unknown start policy {config.starts!r} (known: {', '.join(START_POLICIES)})")

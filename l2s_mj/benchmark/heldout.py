@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 from l2s_mj.benchmark.config import BenchConfig
+from l2s_mj.learning.datagen import DatagenConfig
 
 HELDOUT_DIR = "heldout"
 LEARNED = "learned"
@@ -23,7 +24,7 @@ def heldout_folder(config: BenchConfig, scene: str, out_dir: Path) -> Path:
     """Where the held-out set of ``scene`` under ``config``'s settings lives."""
     settings = {"scene": scene, "episodes": config.spearman_episodes, "seed": config.spearman_seed,
                 "steps": config.steps, "camera": [config.width, config.height, config.hfov_deg],
-                "starts": "informative"}
+                "starts": DatagenConfig.starts}
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return Path(out_dir) / HELDOUT_DIR / f"{Path(scene).name}-{digest}"
 
@@ -34,7 +35,7 @@ def generate_heldout(config: BenchConfig, out_dir: Path, workers: int = 1, ray_a
     if config.spearman_episodes < 1 or LEARNED not in config.utilities:
         return []
     from l2s_mj.geometry import CameraSpec
-    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+    from l2s_mj.learning.datagen import run_datagen
     from l2s_mj.planning import NEIGHBOUR_NAMES
 
     folders = []

@@ -12,6 +12,7 @@ import l2s_mj
 from l2s_mj.benchmark.config import BenchConfig
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
 from l2s_mj.sensor.noises import NOISE_FREE
+from l2s_mj.starts import MANIFEST
 from l2s_mj.utilities.registry import UTILITIES
 
 EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "starts")
@@ -36,7 +37,7 @@ class EpisodeJob:
         settings = {name: getattr(config, name) for name in EPISODE_KEYS}
         settings["scene_xml_sha256"] = scene_digest(self.scene)
         settings["ray_reduction"] = [DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC]
-        if config.starts == "manifest":
+        if config.starts == MANIFEST:
             settings["start_manifest_sha256"] = manifest_digest(self.scene)
         if self.utility == "learned":
             settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)

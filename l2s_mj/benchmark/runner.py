@@ -118,10 +118,11 @@ def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
 
 def _prepare_starts(config: BenchConfig) -> None:
     """Check (or make, on first use) each scene's start manifest before the job keys hash it."""
-    if config.starts != "manifest":
+    from l2s_mj.starts import MANIFEST, scene_manifest
+
+    if config.starts != MANIFEST:
         return
     from l2s_mj.scenes import load_scene
-    from l2s_mj.starts import scene_manifest
 
     for scene in config.scenes:
         manifest = scene_manifest(load_scene(scene))
