@@ -132,7 +132,7 @@ class FirstView:
         self.surface[scene.surface_flat] = True
 
     def surface_voxels(self, pose) -> int:
-        rays = self.sensor.reduce(self.sensor.truth(pose))
+        rays = self.sensor.truth_rays(pose)
         return int(self.surface[self.map.observed_voxels(rays).flat].sum())
 
     def close(self) -> None:

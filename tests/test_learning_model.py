@@ -91,12 +91,10 @@ def test_bad_checkpoints(tmp_path):
 
 
 def test_layout_extra_fields_compared_where_both_have_them():
-    class Multiscale:
-        levels, size, forward_shift, outside_occupancy, outside_uncertainty = (1, 2, 3), (16, 16, 8), 0.0, 0.12, 0.0
-
     from l2s_mj.learning.model import multiscale_layout
+    from l2s_mj.mapping import MultiScaleConfig
 
-    meta = CheckpointMeta(input_layout=multiscale_layout(Multiscale(), 0.4))
+    meta = CheckpointMeta(input_layout=multiscale_layout(MultiScaleConfig(), 0.4))
     assert meta.input_layout["grid"] == [8, 16, 16]
     check_input_layout(meta, make_input_layout(3, (8, 16, 16), 0.4))
     with pytest.raises(L2SError, match="forward_shift"):

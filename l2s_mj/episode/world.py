@@ -10,8 +10,8 @@ import numpy as np
 
 from l2s_mj.episode.config import EpisodeConfig
 from l2s_mj.errors import L2SError
-from l2s_mj.geometry import Pose
 from l2s_mj.scenes.rig import HULL_GROUP, RIG_GEOM, RIG_JOINT, place_rig
+from l2s_mj.sensor.measurement import as_pose
 
 GROUND_TRUTH_CACHE = 1024
 
@@ -35,7 +35,7 @@ class RigCollision:
 
     def place(self, data, pose) -> None:
         """Set the rig's free joint to ``pose`` (the rig body frame is the RDF camera frame)."""
-        place_rig(data.qpos, self.qpos_address, Pose.from_array(pose))
+        place_rig(data.qpos, self.qpos_address, as_pose(pose))
 
     def contacts(self, pose) -> int:
         """Number of penetrating contacts between the rig box and a hull at ``pose``."""
@@ -96,11 +96,11 @@ class World:
         The scene is static, so a pose's rays never change: the last ``GROUND_TRUTH_CACHE`` poses'
         rays are kept, and the oracle's repeated (lazy) evaluations render each pose once.
         """
-        pose = pose if isinstance(pose, Pose) else Pose.from_array(pose)
+        pose = as_pose(pose)
         key = pose.as_array().tobytes()
         rays = self._ground_truth_cache.get(key)
         if rays is None:
-            rays = self.sensor.reduce(self.sensor.truth(pose))
+            rays = self.sensor.truth_rays(pose)
             self._ground_truth_cache[key] = rays
             if len(self._ground_truth_cache) > GROUND_TRUTH_CACHE:
                 self._ground_truth_cache.popitem(last=False)

@@ -51,6 +51,10 @@ class Sensor:
         """The rays of the frame measured at ``pose`` (see ``frame``)."""
         return self.reduce(self.frame(pose, seed))
 
+    def truth_rays(self, pose) -> Rays:
+        """The rays of the noise-free frame at ``pose``."""
+        return self.reduce(self.truth(pose))
+
     def close(self) -> None:
         self.camera.close()
 
