@@ -7,6 +7,8 @@ from pathlib import Path
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec
+from l2s_mj.planning.motion import DEFAULT_TRAVEL_LAMBDA
+from l2s_mj.planning.registry import DEFAULT_LOOKAHEAD_BEAM, DEFAULT_LOOKAHEAD_BUDGET, DEFAULT_LOOKAHEAD_DEPTH
 from l2s_mj.starts import DEFAULT_START_POLICY
 
 MAX_STEPS = 100_000  # episode length t_e; far above the paper's 200, far below what exhausts memory
@@ -44,6 +46,11 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
         value = getattr(config, name)
         if value is not None:
             setattr(config, name, check_str(str(value) if isinstance(value, Path) else value, f"episode: {name}"))
+    config.planner = check_str(config.planner, "episode: planner", max_length=200)
+    config.motion = check_str(config.motion, "episode: motion", max_length=100)
+    config.travel_lambda = check_float(config.travel_lambda, "episode: travel_lambda", 0.0)
+    for name in ("lookahead_depth", "lookahead_beam", "lookahead_budget"):
+        setattr(config, name, check_int(getattr(config, name), f"episode: {name}", 1))
     config.device = check_str(config.device, "episode: device", max_length=100)
     config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
 
@@ -74,6 +81,12 @@ class EpisodeConfig:
     render_backend: str = "render"
     rerun_mesh: bool = True
     rerun_oracle: bool = False  # also log the oracle's scores of the candidates (never used to choose)
+    planner: str = "greedy"  # a name of l2s_mj.planning.PLANNERS or a planner plugin
+    motion: str = "teleport"  # l2s_mj.planning.MOTION_MODES: "teleport", "local" or "cost_aware"
+    travel_lambda: float = DEFAULT_TRAVEL_LAMBDA  # cost_aware: score * exp(-lambda * travel metres)
+    lookahead_depth: int = DEFAULT_LOOKAHEAD_DEPTH
+    lookahead_beam: int = DEFAULT_LOOKAHEAD_BEAM
+    lookahead_budget: int = DEFAULT_LOOKAHEAD_BUDGET  # utility evaluations per step in simulated branches
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
@@ -88,6 +101,13 @@ class EpisodeConfig:
         self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
         if self.utility_stride < 1 or self.rerun_every < 1:
             raise L2SError("episode: utility_stride and rerun_every must be >= 1")
+        from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
+
+        planner_class(self.planner)
+        if self.motion not in MOTION_MODES:
+            raise L2SError(f"motion mode {self.motion!r}: unknown (choose from {', '.join(MOTION_MODES)})")
+        if self.planner == "lookahead":
+            check_lookahead(self.lookahead_depth, self.lookahead_beam, self.lookahead_budget)
         from l2s_mj.sensor import SENSOR_NOISES
 
         if self.noise not in SENSOR_NOISES:

@@ -12,7 +12,16 @@ from l2s_mj.episode.config import EpisodeConfig
 from l2s_mj.episode.trace import Trace
 from l2s_mj.episode.world import World
 from l2s_mj.errors import L2SError
-from l2s_mj.planning import CandidateSet, GreedySelector, PoseLattice
+from l2s_mj.planning import (
+    CandidateSet,
+    PathFinder,
+    PlannerContext,
+    PoseLattice,
+    Travel,
+    make_motion,
+    make_planner,
+    map_rays,
+)
 from l2s_mj.starts import scene_fingerprint, start_pose
 
 PHASES = ("render", "integrate", "score", "select")
@@ -38,6 +47,7 @@ class StepState:
     chosen: int = 0
     collided: bool = False
     stereo_pair: tuple | None = None
+    path: np.ndarray | None = None  # the free path [P, 3] that reached ``pose`` (empty: none known)
 
 
 class Observer(Protocol):
@@ -98,14 +108,23 @@ class Explorer:
         self.candidate_set = CandidateSet(self.lattice, self.scene.bounds_min, self.scene.bounds_max,
                                           self.config.max_visits)
         self.candidate_set.add(self.lattice.keys(self.start_pose))
-        self.selector = GreedySelector(self._score, lazy=self.config.lazy, rescore_batch=self.utility.rescore_batch,
-                                       tie_break=self._tie_break_score, score_floor=self.utility.score_floor)
+        self.paths = PathFinder(lambda: self.world.map, box_m=self.config.collision_box_m)
+        motion = make_motion(self.config.motion, self.paths, self.config.travel_lambda)
+        context = PlannerContext(map_source=lambda: self.world.map, simulate=self._simulate,
+                                 collides=self.world.map_collides, depth=self.config.lookahead_depth,
+                                 beam=self.config.lookahead_beam, budget=self.config.lookahead_budget)
+        self.selector = make_planner(self.config.planner, self._score, lazy=self.config.lazy,
+                                     rescore_batch=self.utility.rescore_batch, tie_break=self._tie_break_score,
+                                     score_floor=self.utility.score_floor, motion=motion, context=context)
         self.t = 0
         self.poses: list[np.ndarray] = []
         self.obs_surf: list[float] = []
         self.candidate_counts: list[int] = []
         self.phase_times = {phase: [] for phase in PHASES}
         self.collision_steps: list[int] = []
+        self.travel_m: list[float] = []
+        self.turn_deg: list[float] = []
+        self.path_collision_steps: list[int] = []
         self._pending = {"score": 0.0, "select": 0.0}
         self.wall_start = time.perf_counter()
 
@@ -114,6 +133,23 @@ class Explorer:
 
     def _tie_break_score(self, poses: np.ndarray) -> np.ndarray:
         return self.tie_break.score(self.world.map, poses)
+
+    def _simulate(self, pose) -> object:
+        """The measurement a lookahead expects at ``pose``: ground truth for a utility scored on it
+        (the oracle), else rays cast into the current map (``planning.map_rays``)."""
+        if self.utility.uses_ground_truth:
+            return self.world.ground_truth_rays(pose)
+        return map_rays(self.world.map, self.config.camera, pose, self.config.utility_stride)
+
+    def _travel(self, entry: int, pose: np.ndarray) -> Travel:
+        """The move from the last pose to ``pose`` through free space of the current map (reusing the
+        path the planner searched for this choice)."""
+        if not self.poses:
+            return Travel(np.asarray(pose[:3], dtype=np.float64)[None, :], 0.0, 0.0)
+        motion = self.selector.motion
+        if motion.origin is not None and np.array_equal(motion.origin, self.poses[-1]):
+            return motion.travel(self.candidate_set, entry)
+        return self.paths.travel(self.poses[-1], pose)
 
     def candidates(self) -> np.ndarray:
         """Poses [K, 6] of the current candidates (insertion order; ``step`` takes an index into it)."""
@@ -131,7 +167,7 @@ class Explorer:
         self._check_running()
         start = time.perf_counter()
         scored_before = self.selector.stats.score_seconds
-        entry = self.selector.select(self.candidate_set, self.t)
+        entry = self.selector.select(self.candidate_set, self.t, origin=self.poses[-1] if self.poses else None)
         scoring = self.selector.stats.score_seconds - scored_before
         self._pending["score"] += scoring
         self._pending["select"] += time.perf_counter() - start - scoring
@@ -154,6 +190,13 @@ class Explorer:
         entry = int(active[int(index)])
         pose = self.candidate_set.poses([entry])[0]
         collided = self.world.rig.contacts(pose) > 0
+        travel_start = time.perf_counter()
+        travel = self._travel(entry, pose)
+        if travel.reachable and len(travel.points) > 1 and self.world.path_collides(travel.points):
+            self.path_collision_steps.append(self.t)
+        self._pending["select"] += time.perf_counter() - travel_start
+        self.travel_m.append(travel.length_m if travel.reachable else float("nan"))
+        self.turn_deg.append(travel.turn_deg)
         frame, rays, render_s = self.world.measure(pose, self.t)
         integrate_s = self.world.integrate(rays)
         self.candidate_set.visit(entry)
@@ -173,7 +216,7 @@ class Explorer:
             if len(neighbour_keys) else np.zeros((0, 6)), obs_surf=obs_surf, scene=self.scene,
             episode_seed=self.config.seed, start_index=self.config.start_index, context=self.context,
             frame=frame, candidates=candidate_poses, scores=scores, chosen=int(index), collided=collided,
-            stereo_pair=self.world.stereo_pair)
+            stereo_pair=self.world.stereo_pair, path=travel.points)
         if self.observer is not None:
             self.observer.on_step(state)
         if self.recorder is not None:
@@ -189,9 +232,18 @@ class Explorer:
             poses=np.asarray(self.poses).reshape(-1, 6), obs_surf=np.asarray(self.obs_surf),
             candidate_counts=np.asarray(self.candidate_counts, dtype=np.int64),
             phase_times={k: list(v) for k, v in self.phase_times.items()},
-            collision_steps=list(self.collision_steps), lazy=self.selector.stats.as_dict(),
+            collision_steps=list(self.collision_steps), lazy=self._planner_stats(),
+            travel_m=np.asarray(self.travel_m, dtype=np.float64), turn_deg=np.asarray(self.turn_deg, dtype=np.float64),
+            path_collision_steps=list(self.path_collision_steps),
             surface_voxels=len(self.world.surface_flat), wall_seconds=time.perf_counter() - self.wall_start,
         )
+
+    def _planner_stats(self) -> dict:
+        """The selector's counts, with the motion mode's fallback steps and a lookahead's budget steps."""
+        stats = self.selector.stats.as_dict()
+        stats["fallback_steps"] = list(self.selector.motion.fallback_steps)
+        stats["budget_steps"] = list(getattr(self.selector, "budget_steps", []))
+        return stats
 
     def close(self) -> None:
         """Release the renderer; dropping the selector (it holds ``self._score``) frees the map at once."""

@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from l2s_mj.errors import L2SError
 
-TRACE_VERSION = 2
+TRACE_VERSION = 3
 
 
 @dataclass
 class Trace:
-    """A finished episode: per step t = 0..T the pose, ObsSurf(M_t), candidate count, phase times."""
+    """A finished episode: per step t = 0..T the pose, ObsSurf(M_t), candidate count, phase times,
+    and the move that reached the pose (free-path length, NaN where no free path was known, and yaw
+    turn; 0 at t = 0). Version 3 added the moves; a version 2 trace reads with NaN lengths."""
 
     scene: str
     scene_fingerprint: str
@@ -31,7 +33,20 @@ class Trace:
     collision_steps: list
     lazy: dict
     surface_voxels: int
+    travel_m: np.ndarray | None = None
+    turn_deg: np.ndarray | None = None
+    path_collision_steps: list = field(default_factory=list)
     wall_seconds: float = 0.0
+
+    def __post_init__(self):
+        steps = len(self.poses)
+        self.travel_m = np.full(steps, np.nan) if self.travel_m is None else np.asarray(self.travel_m, np.float64)
+        self.turn_deg = np.full(steps, np.nan) if self.turn_deg is None else np.asarray(self.turn_deg, np.float64)
+
+    @property
+    def path_length_m(self) -> float:
+        """Total free-path length flown (NaN if any move had no known free path)."""
+        return float(np.sum(self.travel_m))
 
     @property
     def efficiency(self) -> float:
@@ -76,6 +91,9 @@ class Trace:
             "collision_steps": list(self.collision_steps),
             "lazy": self.lazy,
             "surface_voxels": int(self.surface_voxels),
+            "travel_m": [None if np.isnan(v) else float(v) for v in self.travel_m],
+            "turn_deg": [None if np.isnan(v) else float(v) for v in self.turn_deg],
+            "path_collision_steps": list(self.path_collision_steps),
             "wall_seconds": self.wall_seconds,
         }, indent=1)
 
@@ -94,11 +112,14 @@ class Trace:
                 phase_times={k: list(v) for k, v in data["phase_times"].items()},
                 collision_steps=list(data["collision_steps"]), lazy=dict(data["lazy"]),
                 surface_voxels=int(data["surface_voxels"]), wall_seconds=float(data.get("wall_seconds", 0.0)),
+                travel_m=_optional_floats(data.get("travel_m")), turn_deg=_optional_floats(data.get("turn_deg")),
+                path_collision_steps=list(data.get("path_collision_steps", [])),
             )
             steps = int(data["steps"])
         except (ValueError, KeyError, TypeError, AttributeError) as error:
             raise L2SError(f"{source}: truncated or not an l2s trace ({type(error).__name__}: {error})") from None
-        if poses.ndim != 2 or poses.shape != (steps + 1, 6) or obs_surf.shape != (steps + 1,):
+        if poses.ndim != 2 or poses.shape != (steps + 1, 6) or obs_surf.shape != (steps + 1,) \
+                or trace.travel_m.shape != (steps + 1,) or trace.turn_deg.shape != (steps + 1,):
             raise L2SError(f"{source}: truncated trace (expected {steps + 1} poses and ObsSurf values)")
         return trace
 
@@ -109,3 +130,8 @@ class Trace:
         except OSError as error:
             raise L2SError(f"trace {path}: cannot read ({error.strerror})") from None
         return cls.from_json(text, source=f"trace {path}")
+
+
+def _optional_floats(values) -> np.ndarray | None:
+    """A JSON list with nulls for NaN (None when the trace predates the field)."""
+    return None if values is None else np.array([np.nan if v is None else v for v in values], dtype=np.float64)

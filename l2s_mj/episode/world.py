@@ -80,6 +80,7 @@ class World:
         self.surface_flat = self.scene.surface_flat
         self.map = None
         self._ground_truth_cache: OrderedDict[bytes, object] = OrderedDict()
+        self._truth_states = None
 
     def reset_map(self, start_pose) -> None:
         from l2s_mj.mapping import VoxelMap
@@ -138,6 +139,20 @@ class World:
         from l2s_mj.mapping import obs_surf
 
         return float(obs_surf(self.map, self.surface_flat))
+
+    def path_collides(self, points) -> bool:
+        """Whether the rig's box, swept along the polyline ``points`` [P, 3] (sampled every half voxel),
+        touches a ground-truth occupied voxel or leaves the grid."""
+        from l2s_mj.mapping import kernels
+        from l2s_mj.planning import sample_path
+
+        if self._truth_states is None:
+            self._truth_states = np.where(self.scene.occupied, kernels.OCCUPIED, kernels.FREE).astype(np.int8)
+        samples = sample_path(points, 0.5 * self.grid.resolution)
+        half = 0.5 * self.config.collision_box_m
+        lo = np.floor((samples - half - self.grid.origin_array) / self.grid.resolution).astype(np.int64)
+        hi = np.ceil((samples + half - self.grid.origin_array) / self.grid.resolution).astype(np.int64) - 1
+        return bool(np.any(kernels.boxes_collide(lo, hi, self._truth_states)))
 
     def map_collides(self, positions) -> np.ndarray:
         return self.map.collides(np.asarray(positions, float), size=self.config.collision_box_m)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -244,9 +245,46 @@ class VoxelMap:
         region = tuple(slice(a, b + 1) for a, b in zip(lo, hi))
         self.logodds[region] = self.sensor_model.log_min
         self._states[region] = FREE if self.sensor_model.log_min < self.sensor_model.log_free_below else UNKNOWN
+        self._refresh_region(lo, hi)
+        return int(np.prod(hi - lo + 1))
+
+    def _refresh_region(self, lo, hi) -> None:
+        """Recompute the coarse levels over the voxel index box [lo, hi] (inclusive, inside the grid)."""
         cells = np.meshgrid(*[np.arange(a >> 1, (b >> 1) + 1) for a, b in zip(lo, hi)], indexing="ij")
         self._refresh_levels(np.ravel_multi_index(tuple(cells), self._levels[0][0].shape).reshape(-1))
-        return int(np.prod(hi - lo + 1))
+
+    @contextmanager
+    def trial(self, rays: Rays):
+        """Integrate ``rays`` for the duration of a ``with`` block, then restore the map exactly.
+
+        A planner that looks ahead scores views on the map a simulated measurement would leave;
+        only the voxels the rays can reach (their bounding box, widened by the occlusion extent)
+        are saved and written back, and the coarse levels over them recomputed.
+        """
+        rays = _check_rays(rays)
+        lo, hi = self._reach_box(rays)
+        region = tuple(slice(a, b + 1) for a, b in zip(lo, hi))
+        arrays = (self.logodds, self.obs_count, self._states, self.occlusion_distance)
+        saved = [array[region].copy() for array in arrays]
+        try:
+            yield self.integrate(rays)
+        finally:
+            for array, values in zip(arrays, saved):
+                array[region] = values
+            self._refresh_region(lo, hi)
+
+    def _reach_box(self, rays: Rays) -> tuple[np.ndarray, np.ndarray]:
+        """Inclusive voxel index box (clipped to the grid) holding every voxel ``integrate(rays)`` may touch."""
+        max_range = float(self.sensor_model.max_range)
+        finite = np.isfinite(rays.ranges) & ~rays.no_return
+        reach = np.where(finite, np.minimum(rays.ranges, max_range), max_range).astype(np.float64)
+        ends = rays.origin + rays.directions.astype(np.float64) * reach[:, None]
+        margin = self.occlusion_extent + 2.0 * self.grid.resolution
+        low = np.minimum(ends.min(axis=0, initial=np.inf), rays.origin) - margin
+        high = np.maximum(ends.max(axis=0, initial=-np.inf), rays.origin) + margin
+        lo = np.maximum(self.grid.voxel_index(low), 0)
+        hi = np.minimum(self.grid.voxel_index(high), self.grid.shape_array - 1)
+        return lo, hi
 
     def refresh(self) -> None:
         """Recompute states and coarse levels from ``logodds``/``obs_count`` after editing them directly."""

@@ -53,6 +53,19 @@ class CandidateSet:
     def keys(self, indices=None) -> np.ndarray:
         return self._keys if indices is None else self._keys[indices]
 
+    def lookup(self, keys) -> np.ndarray:
+        """Entry index of each key ``[K, 4]`` (-1 where the key is not in the set)."""
+        keys = np.atleast_2d(np.asarray(keys, dtype=np.int64))
+        return np.array([self._index.get(tuple(int(v) for v in key), -1) for key in keys], dtype=np.int64)
+
+    def copy(self) -> "CandidateSet":
+        """An independent copy (a lookahead planner visits and expands it without touching this one)."""
+        other = CandidateSet(self.lattice, self.bounds_min, self.bounds_max, self.max_visits)
+        other._index = dict(self._index)
+        for name in ("_keys", "_poses", "visits", "is_active", "score", "scored_at"):
+            setattr(other, name, getattr(self, name).copy())
+        return other
+
     def add(self, keys) -> np.ndarray:
         """Add keys that are new and within bounds; returns the indices of the entries added."""
         keys = np.atleast_2d(np.asarray(keys, dtype=np.int64))

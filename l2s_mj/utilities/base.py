@@ -35,6 +35,7 @@ class Utility(ABC):
     name = ""
     rescore_batch = 1  # poses the lazy planner re-scores at a time (more where a batch costs about one)
     score_floor: float | None = None  # a score the utility never goes below (None: not known)
+    uses_ground_truth = False  # scores from ground-truth measurements (a lookahead simulates them so too)
 
     def score(self, voxel_map, poses) -> np.ndarray:
         poses = check_poses(poses)

@@ -21,6 +21,7 @@ class OracleUtility(Utility):
 
     name = "oracle"
     score_floor = 0.0
+    uses_ground_truth = True
 
     def __init__(self, surface_flat=None, ray_source=None):
         if surface_flat is None or ray_source is None:

@@ -15,99 +15,48 @@ import hashlib
 import importlib
 import importlib.metadata
 import inspect
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from l2s_mj.errors import L2SError
+from l2s_mj.plugin_classes import ClassRegistry, ResolvedClass, entry_point_distribution, entry_points_of, resolve_class
+from l2s_mj.plugin_classes import is_plugin_spec as is_plugin_class_spec
+from l2s_mj.plugin_classes import known_names as known_class_names
 from l2s_mj.utilities.base import Utility
 from l2s_mj.utilities.raycast import check_poses
 
 ENTRY_POINT_GROUP = "l2s_mj.utilities"
 
 
-@dataclass(frozen=True)
-class ResolvedUtility:
-    """A utility spec and the class it names; ``plugin`` is False for the built-in registry."""
+ResolvedUtility = ResolvedClass
 
-    spec: str
-    cls: type
-    plugin: bool
-    entry_point: importlib.metadata.EntryPoint | None = None
+
+def _registry() -> ClassRegistry:
+    from l2s_mj.utilities.registry import UTILITIES
+
+    return ClassRegistry("utility", UTILITIES, ENTRY_POINT_GROUP, Utility, "l2s_mj.utilities.Utility", "implement _score")
 
 
 def utility_entry_points() -> dict[str, list[importlib.metadata.EntryPoint]]:
     """Entry-point name -> the entry points of group ``l2s_mj.utilities`` with that name."""
-    found: dict[str, list] = {}
-    for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
-        found.setdefault(entry_point.name, []).append(entry_point)
-    return found
+    return entry_points_of(ENTRY_POINT_GROUP)
 
 
 def known_names() -> list[str]:
     """Registry names, then the entry-point names of installed plugins."""
-    from l2s_mj.utilities.registry import UTILITIES
-
-    return list(UTILITIES) + [name for name in utility_entry_points() if name not in UTILITIES]
+    return known_class_names(_registry())
 
 
 def is_plugin_spec(spec: str) -> bool:
     """Whether ``spec`` names a plugin: a ``module:Class`` path, or an entry point that no built-in
     name shadows."""
-    from l2s_mj.utilities.registry import UTILITIES
-
-    return spec not in UTILITIES and (":" in spec or spec in utility_entry_points())
-
-
-def _import_class(spec: str, target: str) -> type:
-    """The object ``module:attribute`` names in ``target``; must be a subclass of ``Utility``."""
-    module_name, _, attribute = target.partition(":")
-    if not module_name or not attribute:
-        raise L2SError(f"utility plugin {spec!r}: expected 'package.module:Class', got {target!r}")
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as error:  # a plugin may fail to import in any way; report it as one line
-        raise L2SError(f"utility plugin {spec!r}: cannot import module {module_name!r} "
-                       f"({type(error).__name__}: {error})") from None
-    obj = module
-    for part in attribute.split("."):
-        if not hasattr(obj, part):
-            raise L2SError(f"utility plugin {spec!r}: module {module_name!r} has no attribute {attribute!r}")
-        obj = getattr(obj, part)
-    if not (inspect.isclass(obj) and issubclass(obj, Utility)):
-        raise L2SError(f"utility plugin {spec!r}: {target} is not a subclass of l2s_mj.utilities.Utility "
-                       f"(got {type(obj).__name__} {obj!r:.60})")
-    if inspect.isabstract(obj):
-        raise L2SError(f"utility plugin {spec!r}: {target} is abstract (implement _score)")
-    return obj
+    return is_plugin_class_spec(spec, _registry())
 
 
 def resolve_utility(spec: str) -> ResolvedUtility:
     """The class ``spec`` names: a registry name, an entry-point name or ``package.module:Class``."""
-    from l2s_mj.utilities.registry import UTILITIES
-
-    if not isinstance(spec, str) or not spec:
-        raise L2SError(f"utility: expected a name or 'package.module:Class', got {spec!r}")
-    if spec in UTILITIES:
-        return ResolvedUtility(spec, _import_class(spec, UTILITIES[spec]), plugin=False)
-    if ":" in spec:
-        return ResolvedUtility(spec, _import_class(spec, spec), plugin=True)
-    entry_points = utility_entry_points().get(spec, [])
-    if len(entry_points) > 1:
-        owners = ", ".join(sorted(str(_entry_point_distribution(ep)[0]) for ep in entry_points))
-        raise L2SError(f"utility plugin {spec!r}: entry point of group {ENTRY_POINT_GROUP!r} declared by "
-                       f"several distributions ({owners}); name one by 'package.module:Class'")
-    if not entry_points:
-        raise L2SError(f"utility: unknown name {spec!r} (known: {', '.join(known_names())}; or a plugin "
-                       f"'package.module:Class', or an entry point of group {ENTRY_POINT_GROUP!r})")
-    entry_point = entry_points[0]
-    return ResolvedUtility(spec, _import_class(spec, entry_point.value), plugin=True, entry_point=entry_point)
-
-
-def _entry_point_distribution(entry_point) -> tuple[str | None, str | None]:
-    dist = getattr(entry_point, "dist", None)
-    return (dist.metadata["Name"], dist.version) if dist is not None else (None, None)
+    return resolve_class(spec, _registry())
 
 
 @functools.lru_cache(maxsize=1)
@@ -125,7 +74,7 @@ def provenance(resolved: ResolvedUtility) -> dict:
     no installed distribution provides), module, module file and the file's SHA-256."""
     path = Path(inspect.getfile(resolved.cls)).resolve()
     if resolved.entry_point is not None:
-        distribution, version = _entry_point_distribution(resolved.entry_point)
+        distribution, version = entry_point_distribution(resolved.entry_point)
     else:
         names = _packages_distributions().get(resolved.cls.__module__.split(".")[0], [])
         distribution = names[0] if names else None
