@@ -1,10 +1,15 @@
 """A refactor changes no number: a tiny benchmark over every utility, noise kind and Table 1 gives
 exactly the committed ``eval/results/refactor_guard.json`` (rewrite it with
-``python eval/refactor_guard.py --write`` only for a change that is meant to move numbers)."""
+``python eval/refactor_guard.py --write`` only for a change that is meant to move numbers).
+
+Table 1's loss and MSE are float32 torch sums whose order follows torch's thread count, which an
+earlier test in the same process may have set; they are compared to 1e-6, everything else exactly."""
 
 import importlib.util
 import json
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,5 +29,8 @@ def test_tiny_benchmark_numbers_equal_the_committed_ones():
     assert sorted(fresh["episodes"]) == sorted(committed["episodes"])
     for key, episode in committed["episodes"].items():
         assert fresh["episodes"][key] == episode, key
-    for key in ("spearman", *guard.CELL_KEYS):
+    for fresh_row, committed_row in zip(fresh["spearman"], committed["spearman"], strict=True):
+        for key, value in committed_row.items():
+            assert fresh_row[key] == (pytest.approx(value, rel=1e-6) if key in ("loss", "mse") else value), key
+    for key in guard.CELL_KEYS:
         assert fresh[key] == committed[key], key

@@ -12,6 +12,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from l2s_mj.benchmark.config import DEFAULT_VARIANT
 from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, paired_difference, ratio_of_sums
 
 PHASES = ("render", "integrate", "score", "select")
@@ -190,3 +191,92 @@ def obs_surf_curves(results: list[dict]) -> dict:
         values = np.array([r["obs_surf"] for r in group], dtype=np.float64)
         curves[scene][utility] = {"mean": values.mean(axis=0).tolist(), "std": values.std(axis=0).tolist()}
     return dict(curves)
+
+
+def is_paper_run(result: dict) -> bool:
+    """The paper's planner: greedy over teleporting moves (results before variants count as it)."""
+    return result.get("variant", DEFAULT_VARIANT) == DEFAULT_VARIANT
+
+
+def _travel(result: dict) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in result.get("travel_m", [])], dtype=np.float64)
+
+
+def _step_seconds(result: dict) -> float:
+    return float(sum(result["phase_times"].values()))
+
+
+def _beyond_cell(runs: dict) -> dict:
+    """Coverage, path length, coverage AUC per 100 m and step time of one variant's runs (by start)."""
+    starts = sorted(runs)
+    aucs = [coverage(runs[s]).mean() for s in starts]
+    paths = [float(np.nansum(_travel(runs[s]))) for s in starts]
+    per_100m = [auc / (path / 100.0) for auc, path in zip(aucs, paths) if path > 0]
+    return {
+        "coverage_auc": mean_cell(aucs),
+        "final_coverage": mean_cell([coverage(runs[s])[-1] for s in starts]),
+        "path_m": mean_cell(paths),
+        "coverage_auc_per_100m": mean_cell(per_100m),
+        "step_s": mean_cell([_step_seconds(runs[s]) for s in starts]),
+        "path_collisions": int(sum(runs[s].get("path_collisions", 0) for s in starts)),
+        "unreachable_steps": int(sum(runs[s].get("unreachable_steps", 0) for s in starts)),
+        "fallback_steps": int(sum(runs[s].get("fallback_steps", 0) for s in starts)),
+        "budget_steps": int(sum(runs[s].get("budget_steps", 0) for s in starts)),
+        "collisions": int(sum(runs[s]["collisions"] for s in starts)),
+    }
+
+
+def _against_teleport(runs: dict, teleport: dict) -> dict | None:
+    """A variant against greedy/teleport of the same utility on the same starts: the AUC difference
+    and the per-start ratios of AUC, AUC per 100 m and step time, each with its interval."""
+    starts = sorted(s for s in runs if s in teleport)
+    if not starts:
+        return None
+    auc = {name: [coverage(group[s]).mean() for s in starts] for name, group in (("variant", runs), ("teleport", teleport))}
+    path = {name: [float(np.nansum(_travel(group[s]))) for s in starts] for name, group in (("variant", runs), ("teleport", teleport))}
+    efficient = [(a / p) / (b / q) for a, p, b, q in zip(auc["variant"], path["variant"], auc["teleport"], path["teleport"])
+                 if p > 0 and q > 0 and b > 0]
+    return {
+        "coverage_auc_difference": paired_difference(auc["variant"], auc["teleport"]),
+        "coverage_auc_ratio": mean_cell([a / b for a, b in zip(auc["variant"], auc["teleport"]) if b > 0]),
+        "auc_per_100m_ratio": mean_cell(efficient),
+        "step_time_ratio": mean_cell([_step_seconds(runs[s]) / _step_seconds(teleport[s]) for s in starts
+                                      if _step_seconds(teleport[s]) > 0]),
+    }
+
+
+def beyond_table(results: list[dict]) -> dict:
+    """Per scene, utility and "planner/motion" variant (noise-free): ``_beyond_cell``, and for each
+    variant but greedy/teleport its comparison with greedy/teleport (``vs_teleport``)."""
+    groups = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
+    for result in results:
+        if result["noise"] == "none":
+            groups[result["scene"]][result["utility"]][result.get("variant", DEFAULT_VARIANT)][result["start_index"]] = result
+    table = {}
+    for scene, utilities in sorted(groups.items()):
+        rows = {}
+        for utility, variants in sorted(utilities.items()):
+            if set(variants) == {DEFAULT_VARIANT}:
+                continue
+            rows[utility] = {}
+            for variant, runs in sorted(variants.items()):
+                cell = _beyond_cell(runs)
+                if variant != DEFAULT_VARIANT and DEFAULT_VARIANT in variants:
+                    cell["vs_teleport"] = _against_teleport(runs, variants[DEFAULT_VARIANT])
+                rows[utility][variant] = cell
+        if rows:
+            table[scene] = rows
+    return table
+
+
+def coverage_distance_curves(results: list[dict]) -> dict:
+    """Per scene, utility and variant: each start's (cumulative path m, coverage) points, noise-free."""
+    curves = defaultdict(lambda: defaultdict(dict))
+    for result in results:
+        if result["noise"] != "none" or not result.get("travel_m"):
+            continue
+        distance = np.cumsum(np.nan_to_num(_travel(result)))
+        variant = result.get("variant", DEFAULT_VARIANT)
+        curves[result["scene"]][f"{result['utility']}@{variant}"][result["start_index"]] = {
+            "distance_m": distance.tolist(), "coverage": coverage(result).tolist()}
+    return {scene: dict(rows) for scene, rows in curves.items()}

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from l2s_mj.errors import L2SError, check_bool, check_float, check_int, check_str
+from l2s_mj.planning.motion import DEFAULT_TRAVEL_LAMBDA
+from l2s_mj.planning.registry import DEFAULT_LOOKAHEAD_BEAM, DEFAULT_LOOKAHEAD_BUDGET, DEFAULT_LOOKAHEAD_DEPTH
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
 NOISE_LEVELS = ("none", "low", "medium", "high", "very_high", "stereo")
@@ -39,6 +41,18 @@ class BenchConfig:
     lazy: bool = True
     rerun: bool = True
     starts: str = "manifest"  # start policy (l2s_mj.starts): "manifest", "informative" or "uniform"
+    variants: tuple[str, ...] = ()  # more "planner/motion" runs beside the paper's greedy/teleport
+    variant_utilities: tuple[str, ...] = ()  # the utilities the variants run (empty: all)
+    variant_episodes: int | None = None  # variants run from the first this many starts (None: all)
+    travel_lambda: float = DEFAULT_TRAVEL_LAMBDA
+    lookahead_depth: int = DEFAULT_LOOKAHEAD_DEPTH
+    lookahead_beam: int = DEFAULT_LOOKAHEAD_BEAM
+    lookahead_budget: int = DEFAULT_LOOKAHEAD_BUDGET
+
+    @property
+    def variant_runs(self) -> tuple[str, ...]:
+        """The utilities the variants run."""
+        return self.variant_utilities or self.utilities
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -71,11 +85,13 @@ def load_config(name_or_path: str, **overrides) -> BenchConfig:
     return parse_config(raw, source=str(path))
 
 
-LIST_KEYS = ("scenes", "utilities", "noise_levels", "noise_utilities", "spearman_data")
+LIST_KEYS = ("scenes", "utilities", "noise_levels", "noise_utilities", "spearman_data", "variants", "variant_utilities")
 MAX_EPISODES = 10_000
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 # the settings that change an episode's numbers: a results folder holds results of one value of each
 NUMBER_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint", "spearman_seed", "starts")
+VARIANT_SETTINGS = ("travel_lambda", "lookahead_depth", "lookahead_beam", "lookahead_budget")  # when variants run
+DEFAULT_VARIANT = "greedy/teleport"
 
 
 def _check_value(key: str, value, what: str):
@@ -95,7 +111,9 @@ def _check_value(key: str, value, what: str):
         return tuple(check_str(v, what) for v in value)
     bounds = {"episodes": (1, MAX_EPISODES), "steps": (1, MAX_STEPS), "seed": (0, MAX_SEED),
               "width": (1, MAX_IMAGE_SIDE), "height": (1, MAX_IMAGE_SIDE), "noise_episodes": (1, MAX_EPISODES),
-              "spearman_episodes": (0, MAX_EPISODES), "spearman_seed": (0, MAX_SEED)}
+              "spearman_episodes": (0, MAX_EPISODES), "spearman_seed": (0, MAX_SEED),
+              "variant_episodes": (1, MAX_EPISODES), "lookahead_depth": (1, MAX_EPISODES),
+              "lookahead_beam": (1, MAX_EPISODES), "lookahead_budget": (1, 10**9)}
     if key in bounds:
         return check_int(value, what, *bounds[key])
     if key == "hfov_deg":
@@ -103,6 +121,8 @@ def _check_value(key: str, value, what: str):
         if value == 180.0:
             raise L2SError(f"{what} must be below 180, got {value}")
         return value
+    if key == "travel_lambda":
+        return check_float(value, what, 0.0)
     if key in ("lazy", "rerun"):
         return check_bool(value, what)
     if key == "checkpoint":
@@ -133,6 +153,8 @@ def number_settings(config: BenchConfig) -> dict:
         settings["checkpoint"] = checkpoint_digest(config.checkpoint)
     else:
         settings["checkpoint"] = None
+    if config.variants:
+        settings.update({key: getattr(config, key) for key in VARIANT_SETTINGS})
     return settings
 
 
@@ -172,7 +194,40 @@ def _validate(config: BenchConfig, source: str) -> None:
         raise L2SError(f"config {source}: utilities must include 'oracle' (efficiency is normalised by it)")
     if config.noise_episodes is not None and not config.noise_episodes <= config.episodes:
         raise L2SError(f"config {source}: noise_episodes must be between 1 and episodes ({config.episodes})")
+    _validate_variants(config, source)
     from l2s_mj.starts import START_POLICIES
 
     if config.starts not in START_POLICIES:
         raise L2SError(f"config {source}: unknown start policy {config.starts!r} (known: {', '.join(START_POLICIES)})")
+
+
+def split_variant(variant: str) -> tuple[str, str]:
+    """``"planner/motion"`` -> (planner, motion)."""
+    planner, _, motion = variant.partition("/")
+    return planner, motion
+
+
+def _validate_variants(config: BenchConfig, source: str) -> None:
+    from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
+
+    for variant in config.variants:
+        planner, motion = split_variant(variant)
+        if not planner or motion not in MOTION_MODES:
+            raise L2SError(f"config {source}: variant {variant!r} must be 'planner/motion' with motion one of "
+                           f"{', '.join(MOTION_MODES)}")
+        try:
+            planner_class(planner)
+        except L2SError as error:
+            raise L2SError(f"config {source}: variant {variant!r}: {error}") from None
+        if planner == "lookahead":
+            try:
+                check_lookahead(config.lookahead_depth, config.lookahead_beam, config.lookahead_budget)
+            except L2SError as error:
+                raise L2SError(f"config {source}: {error}") from None
+    if DEFAULT_VARIANT in config.variants or len(set(config.variants)) != len(config.variants):
+        raise L2SError(f"config {source}: variants must be distinct and leave out {DEFAULT_VARIANT!r} (it always runs)")
+    missing = sorted(set(config.variant_utilities) - set(config.utilities))
+    if missing:
+        raise L2SError(f"config {source}: variant utility {missing[0]!r} is not among the utilities")
+    if config.variant_episodes is not None and not config.variant_episodes <= config.episodes:
+        raise L2SError(f"config {source}: variant_episodes must be between 1 and episodes ({config.episodes})")

@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import l2s_mj
-from l2s_mj.benchmark.config import BenchConfig
+from l2s_mj.benchmark.config import DEFAULT_VARIANT, VARIANT_SETTINGS, BenchConfig
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
 from l2s_mj.utilities.registry import UTILITIES
 
@@ -22,10 +22,12 @@ class EpisodeJob:
     utility: str
     start_index: int
     noise: str = "none"
+    variant: str = DEFAULT_VARIANT  # "planner/motion"
 
     @property
     def label(self) -> str:
-        return self.utility if self.noise == "none" else f"{self.utility}.{self.noise}"
+        label = self.utility if self.noise == "none" else f"{self.utility}.{self.noise}"
+        return label if self.variant == DEFAULT_VARIANT else f"{label}@{self.variant.replace('/', '-')}"
 
     def folder(self, out_dir: Path) -> Path:
         return Path(out_dir) / "episodes" / Path(self.scene).name / self.label / str(self.start_index)
@@ -41,7 +43,12 @@ class EpisodeJob:
             settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
         if self.utility not in UTILITIES:  # a plugin: a change to its module file reruns its episodes
             settings["utility_module_sha256"] = utility_provenance(self.utility)["module_sha256"]
-        payload = {"job": asdict(self), "settings": settings, "version": l2s_mj.__version__}
+        job = asdict(self)
+        if self.variant == DEFAULT_VARIANT:  # the paper's planner keeps the keys it had before variants
+            del job["variant"]
+        else:
+            settings.update({name: getattr(config, name) for name in VARIANT_SETTINGS})
+        payload = {"job": job, "settings": settings, "version": l2s_mj.__version__}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -88,12 +95,16 @@ def _file_digest(path: str, mtime_ns: int) -> str:
 
 def plan_jobs(config: BenchConfig) -> list[EpisodeJob]:
     """Every episode of the config: all utilities noise-free, then the noise cases (from the first
-    ``noise_episodes`` starts)."""
+    ``noise_episodes`` starts), then the planner variants (from the first ``variant_episodes``)."""
     noise_episodes = config.episodes if config.noise_episodes is None else config.noise_episodes
+    variant_episodes = config.episodes if config.variant_episodes is None else config.variant_episodes
     jobs = []
     for scene in config.scenes:
         for start in range(config.episodes):
             jobs += [EpisodeJob(scene, utility, start) for utility in config.utilities]
+            if start < variant_episodes:
+                jobs += [EpisodeJob(scene, utility, start, variant=variant)
+                         for variant in config.variants for utility in config.variant_runs]
             if start >= noise_episodes:
                 continue
             jobs += [

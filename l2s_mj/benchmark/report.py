@@ -9,7 +9,7 @@ import subprocess
 from pathlib import Path
 
 from l2s_mj.benchmark import aggregate
-from l2s_mj.benchmark.config import BenchConfig
+from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
 
 PAPER_NORMALISED = {"frontier": "0.09-0.57", "average_entropy": "0.26-0.50", "proximity_count": "0.23-0.60",
@@ -131,9 +131,11 @@ def render_report(results: dict) -> str:
                   "Paper: 0.99-1.02 for every noise level and stereo."]
     else:
         lines += ["No noise cases in this config."]
+    lines += _beyond_section(results)
     if results["failed_episodes"]:
         lines += ["", "## Failed episodes (left out of every table)", ""]
-        lines += [f"- {r['scene']} / {r['utility']} / {r['noise']} / start {r['start_index']}: {r['failed']}"
+        lines += [f"- {r['scene']} / {r['utility']} / {r['noise']} / {r.get('variant', DEFAULT_VARIANT)} / "
+                  f"start {r['start_index']}: {r['failed']}"
                   for r in results["failed_episodes"]]
     plugins = {name: p for name, p in results["utilities"].items() if p.get("plugin")}
     if plugins:
@@ -234,6 +236,41 @@ def _oracle_section(results: dict) -> list[str]:
     return lines
 
 
+def _beyond_section(results: dict) -> list[str]:
+    """Planner variants: coverage, path length, coverage per 100 m and step time, and each variant
+    against greedy/teleport of the same utility (paired over starts)."""
+    if "beyond" not in results:
+        return []
+    lines = ["", "## Beyond greedy: travel, motion modes and lookahead", "",
+             "Each move's length is the shortest free path through space the map knew to be free at the time "
+             "(`l2s_mj/planning/travel.py`); path collisions count the moves whose swept rig box touches a "
+             "ground-truth occupied voxel. AUC per 100 m = coverage AUC / (path length / 100 m). Mean [95 % CI] (n).",
+             "", "| scene | utility | planner/motion | coverage AUC | final | path (m) | AUC per 100 m | step (s) | "
+             "path collisions | unreachable / fallback / budget steps |", "| --- " * 10 + "|"]
+    comparisons = []
+    for scene, utilities in results["beyond"].items():
+        for utility, variants in utilities.items():
+            for variant, cell in variants.items():
+                lines.append(f"| {scene} | {utility} | {variant} | {_mean_cell(cell['coverage_auc'], 3)} | "
+                             f"{_mean_cell(cell['final_coverage'], 3)} | {_mean_cell(cell['path_m'], 0)} | "
+                             f"{_mean_cell(cell['coverage_auc_per_100m'], 3)} | {_mean_cell(cell['step_s'], 3)} | "
+                             f"{cell['path_collisions']} | {cell['unreachable_steps']} / {cell['fallback_steps']} / "
+                             f"{cell['budget_steps']} |")
+                against = cell.get("vs_teleport")
+                if against:
+                    difference = against["coverage_auc_difference"]
+                    comparisons.append(
+                        f"| {scene} | {utility} | {variant} | {difference['mean']:+.4f} {_interval(difference['ci95'], 4)} "
+                        f"(n={difference['episodes']}) {_verdict(difference)} | {_mean_cell(against['coverage_auc_ratio'])} | "
+                        f"{_mean_cell(against['auc_per_100m_ratio'])} | {_mean_cell(against['step_time_ratio'])} |")
+    if comparisons:
+        lines += ["", "Against greedy/teleport of the same utility on the same starts (ratios: per-start means):", "",
+                  "| scene | utility | planner/motion | coverage AUC difference | AUC ratio | AUC per 100 m ratio | "
+                  "step time ratio |", "| --- " * 7 + "|"] + comparisons
+    lines += ["", "Plots: `coverage_distance_<scene>.png` (coverage vs path length, one line per start)."]
+    return lines
+
+
 def _discussion(results: dict) -> list[str]:
     notes = []
     for scene, row in results["efficiency"].items():
@@ -281,6 +318,16 @@ def _plots(results: dict, out_dir: Path) -> list[str]:
         axes.set(ylabel="efficiency / oracle", title="normalised efficiency")
         axes.legend(fontsize=8)
         written.append(_save_figure(figure, out_dir / "efficiency.png"))
+    for scene, runs in results.get("distance_curves", {}).items():
+        figure, axes = plt.subplots(figsize=(7, 4.5))
+        for index, (label, starts) in enumerate(sorted(runs.items())):
+            colour = plt.cm.tab20(index % 20)
+            for number, curve in enumerate(starts.values()):
+                axes.plot(curve["distance_m"], curve["coverage"], color=colour, linewidth=1,
+                          label=label if number == 0 else None)
+        axes.set(xlabel="path length (m)", ylabel="coverage C_t", title=f"{scene}: coverage vs distance")
+        axes.legend(fontsize=6, ncol=2)
+        written.append(_save_figure(figure, out_dir / f"coverage_distance_{Path(scene).name}.png"))
     return written
 
 
@@ -310,7 +357,7 @@ def summary_table(results: dict) -> str:
 
 
 def _episode_order(result: dict) -> tuple:
-    return result["scene"], result["utility"], result["noise"], result["start_index"]
+    return result["scene"], result["utility"], result["noise"], result.get("variant", DEFAULT_VARIANT), result["start_index"]
 
 
 def _utility_provenance(episode_results: list[dict]) -> dict:
@@ -321,25 +368,29 @@ def _utility_provenance(episode_results: list[dict]) -> dict:
 def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict], wall_time: float,
                   episodes_run: int, heldout: list[Path] = ()) -> dict:
     failed = [result for result in episode_results if "failed" in result]
-    episode_results = [result for result in episode_results if "failed" not in result]
+    every_result = [result for result in episode_results if "failed" not in result]
+    episode_results = [result for result in every_result if aggregate.is_paper_run(result)]
     results = {
         "config": config.to_dict(),
         **_environment(),
         "wall_time_s": wall_time,
         "episodes_run": episodes_run,
-        "episodes_total": len(episode_results),
+        "episodes_total": len(every_result),
         "spearman": _spearman(config, list(heldout)),
         "efficiency": aggregate.efficiency_table(episode_results),
         "coverage": aggregate.coverage_table(episode_results),
         "timing": aggregate.timing_table(episode_results),
         "noise": aggregate.noise_table(episode_results),
         "curves": aggregate.obs_surf_curves(episode_results),
-        "episodes": sorted(episode_results, key=_episode_order),
+        "episodes": sorted(every_result, key=_episode_order),
         "failed_episodes": sorted(failed, key=_episode_order),
         "utilities": _utility_provenance(episode_results + failed),
     }
     results["paired"] = aggregate.paired_table(episode_results, results["efficiency"])
     results["oracle_check"] = aggregate.oracle_check(episode_results)
+    if config.variants:
+        results["beyond"] = aggregate.beyond_table(every_result)
+        results["distance_curves"] = aggregate.coverage_distance_curves(every_result)
     results["plots"] = _plots(results, out_dir)
     atomic_write_text(out_dir / "report.md", render_report(results))
     atomic_write_text(out_dir / "results.json", json.dumps(results, indent=1))

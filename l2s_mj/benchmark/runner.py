@@ -11,7 +11,16 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from l2s_mj.benchmark.config import NUMBER_SETTINGS, BenchConfig, number_settings, settings_difference, settings_digest
+import numpy as np
+
+from l2s_mj.benchmark.config import (
+    NUMBER_SETTINGS,
+    BenchConfig,
+    number_settings,
+    settings_difference,
+    settings_digest,
+    split_variant,
+)
 from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs, utility_provenance
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_text, clean_stale_temps, die_with_parent, output_dir, stop_pool
@@ -40,6 +49,7 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
 
     folder = job.folder(Path(out_dir))
     folder.mkdir(parents=True, exist_ok=True)
+    planner, motion = split_variant(job.variant)
     clean_stale_temps(folder, EPISODE_FILES)
     episode_config = EpisodeConfig(
         scene=job.scene,
@@ -53,8 +63,11 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         start_index=job.start_index,
         starts=config.starts,
         rerun_path=str(folder / "run.rrd") if config.rerun else None,
+        planner=planner, motion=motion, travel_lambda=config.travel_lambda, lookahead_depth=config.lookahead_depth,
+        lookahead_beam=config.lookahead_beam, lookahead_budget=config.lookahead_budget,
     )
     identity = {"key": job.key(config), "scene": job.scene, "utility": job.utility, "noise": job.noise,
+                "variant": job.variant,
                 "start_index": job.start_index, "utility_provenance": utility_provenance(job.utility)}
     try:
         trace = run_episode(episode_config)
@@ -70,6 +83,11 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         "phase_times": {phase: float(sum(times) / max(len(times), 1)) for phase, times in trace.phase_times.items()},
         "collisions": int(trace.collisions),
         "lazy_savings": int(trace.lazy_savings),
+        "travel_m": [None if np.isnan(v) else float(v) for v in trace.travel_m],
+        "path_collisions": len(trace.path_collision_steps),
+        "unreachable_steps": len(trace.lazy.get("unreachable_steps", [])),
+        "fallback_steps": len(trace.lazy.get("fallback_steps", [])),
+        "budget_steps": len(trace.lazy.get("budget_steps", [])),
     }
     if job.noise != "none":
         result["replay_efficiency"] = float(replay_efficiency(trace))
@@ -221,7 +239,7 @@ def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | No
     fresh = list(runner)
     progress.close()
     for result in fresh:
-        job = EpisodeJob(result["scene"], result["utility"], result["start_index"], result["noise"])
+        job = EpisodeJob(result["scene"], result["utility"], result["start_index"], result["noise"], result["variant"])
         results[job] = result
     heldout = generate_heldout(config, out_dir, workers=workers, ray_address=ray_address, progress=show_progress)
     wall_time = time.perf_counter() - started

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from l2s_mj.cli.planner_options import add_planner_arguments, planner_options
+
 
 def register(subparsers) -> None:
     explore = subparsers.add_parser("explore", help="run one exploration episode with a utility")
@@ -34,6 +36,7 @@ def register(subparsers) -> None:
     explore.add_argument("--no-mesh", action="store_true", help="leave the scene mesh out of run.rrd")
     explore.add_argument("--checkpoint", default=None, help="weights of the learned utility")
     explore.add_argument("--device", default="cpu", help="torch device of the learned utility (default cpu)")
+    add_planner_arguments(explore)
     explore.set_defaults(func=explore_command)
 
     replay = subparsers.add_parser("replay", help="re-integrate a trace's viewpoints with noise-free depth")
@@ -70,7 +73,7 @@ def explore_command(args) -> int:
         camera=CameraSpec(args.width, args.height, args.hfov), lazy=not args.no_lazy,
         rerun_every=args.rerun_every, checkpoint=args.checkpoint, device=args.device,
         start_index=args.start_index, rerun_mesh=not args.no_mesh, rerun_oracle=args.log_oracle,
-        **({"starts": args.starts} if args.starts else {}),
+        **({"starts": args.starts} if args.starts else {}), **planner_options(args),
     )
     utility_class(config.utility)
     load_scene(config.scene)
@@ -82,7 +85,8 @@ def explore_command(args) -> int:
     print(json.dumps({
         "scene": trace.scene, "utility": trace.utility, "seed": trace.seed, "steps": len(trace.poses) - 1,
         "efficiency": trace.efficiency, "final_obs_surf": float(trace.obs_surf[-1]),
-        "collisions": trace.collisions, "lazy": trace.lazy,
+        "collisions": trace.collisions, "lazy": trace.lazy, "planner": config.planner, "motion": config.motion,
+        "path_length_m": trace.path_length_m, "path_collisions": len(trace.path_collision_steps),
         "mean_step_seconds": {phase: sum(v) / max(len(v), 1) for phase, v in trace.phase_times.items()},
         "trace": str(out / "trace.json"), "rerun": str(out / "run.rrd"),
     }, indent=1))

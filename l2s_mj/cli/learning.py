@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
+from l2s_mj.cli.planner_options import add_planner_arguments, changed_planner_options
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.io import check_writable_file
 
@@ -36,6 +37,7 @@ def register(subparsers) -> None:
     datagen.add_argument("--starts", default="informative",
                          help="start policy: informative (default; each episode's seed draws its start) or uniform")
     datagen.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_planner_arguments(datagen)
     datagen.set_defaults(func=run_datagen_command)
 
     train = subparsers.add_parser("train", help="train the ScoreNet on datagen folders")
@@ -80,7 +82,7 @@ def run_datagen_command(args) -> int:
                            camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes,
                            ray_bin_deg=args.ray_bin_deg,
                            ray_bin_statistic=args.ray_bin_statistic, policy=args.policy, checkpoint=args.checkpoint,
-                           starts=args.starts)
+                           starts=args.starts, planner=changed_planner_options(args))
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                          force=args.force)
     print(json.dumps({

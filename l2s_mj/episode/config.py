@@ -55,6 +55,20 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
     config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
 
 
+PLANNER_SETTINGS = ("planner", "motion", "travel_lambda", "lookahead_depth", "lookahead_beam", "lookahead_budget")
+
+
+def check_planner_settings(config) -> None:
+    """A known planner and motion mode, lambda >= 0, and a lookahead that can be met (one L2SError line)."""
+    from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
+
+    planner_class(config.planner)
+    if config.motion not in MOTION_MODES:
+        raise L2SError(f"motion mode {config.motion!r}: unknown (choose from {', '.join(MOTION_MODES)})")
+    if config.planner == "lookahead":
+        check_lookahead(config.lookahead_depth, config.lookahead_beam, config.lookahead_budget)
+
+
 @dataclass
 class EpisodeConfig:
     """Everything that determines an episode; the same config gives the same trace."""
@@ -101,13 +115,7 @@ class EpisodeConfig:
         self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
         if self.utility_stride < 1 or self.rerun_every < 1:
             raise L2SError("episode: utility_stride and rerun_every must be >= 1")
-        from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
-
-        planner_class(self.planner)
-        if self.motion not in MOTION_MODES:
-            raise L2SError(f"motion mode {self.motion!r}: unknown (choose from {', '.join(MOTION_MODES)})")
-        if self.planner == "lookahead":
-            check_lookahead(self.lookahead_depth, self.lookahead_beam, self.lookahead_budget)
+        check_planner_settings(self)
         from l2s_mj.sensor import SENSOR_NOISES
 
         if self.noise not in SENSOR_NOISES:

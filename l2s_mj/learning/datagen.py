@@ -60,11 +60,13 @@ class DatagenConfig:
     policy: str = ORACLE
     checkpoint: str | None = None
     starts: str = "informative"  # start policy (l2s_mj.starts): each episode's seed draws its own start
+    planner: dict = field(default_factory=dict)  # EpisodeConfig planner settings that differ from the default
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
             self.camera = CameraSpec(**self.camera)
         self._check_values()
+        self._check_planner()
         if self.policy not in POLICIES:
             from l2s_mj.utilities.plugins import is_plugin_spec, resolve_utility
 
@@ -103,6 +105,17 @@ class DatagenConfig:
         check_int(self.camera.height, "datagen: --height", 1, MAX_IMAGE_SIDE)
         check_float(self.camera.hfov_deg, "datagen: --hfov", 0.0, 180.0, open_low=True)
 
+    def _check_planner(self) -> None:
+        """Planner settings: EpisodeConfig's names and checks (one L2SError line)."""
+        from l2s_mj.episode import EpisodeConfig
+        from l2s_mj.episode.config import PLANNER_SETTINGS
+
+        unknown = sorted(set(self.planner) - set(PLANNER_SETTINGS))
+        if unknown:
+            raise L2SError(f"datagen: unknown planner setting {unknown[0]!r} (known: {', '.join(PLANNER_SETTINGS)})")
+        if self.planner:
+            EpisodeConfig(scene="default", utility=ORACLE, steps=0, **self.planner)
+
     def generator_settings(self, scene_name: str) -> dict:
         """The settings recorded in the manifest; a resumed run must match them."""
         return {
@@ -114,7 +127,8 @@ class DatagenConfig:
             "utility_stride": self.utility_stride,
             "render_backend": self.render_backend,
             "starts": self.starts,
-        } | ({"checkpoint_sha256": file_sha256(self.checkpoint)} if self.checkpoint else {})
+        } | ({"checkpoint_sha256": file_sha256(self.checkpoint)} if self.checkpoint else {}) \
+            | ({"planner": dict(sorted(self.planner.items()))} if self.planner else {})
 
 
 def episode_seed(base_seed: int, episode: int) -> int:
@@ -220,6 +234,7 @@ def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
         ray_bin_deg=config.ray_bin_deg,
         ray_bin_statistic=config.ray_bin_statistic,
         starts=config.starts,
+        **config.planner,
     )
     run_episode(episode_config, observer=recorder)
     return recorder.samples(load_scene(config.scene).name, episode, time.perf_counter() - started)
