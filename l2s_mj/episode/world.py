@@ -74,6 +74,7 @@ class World:
         self.surface_flat = self.scene.surface_flat
         self.map = None
         self._ground_truth_cache: OrderedDict[bytes, object] = OrderedDict()
+        self._truth = None  # the scene's ground-truth occupancy, for swept paths
 
     def reset_map(self, start_pose) -> None:
         from l2s_mj.mapping import VoxelMap
@@ -117,6 +118,17 @@ class World:
         from l2s_mj.mapping import obs_surf
 
         return float(obs_surf(self.map, self.surface_flat))
+
+    def path_collides(self, points) -> bool:
+        """Whether the rig's box, swept along the polyline ``points`` [P, 3] (sampled every half voxel),
+        touches a ground-truth occupied voxel or leaves the grid."""
+        from l2s_mj.planning import sample_path
+        from l2s_mj.starts import GroundTruthOccupancy
+
+        if self._truth is None:
+            self._truth = GroundTruthOccupancy(self.scene)
+        samples = sample_path(points, 0.5 * self.grid.resolution)
+        return bool(np.any(self._truth.collides(samples, self.config.collision_box_m)))
 
     def map_collides(self, positions) -> np.ndarray:
         return self.map.collides(np.asarray(positions, float), size=self.config.collision_box_m)
