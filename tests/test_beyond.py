@@ -66,8 +66,9 @@ def test_a_map_trial_restores_every_array_exactly():
     assert all(np.array_equal(a, b) for a, b in zip(before, arrays()))
 
 
-def test_map_rays_stop_at_the_first_voxel_that_is_not_free():
+def test_map_rays_pass_unknown_space_and_stop_at_the_first_occupied_voxel():
     voxel_map = free_map()
+    voxel_map._states[40:50, :, :] = 0  # unknown space from x = 16 m to 20 m
     voxel_map._states[60:, :, :] = OCCUPIED  # a wall from x = 24 m
     rays = map_rays(voxel_map, CameraSpec(8, 6, 60.0), np.array([10.0, 20.0, 6.0, 0.0, 0.0, 0.0]), 1)
     centre = np.argmax(rays.directions[:, 0])

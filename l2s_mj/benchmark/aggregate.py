@@ -269,6 +269,23 @@ def beyond_table(results: list[dict]) -> dict:
     return table
 
 
+def beyond_pooled(results: list[dict]) -> dict:
+    """Per utility and variant, ``_against_teleport`` over every (scene, start) pair of the config:
+    the comparison across scenes that one scene's few starts cannot resolve."""
+    groups = defaultdict(lambda: defaultdict(dict))
+    for result in results:
+        if result["noise"] == "none":
+            key = (result["scene"], result["start_index"])
+            groups[result["utility"]][result.get("variant", DEFAULT_VARIANT)][key] = result
+    table = {}
+    for utility, variants in sorted(groups.items()):
+        if DEFAULT_VARIANT not in variants or len(variants) == 1:
+            continue
+        table[utility] = {variant: _against_teleport(runs, variants[DEFAULT_VARIANT])
+                          for variant, runs in sorted(variants.items()) if variant != DEFAULT_VARIANT}
+    return table
+
+
 def coverage_distance_curves(results: list[dict]) -> dict:
     """Per scene, utility and variant: each start's (cumulative path m, coverage) points, noise-free."""
     curves = defaultdict(lambda: defaultdict(dict))

@@ -243,8 +243,8 @@ def _beyond_section(results: dict) -> list[str]:
         return []
     lines = ["", "## Beyond greedy: travel, motion modes and lookahead", "",
              "Each move's length is the shortest free path through space the map knew to be free at the time "
-             "(`l2s_mj/planning/travel.py`); path collisions count the moves whose swept rig box touches a "
-             "ground-truth occupied voxel. AUC per 100 m = coverage AUC / (path length / 100 m). Mean [95 % CI] (n).",
+             "(`l2s_mj/planning/travel.py`); path collisions count the moves along which the rig box touches the "
+             "scene's collision hulls (MuJoCo contacts, the test of the poses, sampled every half voxel). AUC per 100 m = coverage AUC / (path length / 100 m). Mean [95 % CI] (n).",
              "", "| scene | utility | planner/motion | coverage AUC | final | path (m) | AUC per 100 m | step (s) | "
              "path collisions | unreachable / fallback / budget steps |", "| --- " * 10 + "|"]
     comparisons = []
@@ -256,19 +256,26 @@ def _beyond_section(results: dict) -> list[str]:
                              f"{_mean_cell(cell['coverage_auc_per_100m'], 3)} | {_mean_cell(cell['step_s'], 3)} | "
                              f"{cell['path_collisions']} | {cell['unreachable_steps']} / {cell['fallback_steps']} / "
                              f"{cell['budget_steps']} |")
-                against = cell.get("vs_teleport")
-                if against:
-                    difference = against["coverage_auc_difference"]
-                    comparisons.append(
-                        f"| {scene} | {utility} | {variant} | {difference['mean']:+.4f} {_interval(difference['ci95'], 4)} "
-                        f"(n={difference['episodes']}) {_verdict(difference)} | {_mean_cell(against['coverage_auc_ratio'])} | "
-                        f"{_mean_cell(against['auc_per_100m_ratio'])} | {_mean_cell(against['step_time_ratio'])} |")
+                if cell.get("vs_teleport"):
+                    comparisons.append(_against_row(scene, utility, variant, cell["vs_teleport"]))
+    for utility, variants in results.get("beyond_pooled", {}).items():
+        for variant, against in variants.items():
+            if against:
+                comparisons.append(_against_row("all scenes", utility, variant, against))
     if comparisons:
-        lines += ["", "Against greedy/teleport of the same utility on the same starts (ratios: per-start means):", "",
+        lines += ["", "Against greedy/teleport of the same utility on the same starts (ratios: per-start means; "
+                  "'all scenes' pools every scene's starts):", "",
                   "| scene | utility | planner/motion | coverage AUC difference | AUC ratio | AUC per 100 m ratio | "
                   "step time ratio |", "| --- " * 7 + "|"] + comparisons
     lines += ["", "Plots: `coverage_distance_<scene>.png` (coverage vs path length, one line per start)."]
     return lines
+
+
+def _against_row(scene: str, utility: str, variant: str, against: dict) -> str:
+    difference = against["coverage_auc_difference"]
+    return (f"| {scene} | {utility} | {variant} | {difference['mean']:+.4f} {_interval(difference['ci95'], 4)} "
+            f"(n={difference['episodes']}) {_verdict(difference)} | {_mean_cell(against['coverage_auc_ratio'])} | "
+            f"{_mean_cell(against['auc_per_100m_ratio'])} | {_mean_cell(against['step_time_ratio'])} |")
 
 
 def _discussion(results: dict) -> list[str]:
@@ -390,6 +397,7 @@ def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict
     results["oracle_check"] = aggregate.oracle_check(episode_results)
     if config.variants:
         results["beyond"] = aggregate.beyond_table(every_result)
+        results["beyond_pooled"] = aggregate.beyond_pooled(every_result)
         results["distance_curves"] = aggregate.coverage_distance_curves(every_result)
     results["plots"] = _plots(results, out_dir)
     atomic_write_text(out_dir / "report.md", render_report(results))

@@ -140,9 +140,10 @@ class World:
 
         return float(obs_surf(self.map, self.surface_flat))
 
-    def path_collides(self, points) -> bool:
-        """Whether the rig's box, swept along the polyline ``points`` [P, 3] (sampled every half voxel),
-        touches a ground-truth occupied voxel or leaves the grid."""
+    def path_collides(self, points, yaw_deg: float) -> bool:
+        """Whether the rig, moved along the polyline ``points`` [P, 3] at heading ``yaw_deg`` (sampled
+        every half voxel), touches the scene: the MuJoCo contact test of the rig box against the
+        collision hulls (as for poses), run where the box touches a ground-truth occupied voxel."""
         from l2s_mj.mapping import kernels
         from l2s_mj.planning import sample_path
 
@@ -152,7 +153,8 @@ class World:
         half = 0.5 * self.config.collision_box_m
         lo = np.floor((samples - half - self.grid.origin_array) / self.grid.resolution).astype(np.int64)
         hi = np.ceil((samples + half - self.grid.origin_array) / self.grid.resolution).astype(np.int64) - 1
-        return bool(np.any(kernels.boxes_collide(lo, hi, self._truth_states)))
+        near = samples[kernels.boxes_collide(lo, hi, self._truth_states)]
+        return any(self.rig.contacts(np.array([*position, yaw_deg, 0.0, 0.0])) > 0 for position in near)
 
     def map_collides(self, positions) -> np.ndarray:
         return self.map.collides(np.asarray(positions, float), size=self.config.collision_box_m)

@@ -18,9 +18,13 @@ step's budget runs out, the beams not yet searched are left out of that step's c
 in ``budget_steps``).
 
 Simulated measurements: the oracle's are the ground truth (rendered); a map-only utility's are
-rays cast into the current map (``map_rays``) under one convention: a ray passes through free
-voxels and stops at the first voxel that is not free, occupied or unknown, which it reports as a
-surface; no such voxel within range is no return.
+rays cast into the current map (``map_rays``) under one convention for unknown space: it is
+transparent. A ray passes through free and unknown voxels and stops at the first occupied one,
+which it reports as a surface; no occupied voxel within range is no return. So a simulated view
+clears the unknown space it looks into, and a follow-up view of the same space scores less: the
+overlap that greedy selection cannot see. (Treating unknown space as a surface instead was
+measured too, on washington1 and paris with the learned utility: the lookahead then gained
+nothing over greedy.)
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Rays, camera_rotation
-from l2s_mj.mapping.kernels import FREE
+from l2s_mj.mapping.kernels import OCCUPIED
 from l2s_mj.planning.candidates import CandidateSet
 from l2s_mj.planning.greedy import GreedySelector
 from l2s_mj.planning.motion import weighted
@@ -61,7 +65,7 @@ def check_lookahead(depth, beam, budget) -> None:
 
 def map_rays(voxel_map, camera: CameraSpec, pose, stride: int) -> Rays:
     """The measurement the map predicts at ``pose``: the camera's strided pixel rays, each ending at
-    its first non-free voxel (a surface) or without return within the sensor's range."""
+    its first occupied voxel (a surface) or without return within the sensor's range."""
     pose = np.asarray(pose, dtype=np.float64)
     grid = voxel_map.grid
     directions = camera.pixel_directions(stride).reshape(-1, 3) @ camera_rotation(*pose[3:6]).T
@@ -73,7 +77,7 @@ def map_rays(voxel_map, camera: CameraSpec, pose, stride: int) -> Rays:
     inside = np.all((index >= 0) & (index < grid.shape_array), axis=-1)
     states = voxel_map.states()
     clipped = np.clip(index, 0, grid.shape_array - 1)
-    blocked = inside & (states[clipped[..., 0], clipped[..., 1], clipped[..., 2]] != FREE)
+    blocked = inside & (states[clipped[..., 0], clipped[..., 1], clipped[..., 2]] == OCCUPIED)
     stops = ~inside | blocked
     first = np.argmax(stops, axis=1)
     stopped = stops[np.arange(len(first)), first]
