@@ -5,7 +5,7 @@ import pytest
 
 from l2s_mj.scenes import SCENES_ROOT, build_scene
 
-CHEAP_SCENES = ["default", "paris_small"]
+CHEAP_SCENES = ["default", "paris_small", "terrain_small"]
 
 
 @pytest.mark.parametrize("name", CHEAP_SCENES)

@@ -12,7 +12,8 @@ import numpy as np
 from l2s_mj.errors import L2SError
 
 SCENES_ROOT = Path(__file__).resolve().parents[2] / "scenes_mjcf"
-PROCEDURAL_NAMES = ("default", "paris_small", "washington2", "washington1", "paris", "sanfrancisco", "neighborhood")
+PROCEDURAL_NAMES = ("default", "paris_small", "washington2", "washington1", "paris", "sanfrancisco", "neighborhood",
+                    "terrain_small", "terrain_medium")
 OSM_NAMES = ("osm_munich", "osm_paris", "osm_sanfrancisco")
 SCENE_NAMES = PROCEDURAL_NAMES + OSM_NAMES
 
@@ -100,11 +101,12 @@ def scene_recipe(name: str, seed: int | None = None, size: float | None = None):
     """The recipe of a catalogue scene (its generator's defaults unless seed/size are given)."""
     if name in PROCEDURAL_NAMES:
         from l2s_mj.scenes.procedural import GENERATORS
+        from l2s_mj.scenes.terrain import TERRAIN_GENERATORS
 
         kwargs = {k: v for k, v in (("seed", seed), ("size", size)) if v is not None}
         if size is not None and not (np.isfinite(size) and size >= 20.0):
             raise L2SError(f"scene {name}: size must be at least 20 m, got {size}")
-        return GENERATORS[name](**kwargs)
+        return (GENERATORS | TERRAIN_GENERATORS)[name](**kwargs)
     if name in OSM_NAMES:
         from l2s_mj.scenes.osm import osm_recipe
 

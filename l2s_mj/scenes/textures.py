@@ -16,12 +16,12 @@ import numpy as np
 FACADE_VARIANTS = 6
 TEXTURE_SIZE = 512
 # Metres covered by one repetition of each texture (used for texture coordinates).
-TILE_METRES = {"facade": 12.8, "ground": 8.0, "foliage": 3.0, "bark": 2.0, "metal": 2.0}
+TILE_METRES = {"facade": 12.8, "ground": 8.0, "foliage": 3.0, "bark": 2.0, "metal": 2.0, "rock": 4.0}
 FACADE_COLOURS = [(196, 170, 140), (160, 150, 140), (205, 195, 175), (150, 95, 75), (185, 185, 190), (120, 110, 100)]
 
 
 def material_names() -> list[str]:
-    return [f"facade_{i}" for i in range(FACADE_VARIANTS)] + ["ground", "foliage", "bark", "metal"]
+    return [f"facade_{i}" for i in range(FACADE_VARIANTS)] + ["ground", "foliage", "bark", "metal", "rock"]
 
 
 def tile_metres(material: str) -> float:
@@ -80,6 +80,7 @@ def texture_image(material: str, seed: int) -> np.ndarray:
         "foliage": ((60, 110, 45), 30.0, 35.0),
         "bark": ((90, 65, 45), 25.0, 30.0),
         "metal": ((140, 140, 145), 15.0, 20.0),
+        "rock": ((128, 116, 102), 28.0, 40.0),
     }[material]
     return np.clip(_noisy(rng, base, fine, coarse), 0, 255).astype(np.uint8)
 
