@@ -32,6 +32,7 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import camera_rotation
+from l2s_mj.scenes.actors import ACTOR_COLOURS
 
 DEPTH_LOG_WIDTH = 160
 DEPTH_RANGE_M = 60.0  # the depth image's colour scale (the map integrates up to its sensor range, 20 m)
@@ -372,6 +373,8 @@ class RunRecorder:
                                             vectors=view_directions(pose[None]) * ARROW_LENGTH_M * 1.5,
                                             colors=[CHOSEN_COLOUR], radii=0.12, labels=[f"chosen, step {state.t}"],
                                             show_labels=True))
+        if self.world.dynamics is not None:
+            self._log_actors(state.t)
         self.trajectory.append(pose[:3])
         if len(self.trajectory) > 1:
             log(f"{p}world/trajectory", rr.LineStrips3D([np.asarray(self.trajectory)], colors=[TRAJECTORY_COLOUR]))
@@ -382,6 +385,15 @@ class RunRecorder:
             log(f"{p}plots/chosen_score", rr.Scalars(chosen_score))
         if state.t % self.every == 0:
             self.map_logger.log(self.stream, state.map)
+
+    def _log_actors(self, step: int) -> None:
+        """The moving actors as boxes where the step's measurement saw them (``world/actors``)."""
+        actors = self.world.dynamics.actors
+        positions, quats = actors.poses(actors.time_of_step(step))
+        kinds = [actor.kind for actor in actors.actors]
+        self.stream.log(f"{self.prefix}world/actors", self.rr.Boxes3D(
+            centers=positions, half_sizes=actors.half_sizes(), quaternions=quats[:, [1, 2, 3, 0]],
+            colors=[ACTOR_COLOURS[kind][:3] for kind in kinds], labels=kinds))
 
     def _log_candidates(self, state) -> float:
         """Log the candidates (with what hovering shows) and the step's text; returns the chosen score."""

@@ -39,6 +39,8 @@ class BenchConfig:
     lazy: bool = True
     rerun: bool = True
     starts: str = "manifest"  # start policy (l2s_mj.starts): "manifest", "informative" or "uniform"
+    actors: dict | None = None  # moving actors (l2s_mj.scenes.actors.ActorSettings as a table); None: static scenes
+    mask_dynamic: bool = False  # drop the actors' pixels before integration (EpisodeConfig.mask_dynamic)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -75,7 +77,8 @@ LIST_KEYS = ("scenes", "utilities", "noise_levels", "noise_utilities", "spearman
 MAX_EPISODES = 10_000
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 # the settings that change an episode's numbers: a results folder holds results of one value of each
-NUMBER_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint", "spearman_seed", "starts")
+NUMBER_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint", "spearman_seed", "starts", "actors",
+                   "mask_dynamic")
 
 
 def _check_value(key: str, value, what: str):
@@ -103,7 +106,11 @@ def _check_value(key: str, value, what: str):
         if value == 180.0:
             raise L2SError(f"{what} must be below 180, got {value}")
         return value
-    if key in ("lazy", "rerun"):
+    if key == "actors":
+        from l2s_mj.scenes.actors import ActorSettings
+
+        return ActorSettings.from_value(value).to_dict()
+    if key in ("lazy", "rerun", "mask_dynamic"):
         return check_bool(value, what)
     if key == "checkpoint":
         return check_str(value, what)

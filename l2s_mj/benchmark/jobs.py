@@ -35,6 +35,8 @@ class EpisodeJob:
         settings = {name: getattr(config, name) for name in EPISODE_KEYS}
         settings["scene_xml_sha256"] = scene_digest(self.scene)
         settings["ray_reduction"] = [DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC]
+        if config.actors is not None:  # only then: the keys of static benchmarks stay as they were
+            settings["dynamics"] = [config.actors, config.mask_dynamic]
         if config.starts == "manifest":
             settings["start_manifest_sha256"] = manifest_digest(self.scene)
         if self.utility == "learned":

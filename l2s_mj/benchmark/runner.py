@@ -53,6 +53,8 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         start_index=job.start_index,
         starts=config.starts,
         rerun_path=str(folder / "run.rrd") if config.rerun else None,
+        actors=config.actors,
+        mask_dynamic=config.mask_dynamic,
     )
     identity = {"key": job.key(config), "scene": job.scene, "utility": job.utility, "noise": job.noise,
                 "start_index": job.start_index, "utility_provenance": utility_provenance(job.utility)}
@@ -70,6 +72,7 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         "phase_times": {phase: float(sum(times) / max(len(times), 1)) for phase, times in trace.phase_times.items()},
         "collisions": int(trace.collisions),
         "lazy_savings": int(trace.lazy_savings),
+        "wrongly_occupied": trace.wrongly_occupied,
     }
     if job.noise != "none":
         result["replay_efficiency"] = float(replay_efficiency(trace))

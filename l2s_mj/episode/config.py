@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec
@@ -45,6 +46,10 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
         if value is not None:
             setattr(config, name, check_str(str(value) if isinstance(value, Path) else value, f"episode: {name}"))
     config.device = check_str(config.device, "episode: device", max_length=100)
+    config.mask_dynamic = check_bool(config.mask_dynamic, "episode: mask_dynamic")
+    from l2s_mj.scenes.actors import ActorSettings
+
+    config.actors = ActorSettings.from_value(config.actors)
     config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
 
 
@@ -74,6 +79,8 @@ class EpisodeConfig:
     render_backend: str = "render"
     rerun_mesh: bool = True
     rerun_oracle: bool = False  # also log the oracle's scores of the candidates (never used to choose)
+    actors: Any = None  # moving actors: l2s_mj.scenes.actors.ActorSettings or its dict; None: a static scene
+    mask_dynamic: bool = False  # drop the actors' pixels (segmentation render) before integration
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
@@ -96,4 +103,5 @@ class EpisodeConfig:
     def to_dict(self) -> dict:
         values = asdict(self)
         values["camera"] = asdict(self.camera)
+        values["actors"] = self.actors.to_dict() if self.actors is not None else None
         return values

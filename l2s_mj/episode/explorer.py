@@ -153,6 +153,7 @@ class Explorer:
         scores = self.candidate_scores()
         entry = int(active[int(index)])
         pose = self.candidate_set.poses([entry])[0]
+        self.world.set_step(self.t)
         collided = self.world.rig.contacts(pose) > 0
         frame, rays, render_s = self.world.measure(pose, self.t)
         integrate_s = self.world.integrate(rays)
@@ -191,6 +192,7 @@ class Explorer:
             phase_times={k: list(v) for k, v in self.phase_times.items()},
             collision_steps=list(self.collision_steps), lazy=self.selector.stats.as_dict(),
             surface_voxels=len(self.world.surface_flat), wall_seconds=time.perf_counter() - self.wall_start,
+            wrongly_occupied=self.world.wrongly_occupied(),
         )
 
     def close(self) -> None:

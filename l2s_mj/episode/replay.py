@@ -29,6 +29,7 @@ def replay(trace: Trace, scene: str | None = None) -> np.ndarray:
         world.reset_map(trace.poses[0])
         curve = []
         for step, pose in enumerate(trace.poses):
+            world.set_step(step)
             _, rays, _ = world.measure(pose, step, noise="none")
             world.integrate(rays)
             curve.append(world.obs_surf())

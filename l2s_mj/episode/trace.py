@@ -32,6 +32,7 @@ class Trace:
     lazy: dict
     surface_voxels: int
     wall_seconds: float = 0.0
+    wrongly_occupied: dict | None = None  # map voxels occupied where the ground truth is free (World.wrongly_occupied)
 
     @property
     def efficiency(self) -> float:
@@ -77,6 +78,7 @@ class Trace:
             "lazy": self.lazy,
             "surface_voxels": int(self.surface_voxels),
             "wall_seconds": self.wall_seconds,
+            "wrongly_occupied": self.wrongly_occupied,
         }, indent=1)
 
     @classmethod
@@ -94,6 +96,7 @@ class Trace:
                 phase_times={k: list(v) for k, v in data["phase_times"].items()},
                 collision_steps=list(data["collision_steps"]), lazy=dict(data["lazy"]),
                 surface_voxels=int(data["surface_voxels"]), wall_seconds=float(data.get("wall_seconds", 0.0)),
+                wrongly_occupied=data.get("wrongly_occupied"),
             )
             steps = int(data["steps"])
         except (ValueError, KeyError, TypeError, AttributeError) as error:

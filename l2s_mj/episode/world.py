@@ -8,6 +8,7 @@ from collections import OrderedDict
 import numpy as np
 
 from l2s_mj.episode.config import EpisodeConfig
+from l2s_mj.episode.dynamics import Dynamics, wrongly_occupied
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import Pose
 
@@ -70,16 +71,26 @@ class World:
 
         self.config = config
         self.scene = load_scene(config.scene)
+        self.dynamics = Dynamics.of(self.scene, config.actors, model)
+        model = self.dynamics.model if self.dynamics is not None else model
         self.model = model if model is not None else mujoco.MjModel.from_xml_path(str(self.scene.xml_path))
         backend = "render" if config.noise == "stereo" else config.render_backend
         self.camera = DepthCamera(self.model, config.camera, backend=backend)
         self.stereo = StereoDepth(self.camera) if config.noise == "stereo" else None
         self.stereo_pair = None
         self.rig = RigCollision(self.model)
+        if self.dynamics is not None:
+            self.dynamics.bind(self.camera.data, self.rig.data)
         self.grid = Grid.from_scene(self.scene)
         self.surface_flat = self.scene.surface_flat
         self.map = None
         self._ground_truth_cache: OrderedDict[bytes, object] = OrderedDict()
+
+    def set_step(self, step: int) -> None:
+        """Scene time of exploration step ``step`` for the next measurement and collision test."""
+        if self.dynamics is not None:
+            self.dynamics.set_step(step)
+            self._ground_truth_cache.clear()
 
     def reset_map(self, start_pose) -> None:
         from l2s_mj.mapping import VoxelMap
@@ -102,6 +113,8 @@ class World:
         if noise not in ("none", "stereo"):
             rng = np.random.default_rng([self.config.seed, self.config.start_index, step])
             frame = apply_noise(frame, noise, seed=rng)
+        if self.config.mask_dynamic and self.dynamics is not None:
+            frame = self.dynamics.mask(frame, self.camera, pose)
         rays = self.reduce(frame)
         return frame, rays, time.perf_counter() - start
 
@@ -114,7 +127,7 @@ class World:
     def ground_truth_rays(self, pose):
         """Noise-free rays measured at ``pose`` (a Pose or [6]; the oracle's and datagen's ray source).
 
-        The scene is static, so a pose's rays never change: the last ``GROUND_TRUTH_CACHE`` poses'
+        Between actor moves (``set_step``) a pose's rays never change: the last ``GROUND_TRUTH_CACHE`` poses'
         rays are kept, and the oracle's repeated (lazy) evaluations render each pose once.
         """
         pose = pose if isinstance(pose, Pose) else Pose.from_array(pose)
@@ -138,6 +151,9 @@ class World:
         from l2s_mj.mapping import obs_surf
 
         return float(obs_surf(self.map, self.surface_flat))
+
+    def wrongly_occupied(self) -> dict:
+        return wrongly_occupied(self.scene, self.map)
 
     def map_collides(self, positions) -> np.ndarray:
         return self.map.collides(np.asarray(positions, float), size=self.config.collision_box_m)
