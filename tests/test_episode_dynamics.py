@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import shapely
 
-from l2s_mj.episode import EpisodeConfig, World, run_episode
+from l2s_mj.episode import EpisodeConfig, Trace, World, replay_efficiency, run_episode
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.scenes import read_scene
@@ -139,6 +139,7 @@ def test_same_seed_same_trace_with_actors(street_scene):
     first, second = run_episode(config(street_scene)), run_episode(config(street_scene))
     assert np.array_equal(first.poses, second.poses) and np.array_equal(first.obs_surf, second.obs_surf)
     assert first.config["actors"]["pedestrians"] == 4 and first.wrongly_occupied == second.wrongly_occupied
+    assert replay_efficiency(Trace.from_json(first.to_json())) == pytest.approx(first.efficiency, rel=1e-12)
 
 
 def test_actors_off_by_default_change_nothing(street_scene):
@@ -187,3 +188,17 @@ def test_bench_config_with_bad_actors_is_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "vehicle_speed" in err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_rerun_recording_logs_the_actors_at_every_step(street_scene, tmp_path):
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    path = tmp_path / "run.rrd"
+    run_episode(config(street_scene, rerun_path=str(path)))
+    rerun = Path(sys.executable).with_name("rerun")
+    printed = subprocess.run([str(rerun), "rrd", "print", str(path)], capture_output=True, text=True, timeout=120).stdout
+    rows = [int(n) for n in re.findall(r"with (\d+) rows? \([^)]*\) - /world/actors - data columns: \[Boxes3D:centers", printed)]
+    assert sum(rows) == 4  # steps 0..3
