@@ -9,7 +9,7 @@ import shapely
 
 from l2s_mj.episode import EpisodeConfig, Trace, World, replay_efficiency, run_episode
 from l2s_mj.errors import L2SError
-from l2s_mj.geometry import CameraSpec
+from l2s_mj.geometry import CameraSpec, Pose
 from l2s_mj.scenes import read_scene
 from l2s_mj.scenes.actors import (
     PEDESTRIAN_CLEARANCE_M,
@@ -69,7 +69,7 @@ def test_a_path_actor_is_where_its_speed_puts_it(street_scene):
         assert position[0, :2] == pytest.approx([x, -12.0]) and position[0, 2] == pytest.approx(0.75)
 
 
-def test_actors_are_seen_by_depth_and_segmentation_but_are_not_surface(street_scene):
+def test_actors_are_seen_by_depth_stereo_and_segmentation_but_are_not_surface(street_scene):
     world = World(config(street_scene, actors=VEHICLE))
     static = World(config(street_scene, actors=None))
     try:
@@ -83,6 +83,10 @@ def test_actors_are_seen_by_depth_and_segmentation_but_are_not_surface(street_sc
         assert np.nanmedian(frame.planar[pixels]) == pytest.approx(16.0 - 2.25, abs=0.3)
         static_frame, _, _ = static.measure(pose, 2)
         assert (np.isnan(static_frame.planar[pixels]) | (static_frame.planar[pixels] > 16.0)).all()
+        left, _ = world.camera.render_stereo(Pose.from_array(pose))
+        static_left, _ = static.camera.render_stereo(Pose.from_array(pose))
+        changed = np.abs(left.astype(int) - static_left.astype(int)).sum(axis=-1) > 30
+        assert changed[pixels].mean() > 0.5 and changed[~pixels].mean() < 0.1
     finally:
         world.close()
         static.close()

@@ -27,7 +27,7 @@ class Dynamics:
         except ValueError as error:
             raise L2SError(f"scene {scene.name!r}: MuJoCo cannot add the actors ({str(error).splitlines()[0]})") from None
         self.mocap = actor_mocap_ids(self.model, len(self.actors))
-        self.geoms = actor_geom_ids(self.model)
+        self.geoms = actor_geom_ids(self.model, len(self.actors))
         self.datas = ()
 
     @classmethod

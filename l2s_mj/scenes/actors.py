@@ -324,17 +324,19 @@ def with_actors(xml_path, actors: ActorSet):
     return spec.compile()
 
 
-def actor_geom_ids(model) -> np.ndarray:
-    """Ids of every actor geom (visual and collision) in ``model``."""
+def actor_bodies(model, count: int) -> np.ndarray:
+    """Body ids of ``actor_000`` .. in actor order."""
     import mujoco
 
-    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(model.ngeom)]
-    return np.array([g for g, name in enumerate(names) if name.startswith(ACTOR_PREFIX)], dtype=np.int64)
+    return np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{ACTOR_PREFIX}{k:03d}") for k in range(count)],
+                    dtype=np.int64)
+
+
+def actor_geom_ids(model, count: int) -> np.ndarray:
+    """Ids of every actor geom (visual and collision): the geoms of the actors' bodies."""
+    return np.flatnonzero(np.isin(model.geom_bodyid, actor_bodies(model, count))).astype(np.int64)
 
 
 def actor_mocap_ids(model, count: int) -> np.ndarray:
     """Mocap indices of bodies ``actor_000`` .. in actor order."""
-    import mujoco
-
-    bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{ACTOR_PREFIX}{k:03d}") for k in range(count)]
-    return np.asarray(model.body_mocapid[bodies], dtype=np.int64)
+    return np.asarray(model.body_mocapid[actor_bodies(model, count)], dtype=np.int64)
