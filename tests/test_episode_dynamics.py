@@ -174,6 +174,11 @@ def test_bad_actor_settings_are_one_clear_error(street_scene, actors, message):
     assert "\n" not in str(error.value)
 
 
+def test_actors_need_the_render_backend(street_scene):
+    with pytest.raises(L2SError, match="render_backend"):
+        config(street_scene, render_backend="raycast")
+
+
 def test_actors_need_a_street_network(tmp_path):
     from l2s_mj.scenes import build_scene
 

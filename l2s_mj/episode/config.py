@@ -53,11 +53,13 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
     for name in ("lookahead_depth", "lookahead_beam", "lookahead_budget"):
         setattr(config, name, check_int(getattr(config, name), f"episode: {name}", 1))
     config.device = check_str(config.device, "episode: device", max_length=100)
+    config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
     config.mask_dynamic = check_bool(config.mask_dynamic, "episode: mask_dynamic")
     from l2s_mj.scenes.actors import ActorSettings
 
     config.actors = ActorSettings.from_value(config.actors)
-    config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
+    if config.actors is not None and config.actors.count and config.render_backend == "raycast":
+        raise L2SError("episode: actors need render_backend 'render' (the ray caster's copy of the scene does not move)")
 
 
 PLANNER_SETTINGS = ("planner", "motion", "travel_lambda", "lookahead_depth", "lookahead_beam", "lookahead_budget")
