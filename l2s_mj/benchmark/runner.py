@@ -63,6 +63,8 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         start_index=job.start_index,
         starts=config.starts,
         rerun_path=str(folder / "run.rrd") if config.rerun else None,
+        actors=config.actors,
+        mask_dynamic=config.mask_dynamic,
         planner=planner, motion=motion, travel_lambda=config.travel_lambda, lookahead_depth=config.lookahead_depth,
         lookahead_beam=config.lookahead_beam, lookahead_budget=config.lookahead_budget,
     )
@@ -83,6 +85,7 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         "phase_times": {phase: float(sum(times) / max(len(times), 1)) for phase, times in trace.phase_times.items()},
         "collisions": int(trace.collisions),
         "lazy_savings": int(trace.lazy_savings),
+        "wrongly_occupied": trace.wrongly_occupied,
         "travel_m": [None if np.isnan(v) else float(v) for v in trace.travel_m],
         "path_collisions": len(trace.path_collision_steps),
         "unreachable_steps": len(trace.lazy.get("unreachable_steps", [])),

@@ -189,6 +189,7 @@ class Explorer:
         scores = self.candidate_scores()
         entry = int(active[int(index)])
         pose = self.candidate_set.poses([entry])[0]
+        self.world.set_step(self.t)
         collided = self.world.rig.contacts(pose) > 0
         travel_start = time.perf_counter()
         travel = self._travel(entry, pose)
@@ -236,6 +237,7 @@ class Explorer:
             travel_m=np.asarray(self.travel_m, dtype=np.float64), turn_deg=np.asarray(self.turn_deg, dtype=np.float64),
             path_collision_steps=list(self.path_collision_steps),
             surface_voxels=len(self.world.surface_flat), wall_seconds=time.perf_counter() - self.wall_start,
+            wrongly_occupied=self.world.wrongly_occupied(),
         )
 
     def _planner_stats(self) -> dict:

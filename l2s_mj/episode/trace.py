@@ -37,6 +37,7 @@ class Trace:
     turn_deg: np.ndarray | None = None
     path_collision_steps: list = field(default_factory=list)
     wall_seconds: float = 0.0
+    wrongly_occupied: dict | None = None  # map voxels occupied where the ground truth is free (World.wrongly_occupied)
 
     def __post_init__(self):
         steps = len(self.poses)
@@ -95,6 +96,7 @@ class Trace:
             "turn_deg": [None if np.isnan(v) else float(v) for v in self.turn_deg],
             "path_collision_steps": list(self.path_collision_steps),
             "wall_seconds": self.wall_seconds,
+            "wrongly_occupied": self.wrongly_occupied,
         }, indent=1)
 
     @classmethod
@@ -112,6 +114,7 @@ class Trace:
                 phase_times={k: list(v) for k, v in data["phase_times"].items()},
                 collision_steps=list(data["collision_steps"]), lazy=dict(data["lazy"]),
                 surface_voxels=int(data["surface_voxels"]), wall_seconds=float(data.get("wall_seconds", 0.0)),
+                wrongly_occupied=data.get("wrongly_occupied"),
                 travel_m=_optional_floats(data.get("travel_m")), turn_deg=_optional_floats(data.get("turn_deg")),
                 path_collision_steps=list(data.get("path_collision_steps", [])),
             )
