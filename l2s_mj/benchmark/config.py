@@ -42,6 +42,8 @@ class BenchConfig:
     lazy: bool = True
     rerun: bool = True
     starts: str = DEFAULT_START_POLICY  # start policy (l2s_mj.starts.START_POLICIES)
+    actors: dict | None = None  # moving actors (l2s_mj.scenes.actors.ActorSettings as a table); None: static scenes
+    mask_dynamic: bool = False  # drop the actors' pixels before integration (EpisodeConfig.mask_dynamic)
     variants: tuple[str, ...] = ()  # more "planner/motion" runs beside the paper's greedy/teleport
     variant_utilities: tuple[str, ...] = ()  # the utilities the variants run (empty: all)
     variant_episodes: int | None = None  # variants run from the first this many starts (None: all)
@@ -90,7 +92,8 @@ LIST_KEYS = ("scenes", "utilities", "noise_levels", "noise_utilities", "spearman
 MAX_EPISODES = 10_000
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 # the settings that change an episode's numbers: a results folder holds results of one value of each
-NUMBER_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint", "spearman_seed", "starts")
+NUMBER_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint", "spearman_seed", "starts", "actors",
+                   "mask_dynamic")
 VARIANT_SETTINGS = ("travel_lambda", "lookahead_depth", "lookahead_beam", "lookahead_budget")  # when variants run
 DEFAULT_VARIANT = "greedy/teleport"
 
@@ -122,9 +125,13 @@ def _check_value(key: str, value, what: str):
         if value == 180.0:
             raise L2SError(f"{what} must be below 180, got {value}")
         return value
+    if key == "actors":
+        from l2s_mj.scenes.actors import ActorSettings
+
+        return ActorSettings.from_value(value).to_dict()
     if key == "travel_lambda":
         return check_float(value, what, 0.0)
-    if key in ("lazy", "rerun"):
+    if key in ("lazy", "rerun", "mask_dynamic"):
         return check_bool(value, what)
     if key == "checkpoint":
         return check_str(value, what)

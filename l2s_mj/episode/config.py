@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec
@@ -54,6 +55,12 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
         setattr(config, name, check_int(getattr(config, name), f"episode: {name}", 1))
     config.device = check_str(config.device, "episode: device", max_length=100)
     config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
+    config.mask_dynamic = check_bool(config.mask_dynamic, "episode: mask_dynamic")
+    from l2s_mj.scenes.actors import ActorSettings
+
+    config.actors = ActorSettings.from_value(config.actors)
+    if config.actors is not None and config.actors.count and config.render_backend == "raycast":
+        raise L2SError("episode: actors need render_backend 'render' (the ray caster's copy of the scene does not move)")
 
 
 PLANNER_SETTINGS = ("planner", "motion", "travel_lambda", "lookahead_depth", "lookahead_beam", "lookahead_budget")
@@ -96,6 +103,8 @@ class EpisodeConfig:
     render_backend: str = "render"
     rerun_mesh: bool = True
     rerun_oracle: bool = False  # also log the oracle's scores of the candidates (never used to choose)
+    actors: Any = None  # moving actors: l2s_mj.scenes.actors.ActorSettings or its dict; None: a static scene
+    mask_dynamic: bool = False  # drop the actors' pixels (segmentation render) before integration
     planner: str = "greedy"  # a name of l2s_mj.planning.PLANNERS or a planner plugin
     motion: str = "teleport"  # l2s_mj.planning.MOTION_MODES: "teleport", "local" or "cost_aware"
     travel_lambda: float = DEFAULT_TRAVEL_LAMBDA  # cost_aware: score * exp(-lambda * travel metres)
@@ -122,4 +131,5 @@ class EpisodeConfig:
     def to_dict(self) -> dict:
         values = asdict(self)
         values["camera"] = asdict(self.camera)
+        values["actors"] = self.actors.to_dict() if self.actors is not None else None
         return values

@@ -9,6 +9,7 @@ from functools import partial
 import numpy as np
 
 from l2s_mj.episode.config import EpisodeConfig
+from l2s_mj.episode.dynamics import Dynamics, wrongly_occupied
 from l2s_mj.errors import L2SError
 from l2s_mj.scenes.rig import HULL_GROUP, RIG_GEOM, RIG_JOINT, place_rig
 from l2s_mj.sensor.measurement import as_pose
@@ -65,16 +66,26 @@ class World:
 
         self.config = config
         self.scene = load_scene(config.scene)
+        self.dynamics = Dynamics.of(self.scene, config.actors, model)
+        model = self.dynamics.model if self.dynamics is not None else model
         self.model = model if model is not None else mujoco.MjModel.from_xml_path(str(self.scene.xml_path))
         reduce = partial(frame_rays, bin_deg=config.ray_bin_deg, statistic=config.ray_bin_statistic)
         self.sensor = Sensor(self.model, config.camera, config.render_backend, config.noise, reduce)
         self.stereo_pair = None
         self.rig = RigCollision(self.model)
+        if self.dynamics is not None:
+            self.dynamics.bind(self.sensor.camera.data, self.rig.data)
         self.grid = Grid.from_scene(self.scene)
         self.surface_flat = self.scene.surface_flat
         self.map = None
         self._ground_truth_cache: OrderedDict[bytes, object] = OrderedDict()
         self._truth = None  # the scene's ground-truth occupancy, for swept paths
+
+    def set_step(self, step: int) -> None:
+        """Scene time of exploration step ``step`` for the next measurement and collision test."""
+        if self.dynamics is not None:
+            self.dynamics.set_step(step)
+            self._ground_truth_cache.clear()
 
     def reset_map(self, start_pose) -> None:
         from l2s_mj.mapping import VoxelMap
@@ -88,13 +99,15 @@ class World:
         start = time.perf_counter()
         frame = self.sensor.frame(pose, [self.config.seed, self.config.start_index, step])
         self.stereo_pair = frame.stereo_pair
+        if self.config.mask_dynamic and self.dynamics is not None:
+            frame = self.dynamics.mask(frame, self.sensor.camera, pose)
         rays = self.sensor.reduce(frame)
         return frame, rays, time.perf_counter() - start
 
     def ground_truth_rays(self, pose):
         """Noise-free rays measured at ``pose`` (a Pose or [6]; the oracle's and datagen's ray source).
 
-        The scene is static, so a pose's rays never change: the last ``GROUND_TRUTH_CACHE`` poses'
+        Between actor moves (``set_step``) a pose's rays never change: the last ``GROUND_TRUTH_CACHE`` poses'
         rays are kept, and the oracle's repeated (lazy) evaluations render each pose once.
         """
         pose = as_pose(pose)
@@ -119,16 +132,21 @@ class World:
 
         return float(obs_surf(self.map, self.surface_flat))
 
-    def path_collides(self, points) -> bool:
-        """Whether the rig's box, swept along the polyline ``points`` [P, 3] (sampled every half voxel),
-        touches a ground-truth occupied voxel or leaves the grid."""
+    def wrongly_occupied(self) -> dict:
+        return wrongly_occupied(self.scene, self.map)
+
+    def path_collides(self, points, yaw_deg: float) -> bool:
+        """Whether the rig, moved along the polyline ``points`` [P, 3] at heading ``yaw_deg`` (sampled
+        every half voxel), touches the scene: the MuJoCo contact test of the rig box against the
+        collision hulls (as for poses), run where the box touches a ground-truth occupied voxel."""
         from l2s_mj.planning import sample_path
         from l2s_mj.starts import GroundTruthOccupancy
 
         if self._truth is None:
             self._truth = GroundTruthOccupancy(self.scene)
         samples = sample_path(points, 0.5 * self.grid.resolution)
-        return bool(np.any(self._truth.collides(samples, self.config.collision_box_m)))
+        near = samples[self._truth.collides(samples, self.config.collision_box_m)]
+        return any(self.rig.contacts(np.array([*position, yaw_deg, 0.0, 0.0])) > 0 for position in near)
 
     def map_collides(self, positions) -> np.ndarray:
         return self.map.collides(np.asarray(positions, float), size=self.config.collision_box_m)

@@ -24,7 +24,7 @@ from l2s_mj.scenes import mjcf, voxels
 from l2s_mj.scenes.folders import carry_start_manifest, check_target, folder_lock
 from l2s_mj.scenes.hulls import MIN_HULL_THICKNESS, collision_hulls
 from l2s_mj.scenes.mesh import Part, box_projection_uv, obj_text, validate_mesh
-from l2s_mj.scenes.rig import RIG_BODY, RIG_GEOM
+from l2s_mj.scenes.rig import GROUND_GROUP, RIG_BODY, RIG_GEOM
 from l2s_mj.scenes.textures import png_bytes, sky_texture, texture_image, tile_metres
 
 BUILDER_VERSION = 4
@@ -321,7 +321,7 @@ def _build(recipe: SceneRecipe, out_dir: Path, options: BuildOptions, cache_dir:
         if recipe.terrain is not None:
             vertices, faces, uv = box_projection_uv(recipe.terrain.vertices, recipe.terrain.faces, tile_metres("ground"))
             (assets / "terrain.obj").write_text(obj_text(vertices, faces, uv))
-            visuals.append(mjcf.VisualGeom("terrain", "terrain.obj", "ground", group=0))
+            visuals.append(mjcf.VisualGeom("terrain", "terrain.obj", "ground", group=GROUND_GROUP))
             hfield_bytes, ground = _hfield(recipe)
             (assets / "terrain.hfield").write_bytes(hfield_bytes)
         else:
