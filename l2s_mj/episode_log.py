@@ -301,10 +301,11 @@ class RunRecorder:
         self.oracle = None
         if log_oracle:
             from l2s_mj.utilities import make_utility
+            from l2s_mj.utilities.registry import ORACLE
 
-            if explorer.config.utility == "oracle":
+            if explorer.config.utility == ORACLE:
                 raise L2SError("--log-oracle: the utility is the oracle already")
-            self.oracle = make_utility("oracle", **{k: v for k, v in explorer.context.items()
+            self.oracle = make_utility(ORACLE, **{k: v for k, v in explorer.context.items()
                                                     if k in ("surface_flat", "ray_source")})
         self.surface_count = max(1, len(self.world.surface_flat))
         self.trajectory: list[np.ndarray] = []

@@ -15,9 +15,10 @@ import numpy as np
 from l2s_mj.benchmark.config import DEFAULT_VARIANT
 from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, paired_difference, ratio_of_sums
 from l2s_mj.sensor.noises import NOISE_FREE
+from l2s_mj.utilities.registry import LEARNED, ORACLE, RANDOM
 
 PHASES = ("render", "integrate", "score", "select")
-NOT_BASELINES = ("oracle", "learned", "random")
+NOT_BASELINES = (ORACLE, LEARNED, RANDOM)
 COVERAGE_MILESTONES = (0.5, 0.8)
 
 
@@ -48,7 +49,7 @@ def efficiency_table(results: list[dict]) -> dict:
     on the same start, ``per_start``)."""
     table = {}
     for scene, row in sorted(_clean_by_start(results).items()):
-        oracle = row.get("oracle", {})
+        oracle = row.get(ORACLE, {})
         table[scene] = {}
         for utility, runs in sorted(row.items()):
             values = np.array([runs[s]["efficiency"] for s in sorted(runs)])
@@ -75,7 +76,7 @@ def coverage_table(results: list[dict]) -> dict:
     share of steps on plateaus."""
     table = {}
     for scene, row in sorted(_clean_by_start(results).items()):
-        oracle = row.get("oracle", {})
+        oracle = row.get(ORACLE, {})
         table[scene] = {}
         for utility, runs in sorted(row.items()):
             curves = {start: coverage(result) for start, result in runs.items()}
@@ -108,12 +109,12 @@ def paired_table(results: list[dict], efficiency: dict) -> dict:
     table = {}
     for scene, row in sorted(_clean_by_start(results).items()):
         best = best_baseline(efficiency.get(scene, {}))
-        oracle = row.get("oracle", {})
+        oracle = row.get(ORACLE, {})
         if best is None or not oracle:
             continue
         table[scene] = {"best_baseline": best, "differences": {}}
         for utility, runs in sorted(row.items()):
-            if utility in ("oracle", best):
+            if utility in (ORACLE, best):
                 continue
             starts = sorted(s for s in runs if s in row[best] and s in oracle and oracle[s]["efficiency"] > 0)
             if not starts:
@@ -132,12 +133,12 @@ def oracle_check(results: list[dict]) -> dict:
     coverage AUC beats the oracle's (with both runs' plateau fractions)."""
     table = {}
     for scene, row in sorted(_clean_by_start(results).items()):
-        oracle = row.get("oracle", {})
+        oracle = row.get(ORACLE, {})
         exceptions = []
         for start, run in sorted(oracle.items()):
             oracle_auc = coverage(run).mean()
             for utility, runs in sorted(row.items()):
-                if utility == "oracle" or start not in runs or coverage(runs[start]).mean() <= oracle_auc:
+                if utility == ORACLE or start not in runs or coverage(runs[start]).mean() <= oracle_auc:
                     continue
                 exceptions.append({
                     "start_index": start, "utility": utility, "auc": float(coverage(runs[start]).mean()),

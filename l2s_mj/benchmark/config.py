@@ -15,6 +15,7 @@ from l2s_mj.geometry import CameraSpec
 from l2s_mj.planning.motion import DEFAULT_TRAVEL_LAMBDA
 from l2s_mj.planning.registry import DEFAULT_LOOKAHEAD_BEAM, DEFAULT_LOOKAHEAD_BUDGET, DEFAULT_LOOKAHEAD_DEPTH
 from l2s_mj.starts import DEFAULT_START_POLICY, START_POLICIES
+from l2s_mj.utilities.registry import LEARNED, ORACLE
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
 
@@ -155,7 +156,7 @@ def parse_config(raw: dict, source: str = "config") -> BenchConfig:
 def number_settings(config: BenchConfig) -> dict:
     """The config's settings that change numbers (the checkpoint by content, when ``learned`` runs)."""
     settings = {key: getattr(config, key) for key in NUMBER_SETTINGS}
-    if "learned" in config.utilities:
+    if LEARNED in config.utilities:
         from l2s_mj.benchmark.jobs import checkpoint_digest
 
         settings["checkpoint"] = checkpoint_digest(config.checkpoint)
@@ -201,7 +202,7 @@ def _validate(config: BenchConfig, source: str) -> None:
         if level not in NOISES or level == NOISE_FREE:
             raise L2SError(f"config {source}: unknown noise level {level!r} (choose from "
                            f"{', '.join(name for name in NOISES if name != NOISE_FREE)})")
-    if "oracle" not in config.utilities:
+    if ORACLE not in config.utilities:
         raise L2SError(f"config {source}: utilities must include 'oracle' (efficiency is normalised by it)")
     if config.noise_episodes is not None and not config.noise_episodes <= config.episodes:
         raise L2SError(f"config {source}: noise_episodes must be between 1 and episodes ({config.episodes})")

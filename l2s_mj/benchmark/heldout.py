@@ -15,9 +15,9 @@ from pathlib import Path
 
 from l2s_mj.benchmark.config import BenchConfig
 from l2s_mj.learning.datagen import DatagenConfig
+from l2s_mj.utilities.registry import LEARNED
 
 HELDOUT_DIR = "heldout"
-LEARNED = "learned"
 
 
 def heldout_folder(config: BenchConfig, scene: str, out_dir: Path) -> Path:

@@ -13,7 +13,7 @@ from l2s_mj.benchmark.config import DEFAULT_VARIANT, VARIANT_SETTINGS, BenchConf
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
 from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.starts import MANIFEST
-from l2s_mj.utilities.registry import UTILITIES
+from l2s_mj.utilities.registry import LEARNED, UTILITIES
 
 EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "starts")
 
@@ -43,7 +43,7 @@ class EpisodeJob:
             settings["dynamics"] = [config.actors, config.mask_dynamic]
         if config.starts == MANIFEST:
             settings["start_manifest_sha256"] = manifest_digest(self.scene)
-        if self.utility == "learned":
+        if self.utility == LEARNED:
             settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
         if self.utility not in UTILITIES:  # a plugin: a change to its module file reruns its episodes
             settings["utility_module_sha256"] = utility_provenance(self.utility)["module_sha256"]

@@ -11,6 +11,7 @@ from pathlib import Path
 from l2s_mj.benchmark import aggregate
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
+from l2s_mj.utilities.registry import LEARNED, ORACLE
 
 PAPER_NORMALISED = {"frontier": "0.09-0.57", "average_entropy": "0.26-0.50", "proximity_count": "0.23-0.60",
                     "learned": "0.74-0.91"}
@@ -281,13 +282,13 @@ def _against_row(scene: str, utility: str, variant: str, against: dict) -> str:
 def _discussion(results: dict) -> list[str]:
     notes = []
     for scene, row in results["efficiency"].items():
-        if "learned" not in row:
+        if LEARNED not in row:
             continue
-        baselines = {u: c["normalised"] for u, c in row.items() if u not in ("oracle", "learned", "random")}
+        baselines = {u: c["normalised"] for u, c in row.items() if u not in aggregate.NOT_BASELINES}
         if not baselines:
             continue
         best_name, best = max(baselines.items(), key=lambda item: item[1])
-        learned = row["learned"]["normalised"]
+        learned = row[LEARNED]["normalised"]
         verdict = "above" if learned > best else "not above"
         notes.append(f"- {scene}: learned {learned:.2f} of the oracle, {verdict} the best hand-crafted utility "
                      f"({best_name}, {best:.2f}); paper: learned 0.74-0.91, best baseline <= 0.60.")
@@ -307,7 +308,7 @@ def _plots(results: dict, out_dir: Path) -> list[str]:
         for utility, curve in curves.items():
             mean, std = np.array(curve["mean"]), np.array(curve["std"])
             steps = np.arange(len(mean))
-            axes.plot(steps, mean, label=utility, linewidth=2 if utility in ("oracle", "learned") else 1)
+            axes.plot(steps, mean, label=utility, linewidth=2 if utility in (ORACLE, LEARNED) else 1)
             axes.fill_between(steps, mean - std, mean + std, alpha=0.15)
         axes.set(xlabel="step", ylabel="observed surface ObsSurf", title=f"{scene}")
         axes.legend(fontsize=7, ncol=2)

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 from l2s_mj.errors import L2SError
 
+ORACLE, LEARNED, RANDOM = "oracle", "learned", "random"  # the keys other rooms single out
 UTILITIES: dict[str, str] = {
-    "oracle": "l2s_mj.utilities.oracle:OracleUtility",
+    ORACLE: "l2s_mj.utilities.oracle:OracleUtility",
     "frontier": "l2s_mj.utilities.frontier:FrontierUtility",
     "proximity_count": "l2s_mj.utilities.proximity_count:ProximityCountUtility",
     "average_entropy": "l2s_mj.utilities.average_entropy:AverageEntropyUtility",
@@ -20,8 +21,8 @@ UTILITIES: dict[str, str] = {
     "rear_side_voxel": "l2s_mj.utilities.rear_side_voxel:RearSideVoxelUtility",
     "rear_side_entropy": "l2s_mj.utilities.rear_side_entropy:RearSideEntropyUtility",
     "vasquez_gomez_area_factor": "l2s_mj.utilities.vasquez_gomez_area_factor:VasquezGomezAreaFactorUtility",
-    "random": "l2s_mj.utilities.random_baseline:RandomUtility",
-    "learned": "l2s_mj.utilities.learned:LearnedUtility",
+    RANDOM: "l2s_mj.utilities.random_baseline:RandomUtility",
+    LEARNED: "l2s_mj.utilities.learned:LearnedUtility",
 }
 
 _NAMES = {path: name for name, path in UTILITIES.items()}
