@@ -12,12 +12,13 @@ TASKS = {
 }
 
 
-def load(scene: str, task: str = "explore", noise: str = "none", steps: int = 200, seed: int = 0, **kwargs):
-    """Build task ``task`` on ``scene``; kwargs go to the task's ``make`` (utility, camera, ...)."""
+def load(scene: str, task: str = "explore", **kwargs):
+    """Build task ``task`` on ``scene``; kwargs go to the task's ``make`` (noise, steps, seed, utility,
+    camera, ...; each one left out keeps the task's default)."""
     import importlib
 
     if task not in TASKS:
         raise L2SError(f"task: unknown name {task!r} (known: {', '.join(TASKS)})")
     module_name, function = TASKS[task].split(":")
     make = getattr(importlib.import_module(module_name), function)
-    return make(scene, noise=noise, steps=steps, seed=seed, **kwargs)
+    return make(scene, **kwargs)

@@ -24,6 +24,8 @@ from l2s_mj.geometry import CameraSpec
 from l2s_mj.mapping import MultiScaleConfig, multiscale_input
 from l2s_mj.planning import NEIGHBOUR_NAMES
 from l2s_mj.scenes.rig import RIG_JOINT
+from l2s_mj.sensor.noises import NOISE_FREE
+from l2s_mj.utilities.registry import ORACLE
 
 INPUT_SHAPE = MultiScaleConfig().input_shape
 MAX_OBSERVATION_BYTES = 4 * 2**30  # the padded candidate observations are allocated at every step
@@ -172,8 +174,8 @@ class ExploreEnvironment(control.Environment):
         super().close()
 
 
-def make(scene: str, utility: str = "oracle", noise: str = "none", steps: int = 200, seed: int = 0,
-         start_index: int = 0, camera: CameraSpec | None = None, max_candidates: int | None = None,
+def make(scene: str, utility: str = ORACLE, noise: str = NOISE_FREE, steps: int = EpisodeConfig.steps,
+         seed: int = EpisodeConfig.seed, start_index: int = EpisodeConfig.start_index, camera: CameraSpec | None = None, max_candidates: int | None = None,
          multiscale: bool = True, scores: bool = True, lazy: bool = True, **episode) -> control.Environment:
     """The exploration environment of ``scene`` (episode settings as ``EpisodeConfig``)."""
     import dataclasses
