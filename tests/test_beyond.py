@@ -1,7 +1,9 @@
 """Beyond greedy: free-space travel paths, motion modes, lookahead, the planner registry, and the
 benchmark's variants (issue 18)."""
 
+import gc
 import json
+import weakref
 
 import numpy as np
 import pytest
@@ -110,6 +112,28 @@ def test_cost_aware_travels_less_than_teleport_and_traces_keep_the_moves(tmp_pat
     path.write_text(cost_aware.to_json())
     loaded = Trace.load(path)
     assert np.array_equal(loaded.travel_m, cost_aware.travel_m) and loaded.config["motion"] == "cost_aware"
+
+
+def _episode_map_after_close():
+    from l2s_mj.episode import Explorer
+
+    explorer = Explorer(EpisodeConfig(scene="default", utility="frontier", steps=2, camera=CAMERA,
+                                      planner="lookahead", motion="cost_aware", rerun_mesh=False))
+    explorer.reset()
+    while not explorer.done:
+        explorer.step(explorer.select())
+    voxel_map = weakref.ref(explorer.map)
+    explorer.close()
+    return voxel_map
+
+
+def test_a_finished_episode_frees_its_map_without_a_garbage_collection():
+    _episode_map_after_close()  # first: numba compiles its kernels (a cold cache holds on to frames)
+    gc.disable()
+    try:
+        assert _episode_map_after_close()() is None
+    finally:
+        gc.enable()
 
 
 def test_lookahead_runs_for_oracle_and_map_only_utilities():

@@ -248,11 +248,14 @@ class Explorer:
         return stats
 
     def close(self) -> None:
-        """Release the renderer; dropping the selector (it holds ``self._score``) frees the map at once."""
+        """Release the renderer, and the references back to this explorer (the selector holds
+        ``self._score``, the path finder a closure over the map), so the map is freed at once
+        rather than at the next full garbage collection (a 290 m city's map is about 2 GB)."""
         if self.recorder is not None:
             self.recorder.abort()
             self.recorder = None
         self.selector = None
+        self.paths = None
         self.world.close()
 
 
