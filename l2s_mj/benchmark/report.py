@@ -244,10 +244,11 @@ def _beyond_section(results: dict) -> list[str]:
         return []
     lines = ["", "## Beyond greedy: travel, motion modes and lookahead", "",
              "Each move's length is the shortest free path through space the map knew to be free at the time "
-             "(`l2s_mj/planning/travel.py`); path collisions count the moves along which the rig box touches the "
-             "scene's collision hulls (MuJoCo contacts, the test of the poses, sampled every half voxel). AUC per 100 m = coverage AUC / (path length / 100 m). Mean [95 % CI] (n).",
+             "(`l2s_mj/planning/travel.py`); path collisions count the moves to a collision-free pose along which the rig box "
+             "touches the scene's collision hulls (MuJoCo contacts, the test of the poses, sampled every half voxel); "
+             "pose collisions count the poses in contact (the paper's candidate rule, the same in every mode). AUC per 100 m = coverage AUC / (path length / 100 m). Mean [95 % CI] (n).",
              "", "| scene | utility | planner/motion | coverage AUC | final | path (m) | AUC per 100 m | step (s) | "
-             "path collisions | unreachable / fallback / budget steps |", "| --- " * 10 + "|"]
+             "path / pose collisions | unreachable / fallback / budget steps |", "| --- " * 10 + "|"]
     comparisons = []
     for scene, utilities in results["beyond"].items():
         for utility, variants in utilities.items():
@@ -255,7 +256,8 @@ def _beyond_section(results: dict) -> list[str]:
                 lines.append(f"| {scene} | {utility} | {variant} | {_mean_cell(cell['coverage_auc'], 3)} | "
                              f"{_mean_cell(cell['final_coverage'], 3)} | {_mean_cell(cell['path_m'], 0)} | "
                              f"{_mean_cell(cell['coverage_auc_per_100m'], 3)} | {_mean_cell(cell['step_s'], 3)} | "
-                             f"{cell['path_collisions']} | {cell['unreachable_steps']} / {cell['fallback_steps']} / "
+                             f"{cell['path_collisions']} / {cell['collisions']} | {cell['unreachable_steps']} / "
+                             f"{cell['fallback_steps']} / "
                              f"{cell['budget_steps']} |")
                 if cell.get("vs_teleport"):
                     comparisons.append(_against_row(scene, utility, variant, cell["vs_teleport"]))

@@ -193,7 +193,8 @@ class Explorer:
         collided = self.world.rig.contacts(pose) > 0
         travel_start = time.perf_counter()
         travel = self._travel(entry, pose)
-        if travel.reachable and len(travel.points) > 1 and self.world.path_collides(travel.points, float(pose[3])):
+        if travel.reachable and len(travel.points) > 1 and not collided \
+                and self.world.path_collides(travel.points, float(pose[3])):
             self.path_collision_steps.append(self.t)
         self._pending["select"] += time.perf_counter() - travel_start
         self.travel_m.append(travel.length_m if travel.reachable else float("nan"))

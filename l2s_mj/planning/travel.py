@@ -2,10 +2,13 @@
 
 Paths run on a lattice of points ``PATH_CELL_M`` apart, anchored at the path's start, with 26
 neighbours per point. A move between two points is allowed when the axis-aligned box holding the
-rig's box (edge ``box_m``) at both ends touches only voxels the map holds free (a conservative
-test of the box swept along the segment; unknown space blocks like occupied space), and the goal,
-which need not lie on the lattice, is reached by the same test from any lattice point within one
-cell of it. A* with the straight-line heuristic finds the shortest such path, first in a window
+rig's box at both ends touches only voxels the map holds free (a conservative test of the box
+swept along the segment; unknown space blocks like occupied space), and the goal, which need not
+lie on the lattice, is reached by the same test from any lattice point within two cells of it. At
+start and goal (candidate poses, accepted with the rig box ``box_m``) the box is the rig's; at the
+lattice points in between it is widened by ``PATH_MARGIN_M`` on every side: a ray grazing a
+surface can clear a voxel the surface still cuts, and without the margin 3 of 256 moves in the
+``beyond`` benchmark touched a collision hull by up to 6 cm. A* with the straight-line heuristic finds the shortest such path, first in a window
 around start and goal, then, when that fails, over the whole grid.
 
 A path's cost in metres adds the yaw turn at the stated turn rate: a turn of ``d`` degrees costs
@@ -28,6 +31,7 @@ from l2s_mj.mapping.kernels import FREE
 FLIGHT_SPEED_M_S = 2.0
 TURN_SPEED_DEG_S = 45.0
 PATH_CELL_M = 0.8
+PATH_MARGIN_M = 0.4  # clearance beyond the rig box along a path: one voxel, what grazing rays may clear wrongly
 WINDOW_MARGIN_M = 24.0
 MAX_EXPANSIONS = 4_000_000
 
@@ -74,9 +78,12 @@ def lower_bound_cost_m(origin_pose, poses) -> np.ndarray:
 class PathFinder:
     """Shortest free paths on one map (``map_source()`` returns the current ``VoxelMap``)."""
 
-    def __init__(self, map_source, box_m: float = 1.0, cell_m: float = PATH_CELL_M):
+    def __init__(self, map_source, box_m: float = 1.0, cell_m: float = PATH_CELL_M, margin_m: float = PATH_MARGIN_M):
         if not (np.isfinite(box_m) and box_m > 0 and np.isfinite(cell_m) and cell_m > 0):
             raise L2SError(f"path finder: box ({box_m}) and cell ({cell_m}) must be positive")
+        if not (np.isfinite(margin_m) and margin_m >= 0):
+            raise L2SError(f"path finder: margin ({margin_m}) must be >= 0")
+        self.margin_m = float(margin_m)
         self.map_source = map_source
         self.box_m = float(box_m)
         self.cell_m = float(cell_m)
@@ -94,6 +101,7 @@ class PathFinder:
         for window in (WINDOW_MARGIN_M, None):
             low, shape = self._region(grid, start, goal, window)
             length, nodes = _astar(states, grid.origin_array, grid.resolution, start, goal, self.cell_m, self.box_m,
+                                   self.margin_m,
                                    low, shape, MAX_EXPANSIONS)
             if np.isfinite(length):
                 offsets = np.stack(np.unravel_index(nodes, tuple(shape)), axis=-1) + low
@@ -147,17 +155,20 @@ def _box_free(states, origin, resolution, low, high):
 
 
 @njit(cache=True)
-def _move_free(states, origin, resolution, a, b, half):
-    low = np.minimum(a, b) - half
-    high = np.maximum(a, b) + half
+def _move_free(states, origin, resolution, a, half_a, b, half_b):
+    """Whether the box holding a cube of half edge ``half_a`` at ``a`` and one of ``half_b`` at ``b`` is free."""
+    low = np.minimum(a - half_a, b - half_b)
+    high = np.maximum(a + half_a, b + half_b)
     return _box_free(states, origin, resolution, low, high)
 
 
 @njit(cache=True)
-def _astar(states, origin, resolution, start, goal, cell, box, low, shape, max_expansions):
+def _astar(states, origin, resolution, start, goal, cell, box, margin, low, shape, max_expansions):
     """A* over the lattice box ``low`` + [0, shape) (cell offsets from ``start``); returns the path's
-    length (inf when none) and the flat indices of its lattice points from the start on."""
-    half = 0.5 * box
+    length (inf when none) and the flat indices of its lattice points from the start on. The rig's
+    box has half edge ``box / 2`` at start and goal and ``box / 2 + margin`` at lattice points."""
+    half_end = 0.5 * box
+    half_path = half_end + margin
     total = shape[0] * shape[1] * shape[2]
     g = np.full(total, np.inf)
     parent = np.full(total, -1, np.int64)
@@ -182,7 +193,9 @@ def _astar(states, origin, resolution, start, goal, cell, box, low, shape, max_e
         cj = (node // shape[2]) % shape[1]
         ck = node % shape[2]
         here = start + (np.array([ci, cj, ck]) + low) * cell
-        if np.max(np.abs(here - goal)) <= cell and _move_free(states, origin, resolution, here, goal, half):
+        half_here = half_end if node == start_flat else half_path
+        if np.max(np.abs(here - goal)) <= 2.0 * cell and \
+                _move_free(states, origin, resolution, here, half_here, goal, half_end):
             candidate = g[node] + float(np.linalg.norm(goal - here))
             if candidate < goal_g:
                 goal_g = candidate
@@ -205,7 +218,7 @@ def _astar(states, origin, resolution, start, goal, cell, box, low, shape, max_e
                     if candidate >= g[neighbour]:
                         continue
                     there = here + np.array([di, dj, dk]) * cell
-                    if not _move_free(states, origin, resolution, here, there, half):
+                    if not _move_free(states, origin, resolution, here, half_here, there, half_path):
                         continue
                     g[neighbour] = candidate
                     parent[neighbour] = node
