@@ -434,28 +434,25 @@ def sample_level(occ, unc, grid_origin, cell, centers, axes, offsets, outside_oc
             out[k, channel + 1, s] = u
 
 
+@njit(cache=True, inline="always")
+def box_collides(i0, j0, k0, i1, j1, k1, states, free):
+    """Whether the voxel index box [i0..i1, j0..j1, k0..k1] (inclusive) leaves the grid or holds a
+    voxel whose state is not ``free``."""
+    if i0 < 0 or j0 < 0 or k0 < 0 or i1 >= states.shape[0] or j1 >= states.shape[1] or k1 >= states.shape[2]:
+        return True
+    for ix in range(i0, i1 + 1):
+        for iy in range(j0, j1 + 1):
+            for iz in range(k0, k1 + 1):
+                if states[ix, iy, iz] != free:
+                    return True
+    return False
+
+
 @njit(cache=True)
 def boxes_collide(lo, hi, states, free):
     """Whether each voxel index box [lo, hi] (inclusive) leaves the grid or holds a voxel whose
     state is not ``free`` (the map's states, or a solid occupancy grid as uint8 with free = 0)."""
-    nx, ny, nz = states.shape[0], states.shape[1], states.shape[2]
-    k_total = lo.shape[0]
-    result = np.zeros(k_total, np.bool_)
-    for k in range(k_total):
-        if lo[k, 0] < 0 or lo[k, 1] < 0 or lo[k, 2] < 0 or hi[k, 0] >= nx or hi[k, 1] >= ny \
-                or hi[k, 2] >= nz:
-            result[k] = True
-            continue
-        hit = False
-        for ix in range(lo[k, 0], hi[k, 0] + 1):
-            for iy in range(lo[k, 1], hi[k, 1] + 1):
-                for iz in range(lo[k, 2], hi[k, 2] + 1):
-                    if states[ix, iy, iz] != free:
-                        hit = True
-                        break
-                if hit:
-                    break
-            if hit:
-                break
-        result[k] = hit
+    result = np.zeros(lo.shape[0], np.bool_)
+    for k in range(lo.shape[0]):
+        result[k] = box_collides(lo[k, 0], lo[k, 1], lo[k, 2], hi[k, 0], hi[k, 1], hi[k, 2], states, free)
     return result

@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from l2s_mj.errors import L2SError
-from l2s_mj.mapping.kernels import FREE
+from l2s_mj.mapping.kernels import FREE, box_collides
 
 FLIGHT_SPEED_M_S = 2.0
 TURN_SPEED_DEG_S = 45.0
@@ -136,22 +136,14 @@ def sample_path(points: np.ndarray, spacing: float) -> np.ndarray:
 
 @njit(cache=True)
 def _box_free(states, origin, resolution, low, high):
-    """Whether the open box [low, high] (world metres) lies in the grid and touches only free voxels."""
-    nx, ny, nz = states.shape
-    i0 = int(math.floor((low[0] - origin[0]) / resolution))
-    j0 = int(math.floor((low[1] - origin[1]) / resolution))
-    k0 = int(math.floor((low[2] - origin[2]) / resolution))
-    i1 = int(math.ceil((high[0] - origin[0]) / resolution)) - 1
-    j1 = int(math.ceil((high[1] - origin[1]) / resolution)) - 1
-    k1 = int(math.ceil((high[2] - origin[2]) / resolution)) - 1
-    if i0 < 0 or j0 < 0 or k0 < 0 or i1 >= nx or j1 >= ny or k1 >= nz:
-        return False
-    for i in range(i0, i1 + 1):
-        for j in range(j0, j1 + 1):
-            for k in range(k0, k1 + 1):
-                if states[i, j, k] != FREE:
-                    return False
-    return True
+    """Whether the open box [low, high] (world metres) lies in the grid and touches only free voxels
+    (the map's index convention, ``Grid.box_ranges``)."""
+    return not box_collides(int(math.floor((low[0] - origin[0]) / resolution)),
+                            int(math.floor((low[1] - origin[1]) / resolution)),
+                            int(math.floor((low[2] - origin[2]) / resolution)),
+                            int(math.ceil((high[0] - origin[0]) / resolution)) - 1,
+                            int(math.ceil((high[1] - origin[1]) / resolution)) - 1,
+                            int(math.ceil((high[2] - origin[2]) / resolution)) - 1, states, FREE)
 
 
 @njit(cache=True)
