@@ -15,6 +15,7 @@ RIG_GEOM = "rig_box"
 RIG_JOINT = "rig_joint"
 HULL_GROUP = 3
 GROUND_TRUTH_CACHE = 1024
+GROUND_TRUTH_FRAMES = 16  # noise-free frames kept for a measurement at a pose just rendered as a candidate
 
 
 class RigCollision:
@@ -80,6 +81,7 @@ class World:
         self.surface_flat = self.scene.surface_flat
         self.map = None
         self._ground_truth_cache: OrderedDict[bytes, object] = OrderedDict()
+        self._ground_truth_frames: OrderedDict[bytes, object] = OrderedDict()
 
     def reset_map(self, start_pose) -> None:
         from l2s_mj.mapping import VoxelMap
@@ -98,7 +100,7 @@ class World:
             self.stereo_pair = self.camera.render_stereo(Pose.from_array(pose))
             frame = self.stereo.depth_from_pair(*self.stereo_pair, Pose.from_array(pose))
         else:
-            frame = self.camera.render(Pose.from_array(pose))
+            frame = self._noise_free_frame(Pose.from_array(pose))
         if noise not in ("none", "stereo"):
             rng = np.random.default_rng([self.config.seed, self.config.start_index, step])
             frame = apply_noise(frame, noise, seed=rng)
@@ -121,13 +123,27 @@ class World:
         key = pose.as_array().tobytes()
         rays = self._ground_truth_cache.get(key)
         if rays is None:
-            rays = self.reduce(self.camera.render(pose))
+            rays = self.reduce(self._noise_free_frame(pose))
             self._ground_truth_cache[key] = rays
             if len(self._ground_truth_cache) > GROUND_TRUTH_CACHE:
                 self._ground_truth_cache.popitem(last=False)
         else:
             self._ground_truth_cache.move_to_end(key)
         return rays
+
+    def _noise_free_frame(self, pose: Pose):
+        """The depth frame at ``pose``; the latest ``GROUND_TRUTH_FRAMES`` renders are reused (the
+        scene is static), so measuring at a candidate the oracle just rendered renders nothing."""
+        key = pose.as_array().tobytes()
+        frame = self._ground_truth_frames.get(key)
+        if frame is None:
+            frame = self.camera.render(pose)
+            self._ground_truth_frames[key] = frame
+            if len(self._ground_truth_frames) > GROUND_TRUTH_FRAMES:
+                self._ground_truth_frames.popitem(last=False)
+        else:
+            self._ground_truth_frames.move_to_end(key)
+        return frame
 
     def integrate(self, rays) -> float:
         start = time.perf_counter()

@@ -108,19 +108,60 @@ def _bin_minimum(bins, keys, n_bins):
     return chosen
 
 
+@njit(cache=True, inline="always")
+def _ranks_before(a, b, keys):
+    """Ray ``a`` ranks before ray ``b``: a smaller key, or an equal key and a smaller index."""
+    return keys[a] < keys[b] or (keys[a] == keys[b] and a < b)
+
+
+@njit(cache=True)
+def _select_rank(work, count, rank, keys):
+    """The ray of rank ``rank`` among ``work[:count]`` (reordered) by (key, index): quickselect
+    with a median-of-three pivot, an insertion sort below a dozen rays."""
+    lo, hi = 0, count - 1
+    while hi - lo >= 12:
+        mid = (lo + hi) // 2
+        if _ranks_before(work[mid], work[lo], keys):
+            work[lo], work[mid] = work[mid], work[lo]
+        if _ranks_before(work[hi], work[lo], keys):
+            work[lo], work[hi] = work[hi], work[lo]
+        if _ranks_before(work[hi], work[mid], keys):
+            work[mid], work[hi] = work[hi], work[mid]
+        work[mid], work[hi] = work[hi], work[mid]
+        pivot = work[hi]
+        store = lo
+        for i in range(lo, hi):
+            if _ranks_before(work[i], pivot, keys):
+                work[i], work[store] = work[store], work[i]
+                store += 1
+        work[store], work[hi] = work[hi], work[store]
+        if rank == store:
+            return work[store]
+        if rank < store:
+            hi = store - 1
+        else:
+            lo = store + 1
+    for i in range(lo + 1, hi + 1):
+        ray = work[i]
+        slot = i
+        while slot > lo and _ranks_before(ray, work[slot - 1], keys):
+            work[slot] = work[slot - 1]
+            slot -= 1
+        work[slot] = ray
+    return work[rank]
+
+
 @njit(cache=True)
 def _bin_median(bins, keys, n_bins):
     """Indices (sorted) of the median-key ray (the lower middle, ties by index) of each occupied
-    bin: a counting sort of the rays by bin, then an insertion sort of each bin's few keys."""
+    bin: a counting sort of the rays by bin, then a selection among each bin's rays."""
     starts = np.zeros(n_bins + 1, np.int64)
     for i in range(bins.shape[0]):
         if bins[i] >= 0:
             starts[bins[i] + 1] += 1
     occupied = 0
-    largest = 0
     for b in range(n_bins):
         occupied += starts[b + 1] > 0
-        largest = max(largest, starts[b + 1])
         starts[b + 1] += starts[b]
     order = np.empty(starts[n_bins], np.int64)
     fill = starts[:n_bins].copy()
@@ -130,25 +171,12 @@ def _bin_median(bins, keys, n_bins):
             order[fill[b]] = i
             fill[b] += 1
     chosen = np.empty(occupied, np.int64)
-    ranked_keys = np.empty(largest, keys.dtype)
-    ranked = np.empty(largest, np.int64)
     k = 0
     for b in range(n_bins):
         first, end = starts[b], starts[b + 1]
         if first == end:
             continue
-        count = 0
-        for j in range(first, end):
-            i = order[j]
-            slot = count
-            while slot > 0 and ranked_keys[slot - 1] > keys[i]:
-                ranked_keys[slot] = ranked_keys[slot - 1]
-                ranked[slot] = ranked[slot - 1]
-                slot -= 1
-            ranked_keys[slot] = keys[i]
-            ranked[slot] = i
-            count += 1
-        chosen[k] = ranked[(count - 1) // 2]
+        chosen[k] = _select_rank(order[first:end], end - first, (end - first - 1) // 2, keys)
         k += 1
     chosen.sort()
     return chosen

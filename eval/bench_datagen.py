@@ -1,0 +1,157 @@
+"""Datagen throughput, old path vs new, in one run: samples/s per core and whether the samples agree.
+
+    python eval/bench_datagen.py [--scene washington2] [--width 640 --height 480] [--episodes 2]
+                                 [--steps 100] [--baseline COMMIT] [--repeats 2] [--out JSON]
+
+The old path is the ``l2s_mj`` package of ``--baseline`` (the commit before the datagen speed-up),
+unpacked with ``git archive`` into a temporary folder; the new one is this tree's. Each path first
+runs a 2-step warm-up (numba compiles into its own cache), then the runs alternate old, new, old,
+new ... on one worker (``run_datagen(..., workers=1)``), so both see the same machine load. Two rates
+per run, per-episode set-up included, imports excluded: samples per second of wall time (what
+``l2s datagen`` reports per core on an idle machine) and samples per CPU second of the process (all
+its threads, the renderer's included: the per-core rate that a loaded, shared machine does not
+distort). Every run's shards are compared array by array with the first old
+run's: ``identical`` is true when all samples (inputs, targets, steps, poses, ObsSurf) are equal.
+Both paths read the same scene folder. Timings depend on the machine's load; the JSON records it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+from io import BytesIO
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+BASELINE = "cc78c13"  # the commit before the datagen speed-up (issue 16)
+CHILD = """
+import json, sys, time
+from l2s_mj.geometry import CameraSpec
+from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+a = json.loads(sys.argv[1])
+config = DatagenConfig(scene=a["scene"], samples=10**9, steps=a["steps"], seed=a["seed"], max_episodes=a["episodes"],
+                       camera=CameraSpec(a["width"], a["height"], 90.0))
+cpu = time.process_time()
+result = run_datagen(config, a["out"], workers=1, progress=False)
+cpu = time.process_time() - cpu
+print(json.dumps({"samples": result.samples, "seconds": result.seconds, "cpu_seconds": cpu,
+                  "bytes_per_sample": result.bytes_per_sample}))
+"""
+
+
+def unpack_baseline(commit: str, into: Path) -> Path:
+    """The ``l2s_mj`` package of ``commit`` under ``into``."""
+    archive = subprocess.run(["git", "archive", "--format=tar", commit, "l2s_mj"], cwd=ROOT, check=True,
+                             capture_output=True).stdout
+    with tarfile.open(fileobj=BytesIO(archive)) as tar:
+        tar.extractall(into, filter="data")
+    return into
+
+
+def run_datagen(tree: Path, scene: str, out: Path, args, episodes: int, steps: int) -> dict:
+    """One datagen run on one worker with ``tree`` first on the path: samples, wall and CPU seconds."""
+    env = dict(os.environ, PYTHONPATH=str(tree), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
+               OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+    settings = {"scene": scene, "steps": steps, "seed": args.seed, "episodes": episodes, "width": args.width,
+                "height": args.height, "out": str(out)}
+    done = subprocess.run([sys.executable, "-c", CHILD, json.dumps(settings)], env=env, capture_output=True,
+                          text=True)
+    if done.returncode:
+        raise SystemExit(f"datagen in {tree} failed: {done.stderr.strip().splitlines()[-1:]}")
+    run = json.loads(done.stdout.strip().splitlines()[-1])
+    run["samples_per_second"] = run["samples"] / run["seconds"]
+    run["samples_per_cpu_second"] = run["samples"] / run["cpu_seconds"]
+    return run
+
+
+def shard_arrays(folder: Path) -> dict:
+    """Every shard's arrays of a dataset folder, by shard name."""
+    sys.path.insert(0, str(ROOT))
+    from l2s_mj.learning.dataset import SHARD_DIR, read_shard
+
+    return {path.name: read_shard(path) for path in sorted((folder / SHARD_DIR).glob("*.h5"))}
+
+
+def cpu_name() -> str:
+    """The CPU's model name (/proc/cpuinfo), else the platform's processor string."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def same_samples(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(
+        np.array_equal(a[name][field], b[name][field]) for name in a for field in a[name])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", default="washington2", help="scene name or folder (default washington2)")
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    parser.add_argument("--episodes", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--baseline", default=BASELINE, help=f"commit of the old path (default {BASELINE})")
+    parser.add_argument("--repeats", type=int, default=2, help="runs per path (alternating)")
+    parser.add_argument("--out", default=None, help="write the JSON here too")
+    args = parser.parse_args()
+
+    sys.path.insert(0, str(ROOT))
+    from l2s_mj.io import atomic_write_json
+    from l2s_mj.scenes import load_scene
+
+    scene_dir = str(Path(load_scene(args.scene).dir).resolve())
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="bench-datagen-") as temp:
+        temp = Path(temp)
+        trees = {"old": unpack_baseline(args.baseline, temp / "old"), "new": ROOT}
+        for name, tree in trees.items():
+            run_datagen(tree, scene_dir, temp / f"warmup-{name}", args, 1, 2)
+        runs = {"old": [], "new": []}
+        reference = None
+        identical = True
+        for repeat in range(args.repeats):
+            for name, tree in trees.items():
+                out = temp / f"{name}-{repeat}"
+                runs[name].append(run_datagen(tree, scene_dir, out, args, args.episodes, args.steps))
+                arrays = shard_arrays(out)
+                reference = arrays if reference is None else reference
+                identical &= same_samples(reference, arrays)
+    def rates(key: str) -> dict:
+        values = {name: [round(run[key], 3) for run in rows] for name, rows in runs.items()}
+        medians = {name: statistics.median(v) for name, v in values.items()}
+        return {"runs": values, "median": medians, "speedup": medians["new"] / medians["old"]}
+
+    result = {
+        "command": "python " + " ".join([Path(__file__).relative_to(ROOT).as_posix(), *sys.argv[1:]]),
+        "scene": args.scene, "camera": [args.width, args.height], "episodes": args.episodes, "steps": args.steps,
+        "seed": args.seed, "baseline": args.baseline,
+        "samples_per_run": runs["new"][0]["samples"],
+        "samples_per_cpu_second": rates("samples_per_cpu_second"),
+        "samples_per_second_one_worker": rates("samples_per_second"),
+        "identical_samples": bool(identical),
+        "bytes_per_sample": runs["new"][0]["bytes_per_sample"],
+        "cpu": cpu_name(), "cores": os.cpu_count(),
+        "load_average_before_after": [list(load_before), list(os.getloadavg())],
+    }
+    if args.out:
+        atomic_write_json(args.out, result)
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
