@@ -133,3 +133,29 @@ def test_learned_policy_datagen_records_its_checkpoint(tmp_path):
         DatagenConfig(scene="default", samples=1, policy="random")
     with pytest.raises(L2SError):
         run_datagen(tiny_config(1), tmp_path / "data", workers=1, progress=False)
+
+
+def test_same_seed_same_bytes_and_a_damaged_shard_comes_back(pool_dataset, tmp_path):
+    from l2s_mj.errors import L2SError
+    from l2s_mj.learning.datagen import datagen_command
+
+    out = tmp_path / "again"
+    run_datagen(tiny_config(2), out, workers=1, progress=False)
+    pool, again = DatasetManifest.load(pool_dataset), DatasetManifest.load(out)
+    assert {n: s["sha256"] for n, s in pool.shards.items()} == {n: s["sha256"] for n, s in again.shards.items()}
+    for name in pool.shards:
+        assert (out / "shards" / name).read_bytes() == (pool_dataset / "shards" / name).read_bytes()
+    shard = out / "shards" / sorted(again.shards)[1]
+    shard.write_bytes(shard.read_bytes()[:-100])
+    with pytest.raises(L2SError, match="truncated"):
+        ShardedDataset(out)
+    run_datagen(tiny_config(2), out, workers=1, progress=False)
+    assert shard.read_bytes() == (pool_dataset / "shards" / shard.name).read_bytes()
+    command = datagen_command(DatasetManifest.load(pool_dataset)).split()
+    assert command[:2] == ["l2s", "datagen"] and command[command.index("--seed") + 1] == "7"
+    command[command.index("--out") + 1] = str(tmp_path / "recorded")
+    finished = subprocess.run([sys.executable, "-m", "l2s_mj", *command[1:], "--workers", "1", "--quiet"],
+                              capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stderr
+    recorded = DatasetManifest.load(tmp_path / "recorded")
+    assert {n: s["sha256"] for n, s in recorded.shards.items()} == {n: s["sha256"] for n, s in pool.shards.items()}

@@ -73,10 +73,44 @@ def test_bad_dataset_folders(tmp_path):
     with pytest.raises(L2SError, match="map configuration differs"):
         DatasetManifest.open_or_create(tmp_path / "a", other)
     shard = tmp_path / "a" / "shards" / "train_city-000001.h5"
-    shard.write_bytes(shard.read_bytes()[:200])
-    with pytest.warns(UserWarning, match="train_city-000001.h5"):
-        dataset = ShardedDataset(tmp_path / "a")
-    assert {s.episode for s in dataset.shards} == {0, 2}
+    whole = shard.read_bytes()
+    shard.write_bytes(whole[:200])
+    with pytest.raises(L2SError, match="shard train_city-000001.h5 is 200 bytes .*truncated"):
+        ShardedDataset(tmp_path / "a")
+    shard.write_bytes(whole[:-1] + bytes([whole[-1] ^ 1]))
+    with pytest.raises(L2SError, match="SHA-256 differs"):
+        ShardedDataset(tmp_path / "a")
+    shard.unlink()
+    with pytest.raises(L2SError, match="train_city-000001.h5 is missing"):
+        ShardedDataset(tmp_path / "a")
+    reopened = DatasetManifest.open_or_create(tmp_path / "a", MAP_CONFIG)
+    assert reopened.finished_episodes("train_city") == {0, 2}
+    assert {s.episode for s in ShardedDataset(tmp_path / "a").shards} == {0, 2}
+
+
+def test_resumed_training_equals_an_uninterrupted_run(tmp_path):
+    torch.set_num_threads(1)
+    make_dataset(tmp_path / "data", episodes=5, count=40)
+    config = TrainConfig(lr=3e-3, batch_size=16, max_epochs=3, patience=10, buffer_samples=60, net=SMALL_NET)
+    whole = train([tmp_path / "data"], tmp_path / "whole" / "model.pt", config, progress=False)
+    train([tmp_path / "data"], tmp_path / "parts" / "model.pt", TrainConfig(**{**config.__dict__, "max_epochs": 1}),
+          progress=False)
+    parts = train([tmp_path / "data"], tmp_path / "parts" / "model.pt", config, progress=False)
+    drop = ("seconds",)
+    assert [{k: v for k, v in row.items() if k not in drop} for row in parts.history] == \
+        [{k: v for k, v in row.items() if k not in drop} for row in whole.history]
+    for name in ("model.pt", "model.last.pt"):
+        a = torch.load(tmp_path / "whole" / name, weights_only=False)
+        b = torch.load(tmp_path / "parts" / name, weights_only=False)
+        weights = "model" if name == "model.last.pt" else "state_dict"
+        assert a[weights].keys() == b[weights].keys()
+        for key in a[weights]:
+            assert torch.equal(a[weights][key], b[weights][key]), (name, key)
+    assert torch.equal(torch.load(tmp_path / "whole" / "model.last.pt", weights_only=False)["torch_rng"],
+                       torch.load(tmp_path / "parts" / "model.last.pt", weights_only=False)["torch_rng"])
+    readme = (tmp_path / "parts" / "model.README.md").read_text()
+    assert f"l2s train --data {tmp_path / 'data'} --out {tmp_path / 'parts' / 'model.pt'} --epochs 3" in readme
+    assert "Epochs run: 3" in readme and "no generator recorded" in readme
 
 
 def test_training_lowers_loss_resumes_and_evaluates(tmp_path):
@@ -175,6 +209,18 @@ def test_cli_bad_input_exits_with_2(tmp_path, capsys):
     assert main(["train", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "m.pt")]) == 2
     assert "empty" in capsys.readouterr().err
     assert main(["datagen", "--scene", "default", "--samples", "0", "--out", str(tmp_path / "d")]) == 2
+    capsys.readouterr()
+    other = {"voxel_size": 0.2, "input_layout": make_input_layout(3, GRID, 0.2)}
+    make_dataset(tmp_path / "other", episodes=2, map_config=other)
+    assert main(["train", "--data", str(tmp_path / "data"), str(tmp_path / "other"), "--out", str(tmp_path / "m.pt"),
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "map configuration differs" in err and len(err.strip().splitlines()) == 1
+    shard = tmp_path / "data" / "shards" / "train_city-000000.h5"
+    shard.write_bytes(shard.read_bytes()[:-10])
+    assert main(["train", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "m.pt"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "truncated" in err and len(err.strip().splitlines()) == 1
 
 
 def test_each_dataset_folder_keeps_its_own_split(tmp_path):

@@ -47,7 +47,7 @@ def register(subparsers) -> None:
     train.add_argument("--batch-size", type=int, default=128, help="mini-batch size (default 128)")
     train.add_argument("--weight-reg", type=float, default=1e-4, help="L2 weight regularisation lambda")
     train.add_argument("--seed", type=int, default=0, help="seed of the split, init and batch order")
-    train.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    train.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
     train.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     train.add_argument("--fresh", action="store_true", help="ignore a resumable state beside --out")
     train.add_argument("--init", default=None, metavar="CHECKPOINT",
@@ -65,7 +65,7 @@ def register(subparsers) -> None:
     evaluate.add_argument("--data", nargs="+", required=True, help="dataset folder(s), one row per scene")
     evaluate.add_argument("--json", default=None, help="write the results JSON here")
     evaluate.add_argument("--markdown", default=None, help="write the Table-1 style markdown table here")
-    evaluate.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    evaluate.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
     evaluate.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the forward pass")
     evaluate.set_defaults(func=run_eval_command)
 
@@ -110,9 +110,8 @@ def run_train_command(args) -> int:
         torch.set_num_threads(check_int(args.threads, "--threads", 1, 1024))
     net = NetConfig(blocks=args.blocks, units=args.units, features=args.features)
     config = TrainConfig(lr=args.lr, batch_size=args.batch_size, weight_reg=args.weight_reg,
-                         max_epochs=args.epochs, patience=args.patience, seed=args.seed, device=args.device,
-                         bfloat16=args.bf16, init_checkpoint=args.init, net=net)
-    _check_device(args.device)
+                         max_epochs=args.epochs, patience=args.patience, seed=args.seed,
+                         device=_check_device(args.device), bfloat16=args.bf16, init_checkpoint=args.init, net=net)
     check_writable_file(args.out, "train: --out")
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,
@@ -126,9 +125,9 @@ def run_eval_command(args) -> int:
 
     from l2s_mj.learning.evaluate import check_report_paths, evaluate_checkpoint, markdown_table, write_report
 
-    _check_device(args.device)
+    device = _check_device(args.device)
     check_report_paths(args.json, args.markdown)
-    result = evaluate_checkpoint(args.checkpoint, args.data, device=args.device,
+    result = evaluate_checkpoint(args.checkpoint, args.data, device=device,
                                  autocast_dtype=torch.bfloat16 if args.bf16 else None)
     write_report(result, args.json, args.markdown)
     sys.stdout.write(markdown_table(result))
@@ -136,12 +135,16 @@ def run_eval_command(args) -> int:
     return 0
 
 
-def _check_device(device: str) -> None:
+def _check_device(device: str) -> str:
+    """The torch device named by ``--device`` (auto: cuda when present, else cpu)."""
     import torch
 
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
     try:
         resolved = torch.device(device)
     except RuntimeError:
         raise L2SError(f"--device {device!r}: not a torch device") from None
     if resolved.type == "cuda" and not torch.cuda.is_available():
         raise L2SError(f"--device {device!r}: CUDA is not available here")
+    return device

@@ -117,6 +117,25 @@ class DatagenConfig:
         } | ({"checkpoint_sha256": file_sha256(self.checkpoint)} if self.checkpoint else {})
 
 
+def datagen_command(manifest: DatasetManifest) -> str:
+    """The ``l2s datagen`` command that regenerates the shards of ``manifest`` bit for bit (datagen
+    is deterministic per seed, for any number of workers); it names the folder as ``manifest.root``."""
+    generator, map_config = manifest.generator, manifest.map_config
+    if not generator:
+        raise L2SError(f"dataset {manifest.root}: its manifest records no generator settings")
+    camera = generator["camera"]
+    episodes = max((int(s["episode"]) for s in manifest.shards.values()), default=-1) + 1
+    parts = ["l2s datagen", "--scene", str(generator["scene"]), "--samples", str(max(manifest.samples, 1)),
+             "--episodes", str(max(episodes, 1)), "--steps", str(generator["steps"]), "--seed", str(generator["seed"]),
+             "--width", str(camera["width"]), "--height", str(camera["height"]), "--hfov", f"{camera['hfov_deg']:g}",
+             "--ray-bin-deg", f"{map_config['ray_bin_deg']:g}", "--ray-bin-statistic",
+             str(map_config["ray_bin_statistic"]), "--starts", str(generator["starts"]),
+             "--policy", str(generator["utility"])]
+    if "checkpoint_sha256" in generator:
+        parts += ["--checkpoint", f"CHECKPOINT_WITH_SHA256_{generator['checkpoint_sha256'][:16]}"]
+    return " ".join(parts + ["--out", str(manifest.root)])
+
+
 def episode_seed(base_seed: int, episode: int) -> int:
     """The seed of episode ``episode`` of a run with ``base_seed`` (31-bit, independent streams)."""
     return int(np.random.SeedSequence([int(base_seed), int(episode), 0x4C32]).generate_state(1)[0] >> 1)

@@ -95,6 +95,7 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
             handle.attrs["samples"] = count
             handle.attrs["complete"] = True
         os.chmod(tmp, 0o644)
+        digest = file_digest(tmp)
         os.replace(tmp, shard_dir / name)
     except BaseException:
         if os.path.exists(tmp):
@@ -106,8 +107,33 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
         "episode": int(samples.episode),
         "samples": count,
         "bytes": (shard_dir / name).stat().st_size,
+        "sha256": digest,
         "seconds": float(samples.seconds),
     }
+
+
+def file_digest(path) -> str:
+    """SHA-256 (hex) of a file's bytes, read in blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def shard_damage(path: Path, entry: dict) -> str | None:
+    """Why the shard file at ``path`` is not the one the manifest ``entry`` lists (None: it is)."""
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        return "missing"
+    except OSError as error:
+        return f"unreadable ({error.strerror})"
+    if size != int(entry["bytes"]):
+        return f"{size} bytes where the manifest lists {entry['bytes']} (truncated or replaced)"
+    if "sha256" in entry and file_digest(path) != entry["sha256"]:
+        return "its SHA-256 differs from the manifest's (changed after it was written)"
+    return None
 
 
 def read_shard_header(path) -> dict:
@@ -193,10 +219,16 @@ class DatasetManifest:
                 if not path.is_file():
                     continue
                 try:
-                    manifest.shards[name] = read_shard_header(path)
+                    manifest.shards[name] = read_shard_header(path) | {"sha256": file_digest(path)}
                 except (OSError, ValueError, KeyError) as error:
                     print(f"dataset {root}: removing incomplete shard {name} ({error})", file=sys.stderr)
                     path.unlink()
+        for name in sorted(manifest.shards):
+            damage = shard_damage(shard_dir / name, manifest.shards[name])
+            if damage is not None:
+                print(f"dataset {root}: shard {name} is {damage}; its episode is generated again", file=sys.stderr)
+                del manifest.shards[name]
+                (shard_dir / name).unlink(missing_ok=True)
         manifest.writing.clear()
         manifest.save()
         return manifest
@@ -278,7 +310,9 @@ class ShardRef:
 class ShardedDataset:
     """Read-only view of one or more dataset folders with the same map configuration.
 
-    Corrupt shards are skipped with a warning naming them. ``split(...)`` divides by episode.
+    A shard that is missing, truncated or changed since the manifest listed it is refused with one
+    ``L2SError`` line naming it (``l2s datagen`` on that folder regenerates it); one that becomes
+    unreadable while batches stream is skipped with a warning. ``split(...)`` divides by episode.
     """
 
     def __init__(self, roots, expected_map_config: dict | None = None):
@@ -295,11 +329,15 @@ class ShardedDataset:
         for manifest in self.manifests:
             for name in sorted(manifest.shards):
                 path = manifest.root / SHARD_DIR / name
-                try:
-                    header = read_shard_header(path)
-                except (OSError, ValueError, KeyError) as error:
-                    warnings.warn(f"dataset {manifest.root}: skipping corrupt shard {name} ({error})", stacklevel=2)
-                    continue
+                damage = shard_damage(path, manifest.shards[name])
+                if damage is None:
+                    try:
+                        header = read_shard_header(path)
+                    except (OSError, ValueError, KeyError) as error:
+                        damage = f"unreadable ({error})"
+                if damage is not None:
+                    raise L2SError(f"dataset {manifest.root}: shard {name} is {damage}; run the folder's "
+                                   "`l2s datagen` command again to regenerate it")
                 if header["samples"]:
                     self.shards.append(
                         ShardRef(path, header["scene"], header["episode"], header["samples"], str(manifest.root))

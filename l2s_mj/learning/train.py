@@ -5,7 +5,11 @@ lambda * ||theta||^2 over the conv and linear weights (lambda = 1e-4), an 80/20 
 early stopping on the validation loss. Streams batches from disk. ``bfloat16`` runs the forward
 and backward passes under bfloat16 autocast (weights, optimiser state and the loss stay float32).
 Outputs beside ``out`` (``model.pt``): the best checkpoint ``model.pt``, the resumable state
-``model.last.pt``, the metrics log ``model.metrics.jsonl`` and the loss plot ``model.loss.png``.
+``model.last.pt``, the metrics log ``model.metrics.jsonl``, the loss plot ``model.loss.png`` and
+``model.README.md`` (data, the datagen and train commands that regenerate the checkpoint, time,
+hardware). A resumed run continues after its last finished epoch with the model, the optimiser
+state and the torch RNG of that epoch's end; each epoch's batch order is a function of the seed and
+the epoch, so an interrupted and resumed run equals an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -174,6 +178,7 @@ def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = Tr
         _save_state(paths["state"], model, optimiser, meta, config, epoch, history, best_val, best_epoch, bad_epochs)
         atomic_write_text(paths["metrics"], "".join(json.dumps(row) + "\n" for row in history))
         _plot(history, paths["plot"])
+        atomic_write_text(paths["readme"], checkpoint_readme(out, dataset, config, history, best_epoch))
         if progress:
             print(
                 f"epoch {epoch}: train loss {train_loss:.4f}, val loss {val['loss']:.4f}, "
@@ -181,6 +186,60 @@ def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = Tr
             )
         stopped_early = bad_epochs >= config.patience
     return TrainResult(out, epoch + 1, best_epoch, best_val, history, stopped_early)
+
+
+def train_command(data_dirs, out, config: TrainConfig) -> str:
+    """The ``l2s train`` command of ``config`` (the network flags are the CLI's: blocks, units, features)."""
+    parts = ["l2s train", "--data", *map(str, data_dirs), "--out", str(out), "--epochs", str(config.max_epochs),
+             "--patience", str(config.patience), "--lr", f"{config.lr:g}", "--batch-size", str(config.batch_size),
+             "--weight-reg", f"{config.weight_reg:g}", "--seed", str(config.seed), "--device", config.device,
+             "--threads", str(torch.get_num_threads()), "--blocks", str(config.net.blocks), "--units",
+             str(config.net.units), "--features", str(config.net.features)]
+    parts += ["--bf16"] if config.bfloat16 else []
+    parts += ["--init", str(config.init_checkpoint)] if config.init_checkpoint else []
+    return " ".join(parts)
+
+
+def hardware() -> str:
+    """CPU model and cores, the torch device's name, torch version and threads."""
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                   if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
+    return f"{cpu} ({os.cpu_count()} cores){gpu}; torch {torch.__version__}, {torch.get_num_threads()} threads"
+
+
+def checkpoint_readme(out: Path, dataset: ShardedDataset, config: TrainConfig, history: list[dict],
+                      best_epoch: int) -> str:
+    """The README beside a checkpoint: what it learned from, the commands that regenerate it, time, hardware."""
+    from l2s_mj.learning.datagen import datagen_command
+
+    best = next((row for row in history if row["epoch"] == best_epoch), None)
+    lines = [f"# Checkpoint {out.name}", "",
+             f"- Best epoch {best_epoch}" + (f": validation loss {best['val_loss']:.4f}, Spearman rho "
+                                             f"{best['val_spearman']:.4f}" if best else ""),
+             f"- Epochs run: {len(history)}, {sum(row['seconds'] for row in history) / 60:.1f} minutes of training",
+             f"- Hardware: {hardware()}", f"- Code: {code_version()}",
+             f"- Data: {len(dataset)} samples in {len(dataset.shards)} episodes from {len(dataset.manifests)} "
+             "folder(s), split by episode per folder", "",
+             "## Data", "", "| folder | scene | episodes | samples | content hash |", "| --- | --- | --- | --- | --- |"]
+    for manifest in dataset.manifests:
+        lines.append(f"| {manifest.root} | {manifest.generator.get('scene', '?')} | {len(manifest.shards)} | "
+                     f"{manifest.samples} | {manifest.content_hash()[:16]} |")
+    lines += ["", "## Regenerate it", "",
+              "Datagen is deterministic per seed for any number of workers (the shard hashes in each "
+              "manifest come back equal); training is bit for bit on the same code, torch version, "
+              "device and thread count.", "", "```bash"]
+    for manifest in dataset.manifests:
+        lines.append(datagen_command(manifest) if manifest.generator else f"# {manifest.root}: no generator recorded")
+    lines += [train_command([m.root for m in dataset.manifests], out, config), "```", ""]
+    return "\n".join(lines)
 
 
 def _initialise_from(model: ScoreNet, meta: CheckpointMeta, config: TrainConfig) -> None:
@@ -204,6 +263,7 @@ def _output_paths(out: Path) -> dict[str, Path]:
         "state": stem.with_name(stem.name + ".last.pt"),
         "metrics": stem.with_name(stem.name + ".metrics.jsonl"),
         "plot": stem.with_name(stem.name + ".loss.png"),
+        "readme": stem.with_name(stem.name + ".README.md"),
     }
 
 
