@@ -35,8 +35,22 @@ def register(subparsers) -> None:
     datagen.add_argument("--checkpoint", default=None, help="weights of the learned policy")
     datagen.add_argument("--starts", default="informative",
                          help="start policy: informative (default; each episode's seed draws its start) or uniform")
+    datagen.add_argument("--input-forward-shift", type=float, default=0.0,
+                         help="push the network's input grid forward by this fraction of its extent (default 0: "
+                         "centred on the camera; the authors' code: 0.375)")
     datagen.add_argument("--quiet", action="store_true", help="no progress bar")
     datagen.set_defaults(func=run_datagen_command)
+
+    cities = subparsers.add_parser("datagen-cities", help="datagen over many cities: new procedural layouts "
+                                   "of every style plus catalogue and OSM scenes, evaluation scenes kept out")
+    cities.add_argument("--config", required=True, help="cities TOML (e.g. eval/configs/cities_1m.toml)")
+    cities.add_argument("--out", required=True, help="output folder: scenes/NAME and data/NAME per city")
+    cities.add_argument("--samples", type=int, default=None, help="total samples (overrides the config's)")
+    cities_parallel = cities.add_mutually_exclusive_group()
+    cities_parallel.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+    cities_parallel.add_argument("--ray", default=None, metavar="ADDRESS", help="run episodes as Ray tasks")
+    cities.add_argument("--quiet", action="store_true", help="no progress bar")
+    cities.set_defaults(func=run_cities_command)
 
     train = subparsers.add_parser("train", help="train the ScoreNet on datagen folders")
     train.add_argument("--data", nargs="+", required=True, help="dataset folder(s)")
@@ -55,6 +69,8 @@ def register(subparsers) -> None:
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.add_argument("--bf16", action="store_true",
                        help="bfloat16 autocast for forward and backward passes (float32 weights)")
+    train.add_argument("--allow-evaluation-scenes", action="store_true",
+                       help="train on datasets of the declared evaluation scenes too (refused by default)")
     train.add_argument("--blocks", type=int, default=2, help="convolutional blocks N_c (paper: 2)")
     train.add_argument("--units", type=int, default=4, help="units per block N_u (paper: 4)")
     train.add_argument("--features", type=int, default=8, help="feature maps added per conv N_f (paper: 8)")
@@ -80,7 +96,7 @@ def run_datagen_command(args) -> int:
                            camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes,
                            ray_bin_deg=args.ray_bin_deg,
                            ray_bin_statistic=args.ray_bin_statistic, policy=args.policy, checkpoint=args.checkpoint,
-                           starts=args.starts)
+                           starts=args.starts, forward_shift=args.input_forward_shift)
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                          force=args.force)
     print(json.dumps({
@@ -90,6 +106,17 @@ def run_datagen_command(args) -> int:
         "samples_per_second_per_core": round(result.samples_per_second_per_core, 3),
         "cores": result.cores, "bytes_per_sample": round(result.bytes_per_sample, 1),
     }))
+    return 0
+
+
+def run_cities_command(args) -> int:
+    from l2s_mj.learning.cities import CitiesConfig, run_cities
+
+    if args.workers is not None and args.workers < 1:
+        raise L2SError(f"datagen-cities: --workers must be >= 1, got {args.workers}")
+    config = CitiesConfig.from_toml(args.config, samples=args.samples)
+    print(json.dumps(run_cities(config, args.out, workers=args.workers, ray_address=args.ray,
+                                progress=not args.quiet)))
     return 0
 
 
@@ -111,7 +138,8 @@ def run_train_command(args) -> int:
     net = NetConfig(blocks=args.blocks, units=args.units, features=args.features)
     config = TrainConfig(lr=args.lr, batch_size=args.batch_size, weight_reg=args.weight_reg,
                          max_epochs=args.epochs, patience=args.patience, seed=args.seed,
-                         device=_check_device(args.device), bfloat16=args.bf16, init_checkpoint=args.init, net=net)
+                         device=_check_device(args.device), bfloat16=args.bf16, init_checkpoint=args.init,
+                         allow_evaluation_scenes=args.allow_evaluation_scenes, net=net)
     check_writable_file(args.out, "train: --out")
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,

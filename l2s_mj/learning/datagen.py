@@ -26,6 +26,7 @@ import numpy as np
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import die_with_parent, output_dir, stop_pool
+from l2s_mj.learning.cities import scene_identity
 from l2s_mj.learning.dataset import MANIFEST, DatasetManifest, EpisodeSamples, shard_name, write_shard
 
 ORACLE = "oracle"
@@ -60,6 +61,7 @@ class DatagenConfig:
     policy: str = ORACLE
     checkpoint: str | None = None
     starts: str = "informative"  # start policy (l2s_mj.starts): each episode's seed draws its own start
+    forward_shift: float = 0.0  # the input grid pushed forward by this fraction of its extent (authors: 3/8)
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
@@ -102,6 +104,7 @@ class DatagenConfig:
         check_int(self.camera.width, "datagen: --width", 1, MAX_IMAGE_SIDE)
         check_int(self.camera.height, "datagen: --height", 1, MAX_IMAGE_SIDE)
         check_float(self.camera.hfov_deg, "datagen: --hfov", 0.0, 180.0, open_low=True)
+        self.forward_shift = check_float(self.forward_shift, "datagen: --input-forward-shift", -1.0, 1.0)
 
     def generator_settings(self, scene_name: str) -> dict:
         """The settings recorded in the manifest; a resumed run must match them."""
@@ -131,6 +134,8 @@ def datagen_command(manifest: DatasetManifest) -> str:
              "--ray-bin-deg", f"{map_config['ray_bin_deg']:g}", "--ray-bin-statistic",
              str(map_config["ray_bin_statistic"]), "--starts", str(generator["starts"]),
              "--policy", str(generator["utility"])]
+    shift = float(map_config["input_layout"].get("forward_shift", 0.0))
+    parts += ["--input-forward-shift", f"{shift:g}"] if shift else []
     if "checkpoint_sha256" in generator:
         parts += ["--checkpoint", f"CHECKPOINT_WITH_SHA256_{generator['checkpoint_sha256'][:16]}"]
     return " ".join(parts + ["--out", str(manifest.root)])
@@ -141,12 +146,13 @@ def episode_seed(base_seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([int(base_seed), int(episode), 0x4C32]).generate_state(1)[0] >> 1)
 
 
-def map_configuration(voxel_size: float, ray_bin_deg: float | None, ray_bin_statistic: str) -> dict:
+def map_configuration(voxel_size: float, ray_bin_deg: float | None, ray_bin_statistic: str,
+                      forward_shift: float = 0.0) -> dict:
     """The map configuration that datagen records in the manifest (and training in checkpoints)."""
     from l2s_mj.learning.model import multiscale_layout
     from l2s_mj.mapping import MultiScaleConfig, SensorModel
 
-    multiscale = MultiScaleConfig()
+    multiscale = MultiScaleConfig(forward_shift=forward_shift)
     return {
         "voxel_size": float(voxel_size),
         "input_layout": multiscale_layout(multiscale, voxel_size),
@@ -169,10 +175,10 @@ def _plain(value):
 class SampleRecorder:
     """Episode observer: x(M_t, p) and s(M_t, p) for every collision-free neighbour p at every step."""
 
-    def __init__(self):
+    def __init__(self, forward_shift: float = 0.0):
         from l2s_mj.mapping import MultiScaleConfig
 
-        self.multiscale = MultiScaleConfig()
+        self.multiscale = MultiScaleConfig(forward_shift=forward_shift)
         self.inputs: list[np.ndarray] = []
         self.targets: list[np.ndarray] = []
         self.steps: list[np.ndarray] = []
@@ -226,7 +232,7 @@ def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
 
     torch.set_num_threads(1)
     started = time.perf_counter()
-    recorder = SampleRecorder()
+    recorder = SampleRecorder(config.forward_shift)
     episode_config = EpisodeConfig(
         scene=config.scene,
         utility=config.policy,
@@ -365,10 +371,11 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
 
     out = Path(out)
     scene = load_scene(config.scene)
-    map_config = map_configuration(scene.voxel_size, config.ray_bin_deg, config.ray_bin_statistic)
+    map_config = map_configuration(scene.voxel_size, config.ray_bin_deg, config.ray_bin_statistic,
+                                   config.forward_shift)
     generator = config.generator_settings(scene.name)
     with output_dir(out, "datagen", force=force, recognise=lambda folder: (folder / MANIFEST).is_file()):
-        manifest = DatasetManifest.open_or_create(out, map_config, generator)
+        manifest = DatasetManifest.open_or_create(out, map_config, generator, scene=scene_identity(scene))
         return _generate(config, out, manifest, scene.name, workers, ray_address, progress)
 
 

@@ -165,8 +165,9 @@ class DatasetManifest:
     """The manifest of one dataset folder: map configuration and finished shards (one per episode)."""
 
     def __init__(self, root, map_config: dict, shards: dict[str, dict] | None = None, input_shape=None,
-                 generator: dict | None = None, writing=()):
+                 generator: dict | None = None, writing=(), scene: dict | None = None):
         self.root = Path(root)
+        self.scene = scene
         self.writing: set[str] = set(writing)
         self.map_config = map_config
         self.generator = dict(generator or {})
@@ -192,14 +193,16 @@ class DatasetManifest:
         if data.get("format") != DATASET_FORMAT or data.get("version") != DATASET_VERSION:
             raise L2SError(f"dataset {root}: {MANIFEST} is not an l2s dataset manifest (version {DATASET_VERSION})")
         return cls(root, data["map_config"], {s["file"]: s for s in data["shards"]}, data.get("input_shape"),
-                   data.get("generator"), data.get("writing", ()))
+                   data.get("generator"), data.get("writing", ()), data.get("scene"))
 
     @classmethod
-    def open_or_create(cls, root, map_config: dict, generator: dict | None = None) -> "DatasetManifest":
+    def open_or_create(cls, root, map_config: dict, generator: dict | None = None,
+                       scene: dict | None = None) -> "DatasetManifest":
         """Open for appending (adopting renamed but unlisted shards, removing temp files) or create.
 
         ``generator``: the settings that produced the samples (scene, steps, camera, ...); appending
-        with other settings or another map configuration is refused.
+        with other settings or another map configuration is refused. ``scene``: the scene's identity
+        (name, generator, seed, size, content fingerprint) for the evaluation split.
         """
         root = Path(root)
         if (root / MANIFEST).is_file():
@@ -230,6 +233,7 @@ class DatasetManifest:
                 del manifest.shards[name]
                 (shard_dir / name).unlink(missing_ok=True)
         manifest.writing.clear()
+        manifest.scene = scene if scene is not None else manifest.scene
         manifest.save()
         return manifest
 
@@ -254,6 +258,7 @@ class DatasetManifest:
             "version": DATASET_VERSION,
             "map_config": self.map_config,
             "generator": self.generator,
+            "scene": self.scene,
             "input_shape": self.input_shape,
             "samples": self.samples,
             "episodes": len(self.shards),

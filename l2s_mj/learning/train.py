@@ -27,6 +27,7 @@ import torch
 
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
+from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_datasets
 from l2s_mj.learning.dataset import ShardedDataset, episode_key
 from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, save_checkpoint
 
@@ -48,6 +49,7 @@ class TrainConfig:
     buffer_samples: int = 8192
     bfloat16: bool = False
     init_checkpoint: str | None = None
+    allow_evaluation_scenes: bool = False  # else datasets of learning.cities.EVALUATION_SCENES are refused
     net: NetConfig = field(default_factory=NetConfig)
 
     def to_dict(self) -> dict:
@@ -102,6 +104,8 @@ def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = Tr
     out = Path(out)
     paths = _output_paths(out)
     dataset = ShardedDataset(data_dirs)
+    if not config.allow_evaluation_scenes:
+        check_training_datasets(dataset.manifests)
     train_set, val_set = dataset.split(config.validation_fraction, config.seed)
     if not len(train_set) or not len(val_set):
         raise L2SError(
@@ -132,6 +136,7 @@ def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = Tr
             "validation_samples": len(val_set),
             "train_config": config.to_dict(),
             "map_config": dataset.map_config,
+            "evaluation_split": {"scenes": list(EVALUATION_SCENES), "enforced": not config.allow_evaluation_scenes},
         },
     )
     history: list[dict] = []
@@ -197,6 +202,7 @@ def train_command(data_dirs, out, config: TrainConfig) -> str:
              str(config.net.units), "--features", str(config.net.features)]
     parts += ["--bf16"] if config.bfloat16 else []
     parts += ["--init", str(config.init_checkpoint)] if config.init_checkpoint else []
+    parts += ["--allow-evaluation-scenes"] if config.allow_evaluation_scenes else []
     return " ".join(parts)
 
 

@@ -1,0 +1,209 @@
+"""Ablation of the learned utility (issue 16): training data x scale x input layout -> Spearman's rho
+per held-out city and efficiency (learned / oracle) on the held-out scenes; JSON and a markdown table.
+
+    python eval/ablation.py --out DIR [--scales 200000 1000000] [--arms one_city procedural procedural_osm]
+        [--layouts centred forward] [--cities eval/configs/cities_1m.toml] [--workers N]
+        [--epochs 30 --patience 3] [--heldout-episodes 4 --heldout-steps 100]
+        [--efficiency-starts 4 --efficiency-steps 100] [--json eval/results/ablation.json]
+
+Arms: ``one_city`` (washington2 only), ``procedural`` (the cities file's new layouts of every style
+and its catalogue scenes), ``procedural_osm`` (the same plus its OSM training scenes). Layouts:
+``centred`` (the input grid centred on the camera, as the shipped network) and ``forward`` (pushed
+forward by 3/8 of its extent, as in the authors' code). Each arm and layout has its own dataset
+folders under ``DIR/data``; the scales are run smallest first and each larger scale continues the
+same folders (datagen is deterministic and resumable, so a smaller scale's episodes are a prefix of
+a larger one's). Held-out sets: ``--heldout-episodes`` oracle episodes, seed 100, on washington2
+(held-out episodes of the training city) and on every evaluation scene
+(``l2s_mj.learning.cities.EVALUATION_SCENES``, never in any arm's training data). Efficiency: the
+learned utility's final ObsSurf over the oracle's, as a ratio of means over ``--efficiency-starts``
+manifest starts of ``--efficiency-steps`` steps per evaluation scene (0 starts: not measured).
+Everything is resumable: a rerun with the same ``--out`` reuses finished datasets and models.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+ARMS = ("one_city", "procedural", "procedural_osm")
+LAYOUTS = {"centred": 0.0, "forward": 0.375}
+TRAINING_CITY = "washington2"
+HELDOUT_SEED = 100
+
+
+def cpu_name() -> str:
+    try:
+        return next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                    if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
+def training_folders(arm: str, layout: str, scale: int, args) -> list[Path]:
+    """Generate (or continue) the arm's training data up to ``scale`` samples; its dataset folders."""
+    from l2s_mj.learning.cities import CitiesConfig, run_cities
+    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+
+    base = Path(args.out) / "data" / layout / arm
+    shift = LAYOUTS[layout]
+    if arm == "one_city":
+        config = DatagenConfig(scene=TRAINING_CITY, samples=scale, steps=args.steps, seed=0, camera=args.camera,
+                               forward_shift=shift)
+        run_datagen(config, base / TRAINING_CITY, workers=args.workers, progress=False)
+        return [base / TRAINING_CITY]
+    cities = CitiesConfig.from_toml(args.cities, samples=scale, forward_shift=shift, steps=args.steps,
+                                    width=args.camera.width, height=args.camera.height,
+                                    **({"osm": ()} if arm == "procedural" else {}))
+    run_cities(cities, base, workers=args.workers, progress=False)
+    return sorted(path for path in (base / "data").iterdir() if (path / "manifest.json").is_file())
+
+
+def heldout_folders(layout: str, args) -> dict[str, Path]:
+    """The held-out sets of one layout, by scene."""
+    from l2s_mj.learning.cities import EVALUATION_SCENES
+    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+
+    folders = {}
+    for scene in (TRAINING_CITY, *EVALUATION_SCENES):
+        folder = Path(args.out) / "heldout" / layout / scene
+        config = DatagenConfig(scene=scene, samples=10**9, steps=args.heldout_steps, seed=HELDOUT_SEED,
+                               max_episodes=args.heldout_episodes, camera=args.camera,
+                               forward_shift=LAYOUTS[layout])
+        run_datagen(config, folder, workers=args.workers, progress=False)
+        folders[scene] = folder
+    return folders
+
+
+def train_model(folders: list[Path], path: Path, args) -> dict:
+    """Train (or resume) one model; its training summary."""
+    from l2s_mj.learning.train import TrainConfig, train
+
+    config = TrainConfig(max_epochs=args.epochs, patience=args.patience, seed=0, bfloat16=args.bf16,
+                         device="cuda" if _cuda() else "cpu")
+    started = time.perf_counter()
+    result = train(folders, path, config, progress=False)
+    return {"epochs": result.epochs, "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
+            "seconds": time.perf_counter() - started}
+
+
+def _cuda() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
+def rho_per_scene(checkpoint: Path, heldout: dict[str, Path]) -> dict:
+    from l2s_mj.learning.evaluate import evaluate_checkpoint
+
+    rows = evaluate_checkpoint(checkpoint, list(heldout.values()))["rows"]
+    by_folder = {str(folder): scene for scene, folder in heldout.items()}
+    return {by_folder[row["dataset"]]: {"spearman": row["spearman"], "loss": row["loss"], "samples": row["samples"]}
+            for row in rows}
+
+
+def final_obs_surf(scene: str, utility: str, start: int, args, checkpoint: Path | None = None) -> float:
+    from l2s_mj.episode import EpisodeConfig, run_episode
+
+    config = EpisodeConfig(scene=scene, utility=utility, steps=args.efficiency_steps, camera=args.camera,
+                           start_index=start, checkpoint=str(checkpoint) if checkpoint else None)
+    return float(run_episode(config).obs_surf[-1])
+
+
+def efficiency(checkpoint: Path, oracle: dict, args) -> dict:
+    """Learned / oracle final ObsSurf (ratio of means over the starts) per evaluation scene."""
+    from l2s_mj.learning.cities import EVALUATION_SCENES
+
+    ratios = {}
+    for scene in EVALUATION_SCENES:
+        starts = range(args.efficiency_starts)
+        for start in starts:
+            if (scene, start) not in oracle:
+                oracle[(scene, start)] = final_obs_surf(scene, "oracle", start, args)
+        learned = sum(final_obs_surf(scene, "learned", start, args, checkpoint) for start in starts)
+        reference = sum(oracle[(scene, start)] for start in starts)
+        ratios[scene] = learned / reference if reference > 0 else None
+    return ratios
+
+
+def markdown(rows: list[dict], scenes: list[str]) -> str:
+    lines = ["| arm | layout | samples | " + " | ".join(f"rho {s}" for s in scenes) + " | efficiency (mean) |",
+             "|" + " --- |" * (4 + len(scenes))]
+    for row in rows:
+        rhos = [row["rho"].get(s, {}).get("spearman") for s in scenes]
+        cells = [f"{v:.3f}" if v is not None else "-" for v in rhos]
+        ratios = [v for v in row.get("efficiency", {}).values() if v is not None]
+        mean = f"{sum(ratios) / len(ratios):.3f}" if ratios else "-"
+        lines.append(f"| {row['arm']} | {row['layout']} | {row['train_samples']} | " + " | ".join(cells) + f" | {mean} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    from l2s_mj.geometry import CameraSpec
+    from l2s_mj.io import atomic_write_json
+    from l2s_mj.learning.dataset import ShardedDataset
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, help="working folder (datasets, held-out sets, models)")
+    parser.add_argument("--scales", type=int, nargs="+", default=[200_000, 1_000_000])
+    parser.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS))
+    parser.add_argument("--layouts", nargs="+", choices=tuple(LAYOUTS), default=list(LAYOUTS))
+    parser.add_argument("--cities", default=str(ROOT / "eval" / "configs" / "cities_1m.toml"))
+    parser.add_argument("--workers", type=int, default=None, help="datagen workers (default: all cores)")
+    parser.add_argument("--steps", type=int, default=200, help="training episode length")
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--patience", type=int, default=3)
+    parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast in training")
+    parser.add_argument("--heldout-episodes", type=int, default=4)
+    parser.add_argument("--heldout-steps", type=int, default=100)
+    parser.add_argument("--efficiency-starts", type=int, default=4)
+    parser.add_argument("--efficiency-steps", type=int, default=100)
+    parser.add_argument("--label", default="full scale", help="what the run is (recorded in the JSON)")
+    parser.add_argument("--json", default=None, help="write the JSON here too")
+    args = parser.parse_args()
+    args.camera = CameraSpec(args.width, args.height, 90.0)
+
+    started = time.perf_counter()
+    cpu_started = time.process_time()
+    heldout = {layout: heldout_folders(layout, args) for layout in args.layouts}
+    rows, oracle = [], {}
+    for scale in sorted(args.scales):
+        for layout in args.layouts:
+            for arm in args.arms:
+                folders = training_folders(arm, layout, scale, args)
+                model = Path(args.out) / "models" / f"{arm}-{layout}-{scale}.pt"
+                summary = train_model(folders, model, args)
+                row = {"arm": arm, "layout": layout, "forward_shift": LAYOUTS[layout], "scale": scale,
+                       "train_samples": len(ShardedDataset(folders)), "cities": len(folders), **summary,
+                       "rho": rho_per_scene(model, heldout[layout])}
+                if args.efficiency_starts:
+                    row["efficiency"] = efficiency(model, oracle, args)
+                rows.append(row)
+                print(json.dumps(row), file=sys.stderr)
+    scenes = list(next(iter(heldout.values())))
+    result = {
+        "label": args.label,
+        "command": "python " + " ".join([Path(__file__).relative_to(ROOT).as_posix(), *sys.argv[1:]]),
+        "settings": {k: v for k, v in vars(args).items() if k != "camera"},
+        "heldout_scenes": scenes, "rows": rows, "table": markdown(rows, scenes),
+        "wall_seconds": time.perf_counter() - started, "main_process_cpu_seconds": time.process_time() - cpu_started,
+        "cpu": cpu_name(), "cores": os.cpu_count(), "load_average_end": list(os.getloadavg()),
+    }
+    if args.json:
+        atomic_write_json(args.json, result)
+    print(json.dumps(result, indent=1))
+    sys.stdout.write(result["table"])
+
+
+if __name__ == "__main__":
+    main()

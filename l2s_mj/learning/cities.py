@@ -1,0 +1,220 @@
+"""Training cities and the declared evaluation split: datagen over many cities (issue 16).
+
+``EVALUATION_SCENES`` never enter training data: one OSM city more than the required one and the
+three 200 m procedural cities of the ``medium`` benchmark. ``train`` refuses a dataset whose scene
+is one of them, by name, by generator settings (style, seed, size: a procedural city rebuilt under
+another name) or by content (``starts.scene_fingerprint`` against the built evaluation scenes).
+
+A cities run (``l2s datagen-cities``, a TOML file such as ``eval/configs/cities_1m.toml``) draws
+``per_style`` new layouts of every procedural style from randomised generator seeds (31-bit,
+from the run's seed), adds the listed catalogue and OSM training scenes, builds the new layouts
+into ``OUT/scenes/NAME`` and generates each city's share of the samples into ``OUT/data/NAME``
+(one ordinary dataset folder per city, through ``run_datagen``: the same pool or Ray cluster,
+the same resume and per-seed determinism; a rerun with more samples grows every city's folder). ``l2s train --data OUT/data/*`` trains on the mix.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import sys
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from l2s_mj.errors import L2SError, check_float, check_int
+from l2s_mj.geometry import CameraSpec
+
+EVALUATION_SCENES = ("osm_munich", "osm_sanfrancisco", "washington1", "paris", "neighborhood")
+TRAINING_STYLES = ("washington2", "washington1", "paris", "sanfrancisco", "neighborhood")  # default and
+# paris_small are the washington2 and paris generators at 80 m and 90 m
+SCENES_DIR = "scenes"
+DATA_DIR = "data"
+CITIES_FILE = "cities.json"
+MAX_CITIES = 1000
+
+
+def city_seed(base_seed: int, style: str, index: int) -> int:
+    """The generator seed of the ``index``-th new layout of ``style`` in a run seeded ``base_seed``."""
+    salt = TRAINING_STYLES.index(style)
+    return int(np.random.SeedSequence([int(base_seed), salt, int(index), 0x43495459]).generate_state(1)[0] >> 1)
+
+
+def _generator_defaults(name: str) -> tuple[int, float]:
+    """(seed, size) of a catalogue procedural scene: its generator's defaults."""
+    from l2s_mj.scenes.procedural import GENERATORS
+
+    parameters = inspect.signature(GENERATORS[name]).parameters
+    return int(parameters["seed"].default), float(parameters["size"].default)
+
+
+def scene_identity(scene) -> dict:
+    """What the split compares: name, generator, seed, size and the content fingerprint."""
+    from l2s_mj.starts import scene_fingerprint
+
+    options = scene.meta.get("options", {})
+    size = options.get("size")
+    return {"name": scene.name, "generator": options.get("generator"), "seed": scene.meta.get("seed"),
+            "size": float(size) if size is not None else None, "fingerprint": scene_fingerprint(scene)}
+
+
+def _evaluation_fingerprints() -> dict[str, str]:
+    """Fingerprints of the evaluation scenes that are built (none is built for this check)."""
+    from l2s_mj.scenes.scene import SCENES_ROOT, read_scene
+    from l2s_mj.starts import scene_fingerprint
+
+    found = {}
+    for name in EVALUATION_SCENES:
+        if (SCENES_ROOT / name / "scene.json").is_file():
+            found[scene_fingerprint(read_scene(SCENES_ROOT / name))] = name
+    return found
+
+
+def check_training_scene(identity: dict, what: str, fingerprints: dict | None = None) -> None:
+    """Refuse (one L2SError line) a training scene that is an evaluation scene: by name, by
+    generator settings or by content (``fingerprints``: fingerprint -> evaluation scene)."""
+    from l2s_mj.scenes.procedural import GENERATORS
+
+    name = identity.get("name")
+    match = (name, "is") if name in EVALUATION_SCENES else None
+    for held_out in EVALUATION_SCENES:
+        if match is None and held_out in GENERATORS and identity.get("generator") == held_out and \
+                (identity.get("seed"), identity.get("size")) == _generator_defaults(held_out):
+            match = (held_out, "has the generator, seed and size of")
+    if match is None and identity.get("fingerprint") in (fingerprints or {}):
+        match = (fingerprints[identity["fingerprint"]], "has the contents of")
+    if match is not None:
+        raise L2SError(f"{what}: scene {name!r} {match[1]} the evaluation scene {match[0]!r}; evaluation scenes "
+                       f"({', '.join(EVALUATION_SCENES)}) never enter training data")
+
+
+def check_training_datasets(manifests) -> None:
+    """Refuse training datasets generated on an evaluation scene (their manifests' scene identity)."""
+    fingerprints = _evaluation_fingerprints()
+    for manifest in manifests:
+        identity = manifest.scene or {"name": manifest.generator.get("scene")}
+        check_training_scene(identity, f"train: dataset {manifest.root}", fingerprints)
+
+
+@dataclass
+class CitiesConfig:
+    """A many-city datagen run: which cities, and the datagen settings every city shares."""
+
+    samples: int
+    styles: tuple = TRAINING_STYLES
+    per_style: int = 3
+    size: float = 200.0
+    seed: int = 0
+    catalogue: tuple = ("washington2", "sanfrancisco")
+    osm: tuple = ("osm_paris",)
+    steps: int = 200
+    width: int = 640
+    height: int = 480
+    hfov: float = 90.0
+    datagen_seed: int = 0
+    forward_shift: float = 0.0
+    camera: CameraSpec = field(init=False)
+
+    def __post_init__(self):
+        from l2s_mj.episode import MAX_SEED, MAX_STEPS
+        from l2s_mj.scenes.scene import OSM_NAMES, PROCEDURAL_NAMES
+
+        self.samples = check_int(self.samples, "cities: samples", 1)
+        self.per_style = check_int(self.per_style, "cities: per_style", 0, MAX_CITIES)
+        self.size = check_float(self.size, "cities: size", 20.0, 2000.0)
+        self.seed = check_int(self.seed, "cities: seed", 0, MAX_SEED)
+        self.datagen_seed = check_int(self.datagen_seed, "cities: datagen_seed", 0, MAX_SEED)
+        self.steps = check_int(self.steps, "cities: steps", 0, MAX_STEPS)
+        self.styles, self.catalogue, self.osm = tuple(self.styles), tuple(self.catalogue), tuple(self.osm)
+        for key, values, known in (("styles", self.styles, TRAINING_STYLES), ("catalogue", self.catalogue,
+                                   PROCEDURAL_NAMES), ("osm", self.osm, OSM_NAMES)):
+            for value in values:
+                if value not in known:
+                    raise L2SError(f"cities: {key} {value!r} is not one of {', '.join(known)}")
+        self.camera = CameraSpec(self.width, self.height, self.hfov)
+        if not self.cities():
+            raise L2SError("cities: no city (per_style 0 and no catalogue or osm scene)")
+
+    @classmethod
+    def from_toml(cls, path, **overrides) -> "CitiesConfig":
+        path = Path(path)
+        try:
+            raw = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as error:
+            raise L2SError(f"cities config {path}: unreadable ({error})") from None
+        known = {f.name for f in fields(cls) if f.init}
+        values = {**raw.get("cities", {}), **raw.get("datagen", {})}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise L2SError(f"cities config {path}: unknown key(s) {', '.join(unknown)}")
+        if "samples" not in values and "samples" not in overrides:
+            raise L2SError(f"cities config {path}: no samples")
+        return cls(**{**values, **{k: v for k, v in overrides.items() if v is not None}})
+
+    def cities(self) -> list[dict]:
+        """The training cities: new layouts (name STYLE_sSEED) first, then catalogue and OSM scenes."""
+        new = [{"name": f"{style}_s{city_seed(self.seed, style, i)}", "style": style,
+                "seed": city_seed(self.seed, style, i)} for style in self.styles for i in range(self.per_style)]
+        return new + [{"name": name} for name in self.catalogue + self.osm]
+
+    def samples_per_city(self) -> int:
+        return -(-self.samples // len(self.cities()))
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data.pop("camera")
+        return data
+
+
+def build_city(city: dict, size: float, scenes_dir: Path) -> Path:
+    """The folder of a new layout, built once into ``scenes_dir`` (a catalogue scene: its own folder)."""
+    from l2s_mj.scenes import load_scene
+    from l2s_mj.scenes.build import build_recipe
+    from l2s_mj.scenes.scene import scene_recipe
+
+    if "style" not in city:
+        return Path(load_scene(city["name"]).dir)
+    folder = scenes_dir / city["name"]
+    if not (folder / "scene.json").is_file():
+        recipe = scene_recipe(city["style"], seed=city["seed"], size=size)
+        recipe.name = city["name"]
+        build_recipe(recipe, folder)
+    return folder
+
+
+def run_cities(config: CitiesConfig, out, workers: int | None = None, ray_address: str | None = None,
+               progress: bool = True) -> dict:
+    """Build the new layouts and generate every city's share into ``out/data/NAME`` (resumable)."""
+    from l2s_mj.io import atomic_write_text, output_dir
+    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+    from l2s_mj.scenes import load_scene
+
+    out = Path(out)
+    cities = config.cities()
+    with output_dir(out, "datagen-cities", recognise=lambda folder: (folder / CITIES_FILE).is_file()):
+        recorded = out / CITIES_FILE
+        settings = json.loads(json.dumps(config.to_dict()))
+        if recorded.is_file():
+            before = json.loads(recorded.read_text())["config"]
+            if {**before, "samples": 0} != {**settings, "samples": 0}:
+                raise L2SError(f"datagen-cities {out}: made with other cities settings (see {recorded}; only "
+                               "samples may grow); use a new --out")
+        atomic_write_text(recorded, json.dumps({"config": settings, "cities": cities}, indent=1) + "\n")
+        fingerprints = _evaluation_fingerprints()
+        rows = []
+        for city in cities:
+            folder = build_city(city, config.size, out / SCENES_DIR)
+            scene = load_scene(folder if "style" in city else city["name"])
+            check_training_scene(scene_identity(scene), f"datagen-cities: city {city['name']}", fingerprints)
+            datagen = DatagenConfig(scene=str(folder) if "style" in city else city["name"],
+                                    samples=config.samples_per_city(), steps=config.steps, seed=config.datagen_seed,
+                                    camera=config.camera, forward_shift=config.forward_shift)
+            result = run_datagen(datagen, out / DATA_DIR / city["name"], workers=workers, ray_address=ray_address,
+                                 progress=progress)
+            rows.append({"city": city["name"], "samples": result.samples, "episodes": result.episodes,
+                         "seconds": result.seconds, "samples_per_second_per_core": result.samples_per_second_per_core})
+            if progress:
+                print(f"datagen-cities: {city['name']}: {result.samples} samples", file=sys.stderr)
+    return {"out": str(out), "cities": rows, "samples": sum(row["samples"] for row in rows)}
