@@ -63,7 +63,7 @@ def training_folders(arm: str, layout: str, scale: int, args) -> list[Path]:
     cities = CitiesConfig.from_toml(args.cities, samples=scale, forward_shift=shift, steps=args.steps,
                                     width=args.camera.width, height=args.camera.height,
                                     **({"osm": ()} if arm == "procedural" else {}))
-    run_cities(cities, base, workers=args.workers, progress=False)
+    run_cities(cities, base, workers=args.workers, progress=False, scenes_dir=Path(args.out) / "scenes")
     return sorted(path for path in (base / "data").iterdir() if (path / "manifest.json").is_file())
 
 

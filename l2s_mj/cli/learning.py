@@ -82,7 +82,9 @@ def register(subparsers) -> None:
     evaluate.add_argument("--json", default=None, help="write the results JSON here")
     evaluate.add_argument("--markdown", default=None, help="write the Table-1 style markdown table here")
     evaluate.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
-    evaluate.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the forward pass")
+    precision = evaluate.add_mutually_exclusive_group()
+    precision.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the forward pass")
+    precision.add_argument("--float32", action="store_true", help="float32 forward pass")
     evaluate.set_defaults(func=run_eval_command)
 
 
@@ -153,10 +155,13 @@ def run_eval_command(args) -> int:
 
     from l2s_mj.learning.evaluate import check_report_paths, evaluate_checkpoint, markdown_table, write_report
 
+    from l2s_mj.utilities.learned import default_bfloat16
+
     device = _check_device(args.device)
     check_report_paths(args.json, args.markdown)
+    bfloat16 = args.bf16 or (not args.float32 and default_bfloat16(device))
     result = evaluate_checkpoint(args.checkpoint, args.data, device=device,
-                                 autocast_dtype=torch.bfloat16 if args.bf16 else None)
+                                 autocast_dtype=torch.bfloat16 if bfloat16 else None)
     write_report(result, args.json, args.markdown)
     sys.stdout.write(markdown_table(result))
     print(json.dumps(result))

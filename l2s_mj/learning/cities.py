@@ -185,8 +185,9 @@ def build_city(city: dict, size: float, scenes_dir: Path) -> Path:
 
 
 def run_cities(config: CitiesConfig, out, workers: int | None = None, ray_address: str | None = None,
-               progress: bool = True) -> dict:
-    """Build the new layouts and generate every city's share into ``out/data/NAME`` (resumable)."""
+               progress: bool = True, scenes_dir=None) -> dict:
+    """Build the new layouts (into ``scenes_dir``, default ``out/scenes``; runs may share one) and
+    generate every city's share into ``out/data/NAME`` (resumable)."""
     from l2s_mj.io import atomic_write_text, output_dir
     from l2s_mj.learning.datagen import DatagenConfig, run_datagen
     from l2s_mj.scenes import load_scene
@@ -205,7 +206,7 @@ def run_cities(config: CitiesConfig, out, workers: int | None = None, ray_addres
         fingerprints = _evaluation_fingerprints()
         rows = []
         for city in cities:
-            folder = build_city(city, config.size, out / SCENES_DIR)
+            folder = build_city(city, config.size, Path(scenes_dir) if scenes_dir else out / SCENES_DIR)
             scene = load_scene(folder if "style" in city else city["name"])
             check_training_scene(scene_identity(scene), f"datagen-cities: city {city['name']}", fingerprints)
             datagen = DatagenConfig(scene=str(folder) if "style" in city else city["name"],

@@ -68,7 +68,7 @@ def evaluate_checkpoint(checkpoint, data_dirs, device="cpu", batch_size: int = 5
             prediction, target = predict(model, meta, subset, batch_size, device, autocast_dtype)
             rows.append({"dataset": str(root), "name": name, **score_metrics(prediction, target, meta, penalty)})
     return {"checkpoint": str(checkpoint), "manifest_hash": meta.manifest_hash, "code_version": meta.code_version,
-            "rows": rows}
+            "inference_dtype": str(autocast_dtype or torch.float32).removeprefix("torch."), "rows": rows}
 
 
 def _row_subsets(dataset: ShardedDataset, trained_on: set, held_out: set):

@@ -9,7 +9,11 @@ forward shift, outside values) is read from the checkpoint's input layout and ch
 the map's voxel size on the first score.
 
 Context: ``checkpoint`` (default ``l2s_mj/data/checkpoints/learned.pt``), ``device`` (torch
-device, default cpu), ``bfloat16`` (autocast to bfloat16 on CPU, default off).
+device, default cpu), ``bfloat16`` (autocast to bfloat16 on CPU: True, False, or None for the
+default). The default is float32 while ``BFLOAT16_WHERE_SUPPORTED`` is False; set True, it is
+bfloat16 on a CPU with native bfloat16 arithmetic (AMX or AVX512-BF16: 64 candidates about 3x
+faster, rho within 0.005, ``eval/bench_learned.py``) and float32 elsewhere. ``inference_dtype``
+names the choice.
 """
 
 from __future__ import annotations
@@ -23,6 +27,29 @@ from l2s_mj.utilities.base import Utility
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "learned.pt"
 BATCH = 256
+# The one switch of the default inference precision. False keeps float32 everywhere (the numbers of
+# the committed results); True picks bfloat16 where the CPU supports it natively. Flipping it moves
+# the learned utility's benchmark numbers: regenerate the results (and the refactor guard) with it.
+BFLOAT16_WHERE_SUPPORTED = False
+BFLOAT16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+def cpu_supports_bfloat16() -> bool:
+    """Whether this CPU has native bfloat16 arithmetic (an AMX or AVX512-BF16 flag in /proc/cpuinfo)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+    return any(flag in flags for flag in BFLOAT16_CPU_FLAGS)
+
+
+def default_bfloat16(device) -> bool:
+    """The default inference precision on ``device``: bfloat16 only where ``BFLOAT16_WHERE_SUPPORTED``
+    and the device is a CPU with native bfloat16."""
+    import torch
+
+    return BFLOAT16_WHERE_SUPPORTED and torch.device(device).type == "cpu" and cpu_supports_bfloat16()
 
 
 class LearnedUtility(Utility):
@@ -31,7 +58,7 @@ class LearnedUtility(Utility):
     name = "learned"
     rescore_batch = 4  # a CPU forward pass of 4 poses costs about one of 1 (oneDNN conv3d)
 
-    def __init__(self, checkpoint=None, device="cpu", bfloat16: bool = False):
+    def __init__(self, checkpoint=None, device="cpu", bfloat16: bool | None = None):
         import torch
 
         from l2s_mj.learning.model import load_checkpoint
@@ -45,12 +72,15 @@ class LearnedUtility(Utility):
             self.device = torch.device(device)
         except (RuntimeError, TypeError):
             raise L2SError(f"utility learned: unknown torch device {device!r}") from None
+        if bfloat16 is None:
+            bfloat16 = default_bfloat16(self.device)
         if bfloat16 and self.device.type != "cpu":
             raise L2SError(f"utility learned: bfloat16 autocast is the CPU option, the device is {self.device}")
         model, self.meta = load_checkpoint(path, self.device)
         self.model = model.folded()
         self.checkpoint = path
         self.bfloat16 = bool(bfloat16)
+        self.inference_dtype = "bfloat16" if self.bfloat16 else "float32"
         self.multiscale = self._multiscale_config(MultiScaleConfig)
         self._checked_resolution = None
 
