@@ -104,3 +104,20 @@ def test_datagen_cities_builds_new_layouts_and_records_their_identity(tmp_path):
     (tmp_path / "bad.toml").write_text("[cities]\nstyle = ['paris']\n")
     with pytest.raises(L2SError, match="unknown key"):
         CitiesConfig.from_toml(tmp_path / "bad.toml", samples=5)
+
+
+def test_the_checkpoint_readme_regenerates_a_cities_run(tmp_path):
+    from l2s_mj.learning.cities import cities_command
+
+    (tmp_path / "cities.toml").write_text(CITIES_TOML)
+    config = CitiesConfig.from_toml(tmp_path / "cities.toml", samples=40)
+    run_cities(config, tmp_path / "out", workers=1, progress=False)
+    torch.set_num_threads(1)
+    folders = sorted((tmp_path / "out" / "data").iterdir())
+    train(folders, tmp_path / "model.pt", TrainConfig(batch_size=8, max_epochs=1), progress=False)
+    readme = (tmp_path / "model.README.md").read_text()
+    command = cities_command(tmp_path / "out")
+    assert command in readme and "l2s datagen --scene" not in readme
+    toml_text = command.split("<<'EOF'\n", 1)[1].split("\nEOF", 1)[0]
+    (tmp_path / "again.toml").write_text(toml_text)
+    assert CitiesConfig.from_toml(tmp_path / "again.toml").to_dict() == config.to_dict()

@@ -117,3 +117,17 @@ def test_folded_batchnorm_gives_the_same_scores():
     with torch.no_grad():
         torch.testing.assert_close(model.folded()(x), model(x), rtol=1e-4, atol=1e-5)
     assert model.folded().parameter_count() < model.parameter_count()
+
+
+def test_default_inference_precision_follows_the_one_switch(monkeypatch):
+    from l2s_mj.utilities import learned
+
+    monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: True)
+    monkeypatch.setattr(learned, "BFLOAT16_WHERE_SUPPORTED", False)
+    assert learned.LearnedUtility().inference_dtype == "float32"
+    monkeypatch.setattr(learned, "BFLOAT16_WHERE_SUPPORTED", True)
+    assert learned.LearnedUtility().inference_dtype == "bfloat16"
+    assert learned.LearnedUtility(bfloat16=False).inference_dtype == "float32"
+    assert learned.default_bfloat16("cuda") is False
+    monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: False)
+    assert learned.LearnedUtility().inference_dtype == "float32"

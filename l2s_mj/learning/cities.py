@@ -168,6 +168,20 @@ class CitiesConfig:
         return data
 
 
+def cities_run(dataset_root) -> Path | None:
+    """The cities run folder that holds the dataset folder ``dataset_root`` (OUT/data/NAME), if any."""
+    run = Path(dataset_root).parent.parent
+    return run if Path(dataset_root).parent.name == DATA_DIR and (run / CITIES_FILE).is_file() else None
+
+
+def cities_command(run: Path) -> str:
+    """The cities TOML of a run (from its ``cities.json``) and the command that regenerates it."""
+    settings = json.loads((Path(run) / CITIES_FILE).read_text())["config"]
+    lines = ["cat > cities.toml <<'EOF'", "[cities]"]
+    lines += [f"{key} = {json.dumps(value)}" for key, value in settings.items()]
+    return "\n".join(lines + ["EOF", f"l2s datagen-cities --config cities.toml --out {run}"])
+
+
 def build_city(city: dict, size: float, scenes_dir: Path) -> Path:
     """The folder of a new layout, built once into ``scenes_dir`` (a catalogue scene: its own folder)."""
     from l2s_mj.scenes import load_scene

@@ -27,7 +27,7 @@ import torch
 
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
-from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_datasets
+from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_datasets, cities_command, cities_run
 from l2s_mj.learning.dataset import ShardedDataset, episode_key
 from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, save_checkpoint
 
@@ -242,8 +242,14 @@ def checkpoint_readme(out: Path, dataset: ShardedDataset, config: TrainConfig, h
               "Datagen is deterministic per seed for any number of workers (the shard hashes in each "
               "manifest come back equal); training is bit for bit on the same code, torch version, "
               "device and thread count.", "", "```bash"]
+    runs = []
     for manifest in dataset.manifests:
+        run = cities_run(manifest.root)
+        if run is not None:
+            runs += [] if run in runs else [run]
+            continue
         lines.append(datagen_command(manifest) if manifest.generator else f"# {manifest.root}: no generator recorded")
+    lines += [cities_command(run) for run in runs]
     lines += [train_command([m.root for m in dataset.manifests], out, config), "```", ""]
     return "\n".join(lines)
 
