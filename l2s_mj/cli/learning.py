@@ -154,7 +154,6 @@ def run_eval_command(args) -> int:
     import torch
 
     from l2s_mj.learning.evaluate import check_report_paths, evaluate_checkpoint, markdown_table, write_report
-
     from l2s_mj.utilities.learned import default_bfloat16
 
     device = _check_device(args.device)
