@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
+from l2s_mj.cli.planner_options import add_planner_arguments, changed_planner_options
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.io import check_writable_file
 
@@ -39,6 +40,7 @@ def register(subparsers) -> None:
                          help="push the network's input grid forward by this fraction of its extent (default 0: "
                          "centred on the camera; the authors' code: 0.375)")
     datagen.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_planner_arguments(datagen)
     datagen.set_defaults(func=run_datagen_command)
 
     cities = subparsers.add_parser("datagen-cities", help="datagen over many cities: new procedural layouts "
@@ -98,7 +100,8 @@ def run_datagen_command(args) -> int:
                            camera=CameraSpec(args.width, args.height, args.hfov), max_episodes=args.episodes,
                            ray_bin_deg=args.ray_bin_deg,
                            ray_bin_statistic=args.ray_bin_statistic, policy=args.policy, checkpoint=args.checkpoint,
-                           starts=args.starts, forward_shift=args.input_forward_shift)
+                           starts=args.starts, forward_shift=args.input_forward_shift,
+                           planner=changed_planner_options(args))
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                          force=args.force)
     print(json.dumps({

@@ -82,6 +82,7 @@ class World:
         self.map = None
         self._ground_truth_cache: OrderedDict[bytes, object] = OrderedDict()
         self._ground_truth_frames: OrderedDict[bytes, object] = OrderedDict()
+        self._truth_states = None
 
     def reset_map(self, start_pose) -> None:
         from l2s_mj.mapping import VoxelMap
@@ -154,6 +155,22 @@ class World:
         from l2s_mj.mapping import obs_surf
 
         return float(obs_surf(self.map, self.surface_flat))
+
+    def path_collides(self, points, yaw_deg: float) -> bool:
+        """Whether the rig, moved along the polyline ``points`` [P, 3] at heading ``yaw_deg`` (sampled
+        every half voxel), touches the scene: the MuJoCo contact test of the rig box against the
+        collision hulls (as for poses), run where the box touches a ground-truth occupied voxel."""
+        from l2s_mj.mapping import kernels
+        from l2s_mj.planning import sample_path
+
+        if self._truth_states is None:
+            self._truth_states = np.where(self.scene.occupied, kernels.OCCUPIED, kernels.FREE).astype(np.int8)
+        samples = sample_path(points, 0.5 * self.grid.resolution)
+        half = 0.5 * self.config.collision_box_m
+        lo = np.floor((samples - half - self.grid.origin_array) / self.grid.resolution).astype(np.int64)
+        hi = np.ceil((samples + half - self.grid.origin_array) / self.grid.resolution).astype(np.int64) - 1
+        near = samples[kernels.boxes_collide(lo, hi, self._truth_states)]
+        return any(self.rig.contacts(np.array([*position, yaw_deg, 0.0, 0.0])) > 0 for position in near)
 
     def map_collides(self, positions) -> np.ndarray:
         return self.map.collides(np.asarray(positions, float), size=self.config.collision_box_m)

@@ -62,11 +62,13 @@ class DatagenConfig:
     checkpoint: str | None = None
     starts: str = "informative"  # start policy (l2s_mj.starts): each episode's seed draws its own start
     forward_shift: float = 0.0  # the input grid pushed forward by this fraction of its extent (authors: 3/8)
+    planner: dict = field(default_factory=dict)  # EpisodeConfig planner settings that differ from the default
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
             self.camera = CameraSpec(**self.camera)
         self._check_values()
+        self._check_planner()
         if self.policy not in POLICIES:
             from l2s_mj.utilities.plugins import is_plugin_spec, resolve_utility
 
@@ -106,6 +108,17 @@ class DatagenConfig:
         check_float(self.camera.hfov_deg, "datagen: --hfov", 0.0, 180.0, open_low=True)
         self.forward_shift = check_float(self.forward_shift, "datagen: --input-forward-shift", -1.0, 1.0)
 
+    def _check_planner(self) -> None:
+        """Planner settings: EpisodeConfig's names and checks (one L2SError line)."""
+        from l2s_mj.episode import EpisodeConfig
+        from l2s_mj.episode.config import PLANNER_SETTINGS
+
+        unknown = sorted(set(self.planner) - set(PLANNER_SETTINGS))
+        if unknown:
+            raise L2SError(f"datagen: unknown planner setting {unknown[0]!r} (known: {', '.join(PLANNER_SETTINGS)})")
+        if self.planner:
+            EpisodeConfig(scene="default", utility=ORACLE, steps=0, **self.planner)
+
     def generator_settings(self, scene_name: str) -> dict:
         """The settings recorded in the manifest; a resumed run must match them."""
         return {
@@ -117,7 +130,8 @@ class DatagenConfig:
             "utility_stride": self.utility_stride,
             "render_backend": self.render_backend,
             "starts": self.starts,
-        } | ({"checkpoint_sha256": file_sha256(self.checkpoint)} if self.checkpoint else {})
+        } | ({"checkpoint_sha256": file_sha256(self.checkpoint)} if self.checkpoint else {}) \
+            | ({"planner": dict(sorted(self.planner.items()))} if self.planner else {})
 
 
 def datagen_command(manifest: DatasetManifest) -> str:
@@ -136,6 +150,8 @@ def datagen_command(manifest: DatasetManifest) -> str:
              "--policy", str(generator["utility"])]
     shift = float(map_config["input_layout"].get("forward_shift", 0.0))
     parts += ["--input-forward-shift", f"{shift:g}"] if shift else []
+    for name, value in generator.get("planner", {}).items():
+        parts += [f"--{name.replace('_', '-')}", str(value)]
     if "checkpoint_sha256" in generator:
         parts += ["--checkpoint", f"CHECKPOINT_WITH_SHA256_{generator['checkpoint_sha256'][:16]}"]
     return " ".join(parts + ["--out", str(manifest.root)])
@@ -245,6 +261,7 @@ def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
         ray_bin_deg=config.ray_bin_deg,
         ray_bin_statistic=config.ray_bin_statistic,
         starts=config.starts,
+        **config.planner,
     )
     run_episode(episode_config, observer=recorder)
     return recorder.samples(load_scene(config.scene).name, episode, time.perf_counter() - started)
