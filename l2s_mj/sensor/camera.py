@@ -180,14 +180,19 @@ def _bind_gl_context(backend: str) -> None:
 
 
 class _RendererPool:
-    """One ``mujoco.Renderer`` per (model, resolution) in the process, shared and reused."""
+    """One ``mujoco.Renderer`` per (model, resolution, multisampling) in the process, shared and reused.
+
+    Depth frames come from a renderer without multisampling (``multisample=False``): the model's
+    4x MSAA costs half the CPU time of a software (llvmpipe) depth frame and changes no depth value
+    there (``eval/bench_datagen.py``); RGB (stereo) and segmentation keep the model's setting.
+    """
 
     def __init__(self):
-        self._entries: dict[tuple[int, int, int], list] = {}
+        self._entries: dict[tuple[int, int, int, bool], list] = {}
         self._atexit = False
 
-    def acquire(self, model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
-        key = (id(model), width, height)
+    def acquire(self, model: mujoco.MjModel, width: int, height: int, multisample: bool = True) -> mujoco.Renderer:
+        key = (id(model), width, height, multisample)
         entry = self._entries.get(key)
         if entry is not None and entry[0] is model:
             entry[2] += 1
@@ -198,12 +203,16 @@ class _RendererPool:
                            f"offwidth/offheight = {buffer[0]}x{buffer[1]} (<visual><global>)")
         backend = select_gl_backend()
         _bind_gl_context(backend)
+        samples = model.vis.quality.offsamples
         try:
+            model.vis.quality.offsamples = samples if multisample else 0
             renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as error:  # GL context creation fails in many library-specific ways
             message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
             raise L2SError(f"cannot create a MuJoCo renderer with MUJOCO_GL={backend} ({message}); "
                            f"{INSTALL_HINT}") from error
+        finally:
+            model.vis.quality.offsamples = samples
         flags = renderer.scene.flags
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG,
@@ -259,9 +268,10 @@ class DepthCamera:
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = SENSED_GEOM_GROUPS
         self._renderer = None
+        self._colour_renderer = None
         self._raycaster = None
         if backend == "render":
-            self._renderer = RENDERERS.acquire(model, spec.width, spec.height)
+            self._renderer = RENDERERS.acquire(model, spec.width, spec.height, multisample=False)
         else:
             self._raycaster = RayCaster(model, self.rig_body, cutoff=self.far)
         directions = spec.pixel_directions().reshape(-1, 3)
@@ -305,15 +315,16 @@ class DepthCamera:
         if self._renderer is None:
             raise L2SError("camera: stereo images need the render backend")
         self.set_pose(pose)
-        self._renderer.disable_depth_rendering()
-        self._renderer.disable_segmentation_rendering()
-        flags = self._renderer.scene.flags
+        renderer = self._colour()
+        renderer.disable_depth_rendering()
+        renderer.disable_segmentation_rendering()
+        flags = renderer.scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = True
         images = []
         try:
             for camera in self.camera_ids[1:]:
-                self._renderer.update_scene(self._data, camera, self._option)
-                images.append(self._renderer.render())
+                renderer.update_scene(self._data, camera, self._option)
+                images.append(renderer.render())
         finally:
             flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
         return images[0], images[1]
@@ -336,17 +347,25 @@ class DepthCamera:
         if self._renderer is None:
             _, geom_ids = self._raycaster.cast(pose.position, self._unit_directions @ pose.rotation().T)
             return geom_ids.reshape(self.spec.height, self.spec.width)
-        self._renderer.enable_segmentation_rendering()
-        self._renderer.update_scene(self._data, self.camera_ids[0], self._option)
-        segments = self._renderer.render()
-        self._renderer.disable_segmentation_rendering()
+        renderer = self._colour()
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(self._data, self.camera_ids[0], self._option)
+        segments = renderer.render()
+        renderer.disable_segmentation_rendering()
         is_geom = segments[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
         return np.where(is_geom, segments[..., 0], -1).astype(np.int32)
 
+    def _colour(self) -> mujoco.Renderer:
+        """The multisampled renderer of RGB (stereo) and segmentation images, acquired on first use."""
+        if self._colour_renderer is None:
+            self._colour_renderer = RENDERERS.acquire(self.model, self.spec.width, self.spec.height)
+        return self._colour_renderer
+
     def close(self) -> None:
-        if self._renderer is not None:
-            RENDERERS.release(self._renderer)
-            self._renderer = None
+        for renderer in (self._renderer, self._colour_renderer):
+            if renderer is not None:
+                RENDERERS.release(renderer)
+        self._renderer = self._colour_renderer = None
 
     def __enter__(self):
         return self
