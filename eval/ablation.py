@@ -17,17 +17,21 @@ a larger one's). Held-out sets: ``--heldout-episodes`` oracle episodes, seed 100
 (``l2s_mj.learning.cities.EVALUATION_SCENES``, never in any arm's training data). Efficiency: the
 learned utility's final ObsSurf over the oracle's, as a ratio of means over ``--efficiency-starts``
 manifest starts of ``--efficiency-steps`` steps per evaluation scene (0 starts: not measured).
-Everything is resumable: a rerun with the same ``--out`` reuses finished datasets and models.
+Everything is resumable: a rerun with the same ``--out`` reuses finished datasets, models and oracle
+episodes. Each held-out generation and each table cell runs in a fresh process.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import platform
+import resource
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -118,20 +122,41 @@ def final_obs_surf(scene: str, utility: str, start: int, args, checkpoint: Path 
     return float(run_episode(config).obs_surf[-1])
 
 
-def efficiency(checkpoint: Path, oracle: dict, args) -> dict:
-    """Learned / oracle final ObsSurf (ratio of means over the starts) per evaluation scene."""
+def efficiency(checkpoint: Path, args) -> dict:
+    """Learned / oracle final ObsSurf (ratio of means over the starts) per evaluation scene; the
+    oracle's episodes are kept in ``DIR/oracle_obs_surf.json`` for the other models."""
+    from l2s_mj.io import atomic_write_json
     from l2s_mj.learning.cities import EVALUATION_SCENES
 
+    cache = Path(args.out) / "oracle_obs_surf.json"
+    oracle = json.loads(cache.read_text()) if cache.is_file() else {}
     ratios = {}
     for scene in EVALUATION_SCENES:
         starts = range(args.efficiency_starts)
-        for start in starts:
-            if (scene, start) not in oracle:
-                oracle[(scene, start)] = final_obs_surf(scene, "oracle", start, args)
+        keys = [f"{scene}/{start}/{args.efficiency_steps}/{args.width}x{args.height}" for start in starts]
+        for start, key in zip(starts, keys):
+            if key not in oracle:
+                oracle[key] = final_obs_surf(scene, "oracle", start, args)
+                atomic_write_json(cache, oracle)
         learned = sum(final_obs_surf(scene, "learned", start, args, checkpoint) for start in starts)
-        reference = sum(oracle[(scene, start)] for start in starts)
+        reference = sum(oracle[key] for key in keys)
         ratios[scene] = learned / reference if reference > 0 else None
     return ratios
+
+
+def run_cell(arm: str, layout: str, scale: int, heldout: dict, args) -> dict:
+    """One table row: the arm's data at ``scale``, its model, rho per held-out set, efficiency."""
+    from l2s_mj.learning.dataset import ShardedDataset
+
+    folders = training_folders(arm, layout, scale, args)
+    model = Path(args.out) / "models" / f"{arm}-{layout}-{scale}.pt"
+    summary = train_model(folders, model, args)
+    row = {"arm": arm, "layout": layout, "forward_shift": LAYOUTS[layout], "scale": scale,
+           "train_samples": len(ShardedDataset(folders)), "cities": len(folders), **summary,
+           "rho": rho_per_scene(model, heldout)}
+    if args.efficiency_starts:
+        row["efficiency"] = efficiency(model, args)
+    return row
 
 
 def markdown(rows: list[dict], scenes: list[str]) -> str:
@@ -149,7 +174,6 @@ def markdown(rows: list[dict], scenes: list[str]) -> str:
 def main() -> None:
     from l2s_mj.geometry import CameraSpec
     from l2s_mj.io import atomic_write_json
-    from l2s_mj.learning.dataset import ShardedDataset
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="working folder (datasets, held-out sets, models)")
@@ -174,29 +198,23 @@ def main() -> None:
     args.camera = CameraSpec(args.width, args.height, 90.0)
 
     started = time.perf_counter()
-    cpu_started = time.process_time()
-    heldout = {layout: heldout_folders(layout, args) for layout in args.layouts}
-    rows, oracle = [], {}
-    for scale in sorted(args.scales):
-        for layout in args.layouts:
-            for arm in args.arms:
-                folders = training_folders(arm, layout, scale, args)
-                model = Path(args.out) / "models" / f"{arm}-{layout}-{scale}.pt"
-                summary = train_model(folders, model, args)
-                row = {"arm": arm, "layout": layout, "forward_shift": LAYOUTS[layout], "scale": scale,
-                       "train_samples": len(ShardedDataset(folders)), "cities": len(folders), **summary,
-                       "rho": rho_per_scene(model, heldout[layout])}
-                if args.efficiency_starts:
-                    row["efficiency"] = efficiency(model, oracle, args)
-                rows.append(row)
-                print(json.dumps(row), file=sys.stderr)
+    rows = []
+    # each step in a fresh process (spawned, one task each), so that no step's maps outlive it
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), max_tasks_per_child=1) as pool:
+        heldout = {layout: pool.submit(heldout_folders, layout, args).result() for layout in args.layouts}
+        for scale in sorted(args.scales):
+            for layout in args.layouts:
+                for arm in args.arms:
+                    rows.append(pool.submit(run_cell, arm, layout, scale, heldout[layout], args).result())
+                    print(json.dumps(rows[-1]), file=sys.stderr)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
     scenes = list(next(iter(heldout.values())))
     result = {
         "label": args.label,
         "command": "python " + " ".join([Path(__file__).relative_to(ROOT).as_posix(), *sys.argv[1:]]),
         "settings": {k: v for k, v in vars(args).items() if k != "camera"},
         "heldout_scenes": scenes, "rows": rows, "table": markdown(rows, scenes),
-        "wall_seconds": time.perf_counter() - started, "main_process_cpu_seconds": time.process_time() - cpu_started,
+        "wall_seconds": time.perf_counter() - started, "cpu_seconds": children.ru_utime + children.ru_stime,
         "cpu": cpu_name(), "cores": os.cpu_count(), "load_average_end": list(os.getloadavg()),
     }
     if args.json:

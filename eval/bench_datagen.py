@@ -3,14 +3,15 @@
     python eval/bench_datagen.py [--scene washington2] [--width 640 --height 480] [--episodes 2]
                                  [--steps 100] [--baseline COMMIT] [--repeats 2] [--out JSON]
 
-The old path is the ``l2s_mj`` package of ``--baseline`` (the commit before the datagen speed-up),
+The old path is the ``l2s_mj`` package of ``--baseline`` (main without the datagen speed-ups),
 unpacked with ``git archive`` into a temporary folder; the new one is this tree's. Each path first
-runs a 2-step warm-up (numba compiles into its own cache), then the runs alternate old, new, old,
-new ... on one worker (``run_datagen(..., workers=1)``), so both see the same machine load. Two rates
+runs a 2-step warm-up (numba compiles into its own cache), then the runs alternate old, new, new,
+old, old, new ... (so that neither path always runs first) on one worker (``run_datagen(..., workers=1)``), so both see the same machine load. Two rates
 per run, per-episode set-up included, imports excluded: samples per second of wall time (what
 ``l2s datagen`` reports per core on an idle machine) and samples per CPU second of the process (all
-its threads, the renderer's included: the per-core rate that a loaded, shared machine does not
-distort). Every run's shards are compared array by array with the first old
+its threads, the renderer's included: the per-core rate, which a loaded, shared machine distorts
+less than the wall rate, though still by 10-30 % per kernel through shared caches). The best run of each path is the least disturbed by other jobs; its speed-up is given beside
+the medians'. Every run's shards are compared array by array with the first old
 run's: ``identical`` is true when all samples (inputs, targets, steps, poses, ObsSurf) are equal.
 Both paths read the same scene folder. Timings depend on the machine's load; the JSON records it.
 """
@@ -26,13 +27,14 @@ import subprocess
 import sys
 import tarfile
 import tempfile
+import time
 from io import BytesIO
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE = "cc78c13"  # the commit before the datagen speed-up (issue 16)
+BASELINE = "d56318e"  # main as merged into the issue-16 branch: the code without its datagen speed-ups
 CHILD = """
 import json, sys, time
 from l2s_mj.geometry import CameraSpec
@@ -58,12 +60,13 @@ def unpack_baseline(commit: str, into: Path) -> Path:
 
 
 def run_datagen(tree: Path, scene: str, out: Path, args, episodes: int, steps: int) -> dict:
-    """One datagen run on one worker with ``tree`` first on the path: samples, wall and CPU seconds."""
+    """One datagen run on one worker in ``tree`` (its working directory and path, so that no other
+    tree's package shadows it): samples, wall and CPU seconds."""
     env = dict(os.environ, PYTHONPATH=str(tree), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
                OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
     settings = {"scene": scene, "steps": steps, "seed": args.seed, "episodes": episodes, "width": args.width,
                 "height": args.height, "out": str(out)}
-    done = subprocess.run([sys.executable, "-c", CHILD, json.dumps(settings)], env=env, capture_output=True,
+    done = subprocess.run([sys.executable, "-c", CHILD, json.dumps(settings)], env=env, cwd=tree, capture_output=True,
                           text=True)
     if done.returncode:
         raise SystemExit(f"datagen in {tree} failed: {done.stderr.strip().splitlines()[-1:]}")
@@ -90,6 +93,40 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def depth_frame_cpu_ms(scene: str, width: int, height: int, rounds: int = 3, poses: int = 30) -> dict:
+    """CPU milliseconds per depth frame of a bare ``mujoco.Renderer`` with the model's multisampling
+    and without (offsamples 0), alternating; and whether the two give the same depth."""
+    import mujoco
+
+    from l2s_mj.geometry import CameraSpec, Pose
+    from l2s_mj.scenes import load_scene
+    from l2s_mj.sensor import DepthCamera
+    from l2s_mj.starts import start_poses
+
+    loaded = load_scene(scene)
+    chosen = [Pose.from_array(p) for p in start_poses(loaded, poses, 0)]
+    times, frames, samples = {"msaa": [], "no_msaa": []}, {}, None
+    for _ in range(rounds):
+        for name in times:
+            model = mujoco.MjModel.from_xml_path(str(loaded.xml_path))
+            samples = int(model.vis.quality.offsamples)
+            model.vis.quality.offsamples = samples if name == "msaa" else 0
+            poser = DepthCamera(model, CameraSpec(width, height, 90.0), backend="raycast")
+            with mujoco.Renderer(model, height=height, width=width) as renderer:
+                renderer.enable_depth_rendering()
+                depth = []
+                started = time.process_time()
+                for pose in chosen:
+                    poser.set_pose(pose)
+                    renderer.update_scene(poser.data, poser.camera_ids[0])
+                    depth.append(renderer.render())
+                times[name].append(1e3 * (time.process_time() - started) / len(chosen))
+            frames[name] = depth
+    same = all(np.array_equal(a, b) for a, b in zip(frames["msaa"], frames["no_msaa"]))
+    return {"model_offsamples": samples, "poses": poses, **{f"{k}_cpu_ms": statistics.median(v) for k, v in times.items()},
+            "same_depth": bool(same)}
 
 
 def same_samples(a: dict, b: dict) -> bool:
@@ -125,7 +162,7 @@ def main() -> None:
         reference = None
         identical = True
         for repeat in range(args.repeats):
-            for name, tree in trees.items():
+            for name, tree in (trees.items() if repeat % 2 == 0 else reversed(trees.items())):
                 out = temp / f"{name}-{repeat}"
                 runs[name].append(run_datagen(tree, scene_dir, out, args, args.episodes, args.steps))
                 arrays = shard_arrays(out)
@@ -134,7 +171,9 @@ def main() -> None:
     def rates(key: str) -> dict:
         values = {name: [round(run[key], 3) for run in rows] for name, rows in runs.items()}
         medians = {name: statistics.median(v) for name, v in values.items()}
-        return {"runs": values, "median": medians, "speedup": medians["new"] / medians["old"]}
+        best = {name: max(v) for name, v in values.items()}
+        return {"runs": values, "median": medians, "speedup": medians["new"] / medians["old"], "best": best,
+                "speedup_of_best": best["new"] / best["old"]}
 
     result = {
         "command": "python " + " ".join([Path(__file__).relative_to(ROOT).as_posix(), *sys.argv[1:]]),
@@ -144,6 +183,7 @@ def main() -> None:
         "samples_per_cpu_second": rates("samples_per_cpu_second"),
         "samples_per_second_one_worker": rates("samples_per_second"),
         "identical_samples": bool(identical),
+        "depth_frame": depth_frame_cpu_ms(args.scene, args.width, args.height),
         "bytes_per_sample": runs["new"][0]["bytes_per_sample"],
         "cpu": cpu_name(), "cores": os.cpu_count(),
         "load_average_before_after": [list(load_before), list(os.getloadavg())],
