@@ -149,22 +149,6 @@ class FirstView:
         self.camera.close()
 
 
-_FIRST_VIEW: dict = {}
-
-
-def _first_view(scene) -> FirstView:
-    """The process's ``FirstView`` of ``scene`` (kept for the next episode's draw; a view of another
-    scene or of a rebuilt one is closed and replaced)."""
-    xml = Path(scene.xml_path).stat()
-    key = (str(Path(scene.xml_path).resolve()), xml.st_mtime_ns, xml.st_size)
-    if key not in _FIRST_VIEW:
-        for view in _FIRST_VIEW.values():
-            view.close()
-        _FIRST_VIEW.clear()
-        _FIRST_VIEW[key] = FirstView(scene)
-    return _FIRST_VIEW[key]
-
-
 @dataclass
 class Draw:
     """Informative starts of one seed and what the draw cost."""
@@ -179,18 +163,21 @@ def informative_starts(scene, count: int, seed: int, min_surface: int = MIN_FIRS
                        max_samples: int = MAX_SAMPLES) -> Draw:
     """The first ``count`` collision-free draws of ``seed`` whose first view sees >= ``min_surface``
     surface voxels; fewer than ``count`` -> L2SError."""
-    view = _first_view(scene)
+    view = FirstView(scene)
     poses, seen, rejected, tried = [], [], 0, 0
-    for pose in collision_free_draws(scene, seed, max_samples=max_samples):
-        tried += 1
-        surface = view.surface_voxels(pose)
-        if surface < min_surface:
-            rejected += 1
-            continue
-        poses.append(pose)
-        seen.append(surface)
-        if len(poses) == count:
-            return Draw(np.stack(poses), np.asarray(seen, dtype=np.int64), tried, rejected)
+    try:
+        for pose in collision_free_draws(scene, seed, max_samples=max_samples):
+            tried += 1
+            surface = view.surface_voxels(pose)
+            if surface < min_surface:
+                rejected += 1
+                continue
+            poses.append(pose)
+            seen.append(surface)
+            if len(poses) == count:
+                return Draw(np.stack(poses), np.asarray(seen, dtype=np.int64), tried, rejected)
+    finally:
+        view.close()
     raise L2SError(f"scene {scene.name!r}: found {len(poses)} of {count} informative start poses (first view "
                    f">= {min_surface} surface voxels) among {tried} collision-free draws of seed {seed}")
 
