@@ -36,9 +36,23 @@ def register(subparsers) -> None:
     datagen.add_argument("--checkpoint", default=None, help="weights of the learned policy")
     datagen.add_argument("--starts",
                          help="start policy: informative (default; each episode's seed draws its start) or uniform")
+    datagen.add_argument("--input-forward-shift", type=float,
+                         help="push the network's input grid forward by this fraction of its extent (default 0: "
+                         "centred on the camera; the authors' code: 0.375)")
     datagen.add_argument("--quiet", action="store_true", help="no progress bar")
     add_planner_arguments(datagen)
     datagen.set_defaults(func=run_datagen_command)
+
+    cities = subparsers.add_parser("datagen-cities", help="datagen over many cities: new procedural layouts "
+                                   "of every style plus catalogue and OSM scenes, evaluation scenes kept out")
+    cities.add_argument("--config", required=True, help="cities TOML (e.g. eval/configs/cities_1m.toml)")
+    cities.add_argument("--out", required=True, help="output folder: scenes/NAME and data/NAME per city")
+    cities.add_argument("--samples", type=int, default=None, help="total samples (overrides the config's)")
+    cities_parallel = cities.add_mutually_exclusive_group()
+    cities_parallel.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+    cities_parallel.add_argument("--ray", default=None, metavar="ADDRESS", help="run episodes as Ray tasks")
+    cities.add_argument("--quiet", action="store_true", help="no progress bar")
+    cities.set_defaults(func=run_cities_command)
 
     train = subparsers.add_parser("train", help="train the ScoreNet on datagen folders")
     train.add_argument("--data", nargs="+", required=True, help="dataset folder(s)")
@@ -49,7 +63,7 @@ def register(subparsers) -> None:
     train.add_argument("--batch-size", type=int, help="mini-batch size")
     train.add_argument("--weight-reg", type=float, help="L2 weight regularisation lambda")
     train.add_argument("--seed", type=int, help="seed of the split, init and batch order")
-    train.add_argument("--device", help="torch device (default cpu)")
+    train.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
     train.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     train.add_argument("--fresh", action="store_true", help="ignore a resumable state beside --out")
     train.add_argument("--init", default=None, metavar="CHECKPOINT",
@@ -57,6 +71,8 @@ def register(subparsers) -> None:
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.add_argument("--bf16", action="store_true",
                        help="bfloat16 autocast for forward and backward passes (float32 weights)")
+    train.add_argument("--allow-evaluation-scenes", action="store_true",
+                       help="train on datasets of the declared evaluation scenes too (refused by default)")
     train.add_argument("--blocks", type=int, help="convolutional blocks N_c (default: NetConfig's, the paper's)")
     train.add_argument("--units", type=int, help="units per block N_u")
     train.add_argument("--features", type=int, help="feature maps added per conv N_f")
@@ -67,8 +83,10 @@ def register(subparsers) -> None:
     evaluate.add_argument("--data", nargs="+", required=True, help="dataset folder(s), one row per scene")
     evaluate.add_argument("--json", default=None, help="write the results JSON here")
     evaluate.add_argument("--markdown", default=None, help="write the Table-1 style markdown table here")
-    evaluate.add_argument("--device", default="cpu", help="torch device (default cpu)")
-    evaluate.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the forward pass")
+    evaluate.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
+    precision = evaluate.add_mutually_exclusive_group()
+    precision.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the forward pass")
+    precision.add_argument("--float32", action="store_true", help="float32 forward pass")
     evaluate.set_defaults(func=run_eval_command)
 
 
@@ -84,7 +102,8 @@ def run_datagen_command(args) -> int:
                            max_episodes=args.episodes, ray_bin_deg=args.ray_bin_deg,
                            ray_bin_statistic=args.ray_bin_statistic, checkpoint=args.checkpoint,
                            planner=changed_planner_options(args),
-                           **_given(args, steps="steps", seed="seed", policy="policy", starts="starts"))
+                           **_given(args, steps="steps", seed="seed", policy="policy", starts="starts",
+                                    forward_shift="input_forward_shift"))
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                          force=args.force)
     print(json.dumps({
@@ -94,6 +113,17 @@ def run_datagen_command(args) -> int:
         "samples_per_second_per_core": round(result.samples_per_second_per_core, 3),
         "cores": result.cores, "bytes_per_sample": round(result.bytes_per_sample, 1),
     }))
+    return 0
+
+
+def run_cities_command(args) -> int:
+    from l2s_mj.learning.cities import CitiesConfig, run_cities
+
+    if args.workers is not None and args.workers < 1:
+        raise L2SError(f"datagen-cities: --workers must be >= 1, got {args.workers}")
+    config = CitiesConfig.from_toml(args.config, samples=args.samples)
+    print(json.dumps(run_cities(config, args.out, workers=args.workers, ray_address=args.ray,
+                                progress=not args.quiet)))
     return 0
 
 
@@ -115,10 +145,10 @@ def run_train_command(args) -> int:
     if args.threads is not None:
         torch.set_num_threads(check_int(args.threads, "--threads", 1, 1024))
     net = NetConfig(**_given(args, blocks="blocks", units="units", features="features"))
-    config = TrainConfig(bfloat16=args.bf16, init_checkpoint=args.init, net=net,
+    config = TrainConfig(bfloat16=args.bf16, init_checkpoint=args.init, net=net, device=_check_device(args.device),
+                         allow_evaluation_scenes=args.allow_evaluation_scenes,
                          **_given(args, lr="lr", batch_size="batch_size", weight_reg="weight_reg",
-                                  max_epochs="epochs", patience="patience", seed="seed", device="device"))
-    _check_device(config.device)
+                                  max_epochs="epochs", patience="patience", seed="seed"))
     check_writable_file(args.out, "train: --out")
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,
@@ -131,11 +161,13 @@ def run_eval_command(args) -> int:
     import torch
 
     from l2s_mj.learning.evaluate import check_report_paths, evaluate_checkpoint, markdown_table, write_report
+    from l2s_mj.utilities.learned import default_bfloat16
 
-    _check_device(args.device)
+    device = _check_device(args.device)
     check_report_paths(args.json, args.markdown)
-    result = evaluate_checkpoint(args.checkpoint, args.data, device=args.device,
-                                 autocast_dtype=torch.bfloat16 if args.bf16 else None)
+    bfloat16 = args.bf16 or (not args.float32 and default_bfloat16(device))
+    result = evaluate_checkpoint(args.checkpoint, args.data, device=device,
+                                 autocast_dtype=torch.bfloat16 if bfloat16 else None)
     write_report(result, args.json, args.markdown)
     sys.stdout.write(markdown_table(result))
     print(json.dumps(result))
@@ -147,12 +179,16 @@ def _given(args, **fields) -> dict:
     return {field: getattr(args, option) for field, option in fields.items() if getattr(args, option) is not None}
 
 
-def _check_device(device: str) -> None:
+def _check_device(device: str) -> str:
+    """The torch device named by ``--device`` (auto: cuda when present, else cpu)."""
     import torch
 
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
     try:
         resolved = torch.device(device)
     except RuntimeError:
         raise L2SError(f"--device {device!r}: not a torch device") from None
     if resolved.type == "cuda" and not torch.cuda.is_available():
         raise L2SError(f"--device {device!r}: CUDA is not available here")
+    return device

@@ -13,8 +13,10 @@ from l2s_mj.episode.dynamics import Dynamics, wrongly_occupied
 from l2s_mj.errors import L2SError
 from l2s_mj.scenes.rig import HULL_GROUP, RIG_GEOM, RIG_JOINT, place_rig
 from l2s_mj.sensor.measurement import as_pose
+from l2s_mj.sensor.noises import NOISE_FREE
 
 GROUND_TRUTH_CACHE = 1024
+GROUND_TRUTH_FRAMES = 16  # noise-free frames kept for a measurement at a pose just rendered as a candidate
 
 
 class RigCollision:
@@ -79,6 +81,7 @@ class World:
         self.surface_flat = self.scene.surface_flat
         self.map = None
         self._ground_truth_cache: OrderedDict[bytes, object] = OrderedDict()
+        self._ground_truth_frames: OrderedDict[bytes, object] = OrderedDict()
         self._truth = None  # the scene's ground-truth occupancy, for swept paths
 
     def set_step(self, step: int) -> None:
@@ -86,6 +89,7 @@ class World:
         if self.dynamics is not None:
             self.dynamics.set_step(step)
             self._ground_truth_cache.clear()
+            self._ground_truth_frames.clear()
 
     def reset_map(self, start_pose) -> None:
         from l2s_mj.mapping import VoxelMap
@@ -97,7 +101,10 @@ class World:
         """Measure at ``pose`` (noise seeded by episode seed, start index and ``step``) and reduce
         the frame to rays; returns (frame, rays, seconds)."""
         start = time.perf_counter()
-        frame = self.sensor.frame(pose, [self.config.seed, self.config.start_index, step])
+        if self.sensor.noise == NOISE_FREE:
+            frame = self._noise_free_frame(as_pose(pose))
+        else:
+            frame = self.sensor.frame(pose, [self.config.seed, self.config.start_index, step])
         self.stereo_pair = frame.stereo_pair
         if self.config.mask_dynamic and self.dynamics is not None:
             frame = self.dynamics.mask(frame, self.sensor.camera, pose)
@@ -114,13 +121,28 @@ class World:
         key = pose.as_array().tobytes()
         rays = self._ground_truth_cache.get(key)
         if rays is None:
-            rays = self.sensor.truth_rays(pose)
+            rays = self.sensor.reduce(self._noise_free_frame(pose))
             self._ground_truth_cache[key] = rays
             if len(self._ground_truth_cache) > GROUND_TRUTH_CACHE:
                 self._ground_truth_cache.popitem(last=False)
         else:
             self._ground_truth_cache.move_to_end(key)
         return rays
+
+    def _noise_free_frame(self, pose):
+        """The noise-free depth frame at ``pose``; the latest ``GROUND_TRUTH_FRAMES`` renders are
+        reused (between actor moves the scene is static), so a noise-free measurement at a candidate
+        the oracle just rendered renders nothing."""
+        key = pose.as_array().tobytes()
+        frame = self._ground_truth_frames.get(key)
+        if frame is None:
+            frame = self.sensor.truth(pose)
+            self._ground_truth_frames[key] = frame
+            if len(self._ground_truth_frames) > GROUND_TRUTH_FRAMES:
+                self._ground_truth_frames.popitem(last=False)
+        else:
+            self._ground_truth_frames.move_to_end(key)
+        return frame
 
     def integrate(self, rays) -> float:
         start = time.perf_counter()

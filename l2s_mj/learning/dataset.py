@@ -95,6 +95,7 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
             handle.attrs["samples"] = count
             handle.attrs["complete"] = True
         os.chmod(tmp, 0o644)
+        digest = file_digest(tmp)
         os.replace(tmp, shard_dir / name)
     except BaseException:
         if os.path.exists(tmp):
@@ -106,8 +107,33 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
         "episode": int(samples.episode),
         "samples": count,
         "bytes": (shard_dir / name).stat().st_size,
+        "sha256": digest,
         "seconds": float(samples.seconds),
     }
+
+
+def file_digest(path) -> str:
+    """SHA-256 (hex) of a file's bytes, read in blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def shard_damage(path: Path, entry: dict) -> str | None:
+    """Why the shard file at ``path`` is not the one the manifest ``entry`` lists (None: it is)."""
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        return "missing"
+    except OSError as error:
+        return f"unreadable ({error.strerror})"
+    if size != int(entry["bytes"]):
+        return f"{size} bytes where the manifest lists {entry['bytes']} (truncated or replaced)"
+    if "sha256" in entry and file_digest(path) != entry["sha256"]:
+        return "its SHA-256 differs from the manifest's (changed after it was written)"
+    return None
 
 
 def read_shard_header(path) -> dict:
@@ -139,8 +165,9 @@ class DatasetManifest:
     """The manifest of one dataset folder: map configuration and finished shards (one per episode)."""
 
     def __init__(self, root, map_config: dict, shards: dict[str, dict] | None = None, input_shape=None,
-                 generator: dict | None = None, writing=()):
+                 generator: dict | None = None, writing=(), scene: dict | None = None):
         self.root = Path(root)
+        self.scene = scene
         self.writing: set[str] = set(writing)
         self.map_config = map_config
         self.generator = dict(generator or {})
@@ -166,14 +193,16 @@ class DatasetManifest:
         if data.get("format") != DATASET_FORMAT or data.get("version") != DATASET_VERSION:
             raise L2SError(f"dataset {root}: {MANIFEST} is not an l2s dataset manifest (version {DATASET_VERSION})")
         return cls(root, data["map_config"], {s["file"]: s for s in data["shards"]}, data.get("input_shape"),
-                   data.get("generator"), data.get("writing", ()))
+                   data.get("generator"), data.get("writing", ()), data.get("scene"))
 
     @classmethod
-    def open_or_create(cls, root, map_config: dict, generator: dict | None = None) -> "DatasetManifest":
+    def open_or_create(cls, root, map_config: dict, generator: dict | None = None,
+                       scene: dict | None = None) -> "DatasetManifest":
         """Open for appending (adopting renamed but unlisted shards, removing temp files) or create.
 
         ``generator``: the settings that produced the samples (scene, steps, camera, ...); appending
-        with other settings or another map configuration is refused.
+        with other settings or another map configuration is refused. ``scene``: the scene's identity
+        (name, generator, seed, size, content fingerprint) for the evaluation split.
         """
         root = Path(root)
         if (root / MANIFEST).is_file():
@@ -193,11 +222,18 @@ class DatasetManifest:
                 if not path.is_file():
                     continue
                 try:
-                    manifest.shards[name] = read_shard_header(path)
+                    manifest.shards[name] = read_shard_header(path) | {"sha256": file_digest(path)}
                 except (OSError, ValueError, KeyError) as error:
                     print(f"dataset {root}: removing incomplete shard {name} ({error})", file=sys.stderr)
                     path.unlink()
+        for name in sorted(manifest.shards):
+            damage = shard_damage(shard_dir / name, manifest.shards[name])
+            if damage is not None:
+                print(f"dataset {root}: shard {name} is {damage}; its episode is generated again", file=sys.stderr)
+                del manifest.shards[name]
+                (shard_dir / name).unlink(missing_ok=True)
         manifest.writing.clear()
+        manifest.scene = scene if scene is not None else manifest.scene
         manifest.save()
         return manifest
 
@@ -222,6 +258,7 @@ class DatasetManifest:
             "version": DATASET_VERSION,
             "map_config": self.map_config,
             "generator": self.generator,
+            "scene": self.scene,
             "input_shape": self.input_shape,
             "samples": self.samples,
             "episodes": len(self.shards),
@@ -278,7 +315,9 @@ class ShardRef:
 class ShardedDataset:
     """Read-only view of one or more dataset folders with the same map configuration.
 
-    Corrupt shards are skipped with a warning naming them. ``split(...)`` divides by episode.
+    A shard that is missing, truncated or changed since the manifest listed it is refused with one
+    ``L2SError`` line naming it (``l2s datagen`` on that folder regenerates it); one that becomes
+    unreadable while batches stream is skipped with a warning. ``split(...)`` divides by episode.
     """
 
     def __init__(self, roots, expected_map_config: dict | None = None):
@@ -295,11 +334,15 @@ class ShardedDataset:
         for manifest in self.manifests:
             for name in sorted(manifest.shards):
                 path = manifest.root / SHARD_DIR / name
-                try:
-                    header = read_shard_header(path)
-                except (OSError, ValueError, KeyError) as error:
-                    warnings.warn(f"dataset {manifest.root}: skipping corrupt shard {name} ({error})", stacklevel=2)
-                    continue
+                damage = shard_damage(path, manifest.shards[name])
+                if damage is None:
+                    try:
+                        header = read_shard_header(path)
+                    except (OSError, ValueError, KeyError) as error:
+                        damage = f"unreadable ({error})"
+                if damage is not None:
+                    raise L2SError(f"dataset {manifest.root}: shard {name} is {damage}; run the folder's "
+                                   "`l2s datagen` command again to regenerate it")
                 if header["samples"]:
                     self.shards.append(
                         ShardRef(path, header["scene"], header["episode"], header["samples"], str(manifest.root))
