@@ -6,6 +6,8 @@ import json
 import time
 from pathlib import Path
 
+from l2s_mj.cli.groups import command_group
+
 
 def _add_build_options(parser) -> None:
     """The build options; each one left out keeps the default of ``BuildOptions``."""
@@ -87,8 +89,7 @@ def list_command(args) -> int:
 
 
 def register(subparsers) -> None:
-    scenes = subparsers.add_parser("scenes", help="build, import and list benchmark scenes")
-    sub = scenes.add_subparsers(dest="scenes_command", metavar="SUBCOMMAND", required=True)
+    sub = command_group(subparsers, "scenes", "build, import and list benchmark scenes")
     build = sub.add_parser("build", help="build a catalogue scene (procedural or OpenStreetMap)")
     build.add_argument("name", nargs="?", help="scene name (see `l2s scenes list`)")
     build.add_argument("--all", action="store_true", help="build every catalogue scene")

@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import sys
 
+from l2s_mj.cli.groups import command_group
+
 MAX_POSES = 1000
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("sensor", help="depth sensor tools")
-    commands = parser.add_subparsers(dest="sensor_command", metavar="SUBCOMMAND", required=True)
+    commands = command_group(subparsers, "sensor", "depth sensor tools")
     check = commands.add_parser("check", help="render a scene from several poses and measure the sensor")
     check.add_argument("--scene", default="default", help="scene name or folder (default: default)")
     check.add_argument("--json", action="store_true", help="print the full report as JSON")

@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from l2s_mj.cli.groups import command_group
+
 
 def register(subparsers) -> None:
     from l2s_mj.starts import MANIFEST_SEED, MANIFEST_STARTS, MIN_FIRST_VIEW_SURFACE
 
-    starts = subparsers.add_parser("starts", help="make and show start manifests (informative start poses)")
-    sub = starts.add_subparsers(dest="starts_command", metavar="SUBCOMMAND", required=True)
+    sub = command_group(subparsers, "starts", "make and show start manifests (informative start poses)")
     make = sub.add_parser("make", help="draw informative starts of a scene and write its manifest")
     make.add_argument("--scene", required=True, help="scene name or folder")
     make.add_argument("--count", type=int, default=MANIFEST_STARTS, help=f"starts (default {MANIFEST_STARTS})")

@@ -118,31 +118,14 @@ class World:
         rays are kept, and the oracle's repeated (lazy) evaluations render each pose once.
         """
         pose = as_pose(pose)
-        key = pose.as_array().tobytes()
-        rays = self._ground_truth_cache.get(key)
-        if rays is None:
-            rays = self.sensor.reduce(self._noise_free_frame(pose))
-            self._ground_truth_cache[key] = rays
-            if len(self._ground_truth_cache) > GROUND_TRUTH_CACHE:
-                self._ground_truth_cache.popitem(last=False)
-        else:
-            self._ground_truth_cache.move_to_end(key)
-        return rays
+        return _kept(self._ground_truth_cache, pose, GROUND_TRUTH_CACHE,
+                     lambda: self.sensor.reduce(self._noise_free_frame(pose)))
 
     def _noise_free_frame(self, pose):
         """The noise-free depth frame at ``pose``; the latest ``GROUND_TRUTH_FRAMES`` renders are
         reused (between actor moves the scene is static), so a noise-free measurement at a candidate
         the oracle just rendered renders nothing."""
-        key = pose.as_array().tobytes()
-        frame = self._ground_truth_frames.get(key)
-        if frame is None:
-            frame = self.sensor.truth(pose)
-            self._ground_truth_frames[key] = frame
-            if len(self._ground_truth_frames) > GROUND_TRUTH_FRAMES:
-                self._ground_truth_frames.popitem(last=False)
-        else:
-            self._ground_truth_frames.move_to_end(key)
-        return frame
+        return _kept(self._ground_truth_frames, pose, GROUND_TRUTH_FRAMES, lambda: self.sensor.truth(pose))
 
     def integrate(self, rays) -> float:
         start = time.perf_counter()
@@ -175,3 +158,17 @@ class World:
 
     def close(self) -> None:
         self.sensor.close()
+
+
+def _kept(cache: OrderedDict, pose, size: int, make):
+    """``cache[pose]``, made by ``make()`` when missing; the ``size`` most recently used are kept."""
+    key = pose.as_array().tobytes()
+    value = cache.get(key)
+    if value is None:
+        value = make()
+        cache[key] = value
+        if len(cache) > size:
+            cache.popitem(last=False)
+    else:
+        cache.move_to_end(key)
+    return value

@@ -234,6 +234,18 @@ def save_checkpoint(path, model: ScoreNet, meta: CheckpointMeta) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def load_tagged(path: Path, expected_format: str, label: str, what: str, hint: str = "") -> dict:
+    """A torch file written with ``{"format": expected_format, ...}``: unreadable, truncated or of
+    another format -> one L2SError line starting with ``label`` (``hint`` ends it)."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:
+        raise L2SError(f"{label}: unreadable or truncated ({type(error).__name__}){hint}") from None
+    if not isinstance(payload, dict) or payload.get("format") != expected_format:
+        raise L2SError(f"{label}: not {what}{hint}")
+    return payload
+
+
 def load_checkpoint(path, device="cpu") -> tuple[ScoreNet, CheckpointMeta]:
     """Load a checkpoint into a ``ScoreNet`` in eval mode on ``device``.
 
@@ -242,12 +254,7 @@ def load_checkpoint(path, device="cpu") -> tuple[ScoreNet, CheckpointMeta]:
     path = Path(path)
     if not path.is_file():
         raise L2SError(f"checkpoint {path}: no such file")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:
-        raise L2SError(f"checkpoint {path}: unreadable or truncated ({type(error).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise L2SError(f"checkpoint {path}: not an l2s ScoreNet checkpoint")
+    payload = load_tagged(path, CHECKPOINT_FORMAT, f"checkpoint {path}", "an l2s ScoreNet checkpoint")
     if payload.get("version") != CHECKPOINT_VERSION:
         raise L2SError(f"checkpoint {path}: format version {payload.get('version')}, expected {CHECKPOINT_VERSION}")
     try:

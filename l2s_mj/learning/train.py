@@ -29,7 +29,7 @@ from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
 from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_datasets, cities_command, cities_run
 from l2s_mj.learning.dataset import ShardedDataset, episode_key
-from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, save_checkpoint
+from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, load_tagged, save_checkpoint
 
 STATE_FORMAT = "l2s-train-state"
 
@@ -347,12 +347,8 @@ def _save_state(path, model, optimiser, meta, config, epoch, history, best_val, 
 
 
 def _load_state(path: Path, meta: CheckpointMeta, config: TrainConfig) -> dict:
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:
-        raise L2SError(f"train: resume state {path} is unreadable ({type(error).__name__}); delete it to start over") from None
-    if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
-        raise L2SError(f"train: {path} is not a training state file")
+    state = load_tagged(path, STATE_FORMAT, f"train: resume state {path}", "a training state file",
+                        "; delete it to start over")
     saved = state["meta"]
     if saved["manifest_hash"] != meta.manifest_hash:
         raise L2SError(f"train: {path} was trained on another dataset (manifest hash differs); use --fresh")
