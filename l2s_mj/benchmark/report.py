@@ -244,7 +244,7 @@ def _beyond_section(results: dict) -> list[str]:
         return []
     lines = ["", "## Beyond greedy: travel, motion modes and lookahead", "",
              "Each move's length is the shortest free path through space the map knew to be free at the time "
-             "(`l2s_mj/planning/travel.py`); path collisions count the moves to a collision-free pose along which the rig box "
+             "(`l2s_mj/planning/travel.py`); path collisions count the moves between collision-free poses along which the rig box "
              "touches the scene's collision hulls (MuJoCo contacts, the test of the poses, sampled every half voxel); "
              "pose collisions count the poses in contact (the paper's candidate rule, the same in every mode). AUC per 100 m = coverage AUC / (path length / 100 m). Mean [95 % CI] (n).",
              "", "| scene | utility | planner/motion | coverage AUC | final | path (m) | AUC per 100 m | step (s) | "

@@ -193,7 +193,8 @@ class Explorer:
         collided = self.world.rig.contacts(pose) > 0
         travel_start = time.perf_counter()
         travel = self._travel(entry, pose)
-        if travel.reachable and len(travel.points) > 1 and not collided \
+        between_free_poses = not collided and (self.t - 1) not in self.collision_steps
+        if travel.reachable and len(travel.points) > 1 and between_free_poses \
                 and self.world.path_collides(travel.points, float(pose[3])):
             self.path_collision_steps.append(self.t)
         self._pending["select"] += time.perf_counter() - travel_start

@@ -17,8 +17,9 @@ TRACE_VERSION = 3
 class Trace:
     """A finished episode: per step t = 0..T the pose, ObsSurf(M_t), candidate count, phase times,
     and the move that reached the pose (free-path length, NaN where no free path was known, and yaw
-    turn; 0 at t = 0). ``path_collision_steps``: moves to a collision-free pose whose path touched
-    a collision hull (a pose in collision is in ``collision_steps``). Version 3 added the moves; a
+    turn; 0 at t = 0). ``path_collision_steps``: moves between two collision-free poses whose path
+    touched a collision hull (a move from or to a pose in collision is that pose's collision, in
+    ``collision_steps``). Version 3 added the moves; a
     version 2 trace reads with NaN lengths."""
 
     scene: str
