@@ -40,6 +40,8 @@ def test_resume_skips_finished_episodes(tiny_run):
     again = run_benchmark(config, out, workers=1, show_progress=False)
     assert again["episodes_run"] == 0
     assert again["efficiency"] == first["efficiency"]
+    header = (out / "report.md").read_text().splitlines()[2]
+    assert "for 0 of 6 episodes; the episodes' own times add up to" in header  # not the resumed run's 0 s
 
 
 def test_changing_the_config_reruns_only_what_it_changes(tiny_run, tmp_path):

@@ -78,7 +78,7 @@ def render_report(results: dict) -> str:
              f"of {config['steps']} steps, camera {config['width']}x{config['height']}, seed {config['seed']}, "
              f"starts from the {config.get('starts', 'uniform')} policy; "
              f"wall time {results['wall_time_s']:.0f} s on {results['machine']['cores']} cores "
-             f"({results['machine']['cpu']}), commit {results['git_commit']}.", ""]
+             f"({results['machine']['cpu']}){_episode_time(results)}, commit {results['git_commit']}.", ""]
     lines += ["## Table 1: Spearman's rho of predicted vs oracle scores", ""]
     if results["spearman"]:
         if config.get("spearman_episodes"):
@@ -147,6 +147,16 @@ def render_report(results: dict) -> str:
     lines += ["", "## Comparison with the paper", ""] + _discussion(results) + [""]
     lines += ["Plots: `obs_surf_<scene>.png` (observed surface vs step, std bands), `efficiency.png`."]
     return "\n".join(lines) + "\n"
+
+
+def _episode_time(results: dict) -> str:
+    """How many episodes this run ran, and their own seconds summed over every run that made them
+    (a resumed run's wall time covers only what it ran)."""
+    seconds = [episode.get("wall_seconds") for episode in results["episodes"]]
+    total = f" for {results['episodes_run']} of {results['episodes_total']} episodes"
+    if seconds and None not in seconds:
+        total += f"; the episodes' own times add up to {sum(seconds):.0f} s"
+    return total
 
 
 def _noise_cell(cell: dict) -> str:

@@ -84,6 +84,7 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         "phase_times": {phase: float(sum(times) / max(len(times), 1)) for phase, times in trace.phase_times.items()},
         "collisions": int(trace.collisions),
         "lazy_savings": int(trace.lazy_savings),
+        "wall_seconds": float(trace.wall_seconds),
         "wrongly_occupied": trace.wrongly_occupied,
         "travel_m": [None if np.isnan(v) else float(v) for v in trace.travel_m],
         "path_collisions": len(trace.path_collision_steps),
