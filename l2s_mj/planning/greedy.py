@@ -149,8 +149,8 @@ class GreedySelector:
                 self._evaluate(candidates, unscored, step)
         while len(pool):
             weights, known = self.motion.weight_bounds(candidates, pool)
-            order = np.argsort(-weighted(candidates.score[pool], weights), kind="stable")
-            leaders = order[:count]
+            values = weighted(candidates.score[pool], weights)
+            leaders = [int(np.argmax(values))] if count == 1 else np.argsort(-values, kind="stable")[:count]
             pending = [i for i in leaders if not known[i] or candidates.scored_at[pool[i]] != step]
             if not pending:
                 return pool[leaders], pool
@@ -162,6 +162,7 @@ class GreedySelector:
             if self.rescore_batch == 1:
                 self._evaluate(candidates, pool[[lead]], step)
                 continue
-            stale = order[candidates.scored_at[pool[order]] != step]
+            stale = np.flatnonzero(candidates.scored_at[pool] != step)
+            stale = stale[np.argsort(-values[stale], kind="stable")]
             self._evaluate(candidates, pool[stale[:self.rescore_batch]], step)
         return pool, pool

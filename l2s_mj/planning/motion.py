@@ -81,15 +81,14 @@ class TravelWeightedMotion(Motion):
     def weight_bounds(self, candidates, entries):
         if self.origin is None:  # the start: nothing to travel from
             return super().weight_bounds(candidates, entries)
-        bounds = np.ones(len(entries))
+        bounds = self._weight_bound(lower_bound_cost_m(self.origin, candidates.poses(entries)))
         known = np.zeros(len(entries), dtype=bool)
-        for i, entry in enumerate(entries):
-            travel = self._travel.get(int(entry))
-            if travel is not None:
-                bounds[i], known[i] = self._weight_of(travel), True
-        missing = ~known
-        if np.any(missing):
-            bounds[missing] = self._weight_bound(lower_bound_cost_m(self.origin, candidates.poses(entries[missing])))
+        if self._travel:  # the few candidates whose path was searched this selection (entries are sorted)
+            searched = np.fromiter(self._travel, dtype=np.int64, count=len(self._travel))
+            positions = np.minimum(np.searchsorted(entries, searched), len(entries) - 1)
+            here = entries[positions] == searched
+            known[positions[here]] = True
+            bounds[positions[here]] = [self._weight_of(self._travel[int(e)]) for e in searched[here]]
         return bounds, known
 
     def weight(self, candidates, entry):

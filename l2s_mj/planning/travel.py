@@ -7,8 +7,8 @@ swept along the segment; unknown space blocks like occupied space), and the goal
 lie on the lattice, is reached by the same test from any lattice point within two cells of it. At
 start and goal (candidate poses, accepted with the rig box ``box_m``) the box is the rig's; at the
 lattice points in between it is widened by ``PATH_MARGIN_M`` on every side: a ray grazing a
-surface can clear a voxel the surface still cuts, and without the margin 3 of 256 moves in the
-``beyond`` benchmark touched a collision hull by up to 6 cm. A* with the straight-line heuristic finds the shortest such path, first in a window
+surface can clear a voxel the surface still cuts (without the margin, a 2.5 m descent between two
+collision-free poses in the ``beyond`` benchmark grazed a collision hull by 6 cm). A* with the straight-line heuristic finds the shortest such path, first in a window
 around start and goal, then, when that fails, over the whole grid.
 
 A path's cost in metres adds the yaw turn at the stated turn rate: a turn of ``d`` degrees costs
