@@ -71,7 +71,8 @@ def home(tmp_path, monkeypatch):
     configs.mkdir()
     bad_values = {"negative_seed": {"seed": -3}, "word_episodes": {"episodes": "two"}, "number_scenes": {"scenes": 5},
                   "fractional_steps": {"steps": 2.5}, "huge_steps": {"steps": 10**9}, "bool_width": {"width": True},
-                  "slash_name": {"name": "../up"}, "steps6": {"steps": 6}}
+                  "slash_name": {"name": "../up"}, "steps6": {"steps": 6}, "half_dtype": {"inference_dtype": "half"},
+                  "number_dtype": {"inference_dtype": 16}}
     for name, values in {"tiny": {}, **bad_values}.items():
         (configs / f"{name}.toml").write_text(toml_text(dict(TINY_BENCH, **values)))
     monkeypatch.chdir(root / "work")
@@ -132,6 +133,18 @@ CASES = [
     ("bench negative steps override", ["bench", "--config", "{home}/configs/tiny.toml", "--steps", "-1"], "steps must be between 1"),
     ("bench into the user's folder", ["bench", "--config", "{home}/configs/tiny.toml", "--out", "{home}/user"],
      "not the output of an earlier l2s bench"),
+    ("bench unknown inference dtype", ["bench", "--config", "{home}/configs/half_dtype.toml"],
+     "inference_dtype: inference dtype 'half': unknown (choose from auto, float32, bfloat16)"),
+    ("bench inference dtype as a number", ["bench", "--config", "{home}/configs/number_dtype.toml"],
+     "inference dtype 16: unknown"),
+    ("bench unknown inference dtype override", ["bench", "--config", "{home}/configs/tiny.toml", "--inference-dtype",
+                                                "fp16"], "inference dtype 'fp16': unknown"),
+    ("explore unknown inference dtype", [*EXPLORE, "--inference-dtype", "int8", "--out", "{home}/new"],
+     "episode: inference dtype 'int8': unknown"),
+    ("datagen unknown inference dtype", [*DATAGEN, "--inference-dtype", "int8", "--out", "{home}/new"],
+     "datagen: --inference-dtype: inference dtype 'int8': unknown"),
+    ("eval-model unknown inference dtype", ["eval-model", str(DEFAULT_CHECKPOINT), "--data", "{home}/data",
+                                            "--inference-dtype", "half"], "inference dtype 'half': unknown"),
     ("bench zero workers", ["bench", "--config", "{home}/configs/tiny.toml", "--workers", "0"], "--workers must be between"),
     ("eval-model unwritable --json", ["eval-model", str(DEFAULT_CHECKPOINT), "--data", "{home}/data",
                                       "--json", "/proc/x/rows.json"], "--json /proc/x/rows.json"),
@@ -162,6 +175,21 @@ def test_bad_input_is_one_line_exit_2_and_touches_nothing(argv, message, home, c
     assert len(stderr.strip().splitlines()) == 1, stderr
     assert message in stderr
     assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("argv", [["bench", "--config", "{home}/configs/tiny.toml"], [*EXPLORE, "--out", "{home}/new"],
+                                  [*DATAGEN, "--out", "{home}/new"],
+                                  ["eval-model", str(DEFAULT_CHECKPOINT), "--data", "{home}/data"]],
+                         ids=["bench", "explore", "datagen", "eval-model"])
+def test_bfloat16_on_a_cpu_without_it_is_one_line_exit_2(argv, home, monkeypatch, capsys):
+    from l2s_mj.utilities import learned
+
+    monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: False)
+    before = snapshot(home)
+    code, stderr = run_cli([arg.format(home=home) for arg in argv] + ["--inference-dtype", "bfloat16"], capsys)
+    assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    assert "inference dtype bfloat16: this CPU has no native bfloat16" in stderr
+    assert snapshot(home) == before
 
 
 def test_forced_explore_keeps_the_users_files_and_reruns_replace_only_its_own(home, capsys):

@@ -90,6 +90,24 @@ def test_a_new_learned_checkpoint_invalidates_only_learned_episodes(tmp_path):
     assert oracle.key(config_a) == oracle.key(config_b)
 
 
+def test_the_resolved_inference_dtype_keys_learned_episodes_only(monkeypatch):
+    from l2s_mj.benchmark.jobs import EpisodeJob
+    from l2s_mj.utilities import learned
+
+    raw = {"name": "x", "scenes": ["default"], "utilities": ["oracle", "learned"]}
+    learned_job, oracle = EpisodeJob("default", "learned", 0), EpisodeJob("default", "oracle", 0)
+    monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: True)
+    auto, float32, bfloat16 = (parse_config(dict(raw, **pin)) for pin in
+                               ({}, {"inference_dtype": "float32"}, {"inference_dtype": "bfloat16"}))
+    assert learned_job.key(auto) == learned_job.key(bfloat16) != learned_job.key(float32)
+    assert oracle.key(auto) == oracle.key(float32) == oracle.key(bfloat16)
+    float32_key = learned_job.key(float32)
+    monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: False)
+    assert learned_job.key(parse_config(dict(raw))) == float32_key
+    with pytest.raises(L2SError, match="no native bfloat16"):
+        learned_job.key(bfloat16)
+
+
 def _covering(utility, start, curve, surface=100, plateaus=()):
     return {"scene": "s", "utility": utility, "noise": "none", "start_index": start, "efficiency": float(sum(curve)),
             "obs_surf": list(curve), "surface_voxels": surface, "plateau_steps": list(plateaus), "collisions": 0,

@@ -6,8 +6,11 @@ import pytest
 
 from l2s_mj.benchmark import run_benchmark
 from l2s_mj.benchmark.config import parse_config
-from l2s_mj.benchmark.jobs import plan_jobs
+from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs
+from l2s_mj.benchmark.runner import _claim_settings
 from l2s_mj.errors import L2SError
+from l2s_mj.utilities import learned
+from l2s_mj.utilities.learned import BFLOAT16, FLOAT32, resolve_inference_dtype
 
 TINY = {"name": "tiny", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2, "steps": 3,
         "width": 80, "height": 60, "noise_levels": ["medium"], "noise_utilities": ["frontier"], "rerun": True}
@@ -58,7 +61,7 @@ def test_results_folder_of_another_config_is_refused(tiny_run):
         run_benchmark(parse_config(dict(TINY, name="other")), out, show_progress=False)
 
 
-def test_learned_run_generates_heldout_sets_for_table_1(tmp_path):
+def test_learned_run_generates_heldout_sets_for_table_1(tmp_path, monkeypatch):
     raw = dict(TINY, utilities=["oracle", "learned"], episodes=1, noise_levels=[], noise_utilities=[], rerun=False,
                spearman_episodes=2)
     out = tmp_path / "learned"
@@ -67,8 +70,18 @@ def test_learned_run_generates_heldout_sets_for_table_1(tmp_path):
     assert row["name"] == "default" and row["samples"] > 0 and -1.0 <= row["spearman"] <= 1.0
     assert len(list((out / "heldout").glob("default-*/shards/*.h5"))) == 2
     assert "Held-out sets: 2 oracle-driven episodes" in (out / "report.md").read_text()
+    dtype = resolve_inference_dtype("auto")  # the run records the precision it resolved on this machine
+    assert results["config"]["inference_dtype"] == dtype and f"learned utility in {dtype};" in (out / "report.md").read_text()
+    by_utility = {episode["utility"]: episode for episode in results["episodes"]}
+    assert by_utility["learned"]["inference_dtype"] == dtype and by_utility["oracle"]["inference_dtype"] is None
+    trace = json.loads((EpisodeJob("default", "learned", 0).folder(out) / "trace.json").read_text())
+    assert trace["inference_dtype"] == dtype and trace["config"]["inference_dtype"] == dtype
     again = run_benchmark(parse_config(raw), out, workers=2, show_progress=False)
     assert again["episodes_run"] == 0 and again["spearman"] == results["spearman"]
+    other = FLOAT32 if dtype == BFLOAT16 else BFLOAT16
+    monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: True)  # a folder of one precision refuses the other
+    with pytest.raises(L2SError, match=f"inference_dtype '{dtype}' -> '{other}'"):
+        _claim_settings(parse_config(dict(raw, inference_dtype=other)), out)
 
 
 def test_local_ray_gives_the_same_numbers(tiny_run, tmp_path):

@@ -117,15 +117,17 @@ def test_folded_batchnorm_gives_the_same_scores():
     assert model.folded().parameter_count() < model.parameter_count()
 
 
-def test_default_inference_precision_follows_the_one_switch(monkeypatch):
+def test_default_inference_precision_is_bfloat16_only_on_a_cpu_with_it(monkeypatch):
     from l2s_mj.utilities import learned
 
     monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: True)
-    monkeypatch.setattr(learned, "BFLOAT16_WHERE_SUPPORTED", False)
-    assert learned.LearnedUtility().inference_dtype == "float32"
-    monkeypatch.setattr(learned, "BFLOAT16_WHERE_SUPPORTED", True)
     assert learned.LearnedUtility().inference_dtype == "bfloat16"
-    assert learned.LearnedUtility(bfloat16=False).inference_dtype == "float32"
-    assert learned.default_bfloat16("cuda") is False
+    assert learned.LearnedUtility(inference_dtype="float32").inference_dtype == "float32"
+    assert learned.resolve_inference_dtype(None, "cuda") == "float32"
     monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: False)
     assert learned.LearnedUtility().inference_dtype == "float32"
+    assert learned.resolve_inference_dtype("auto") == "float32"
+    with pytest.raises(L2SError, match="no native bfloat16"):
+        learned.LearnedUtility(inference_dtype="bfloat16")
+    with pytest.raises(L2SError, match=r"'fp16': unknown \(choose from auto, float32, bfloat16\)"):
+        learned.LearnedUtility(inference_dtype="fp16")

@@ -71,10 +71,12 @@ def observed_map():
     return voxel_map
 
 
-def test_learned_scores_are_the_denormalised_network_output(tmp_path):
+def test_learned_scores_are_the_denormalised_network_output(tmp_path, monkeypatch):
+    from l2s_mj.utilities import learned
+
     model = tiny_checkpoint(tmp_path / "tiny.pt")
     voxel_map = observed_map()
-    utility = make_utility("learned", checkpoint=tmp_path / "tiny.pt", device="cpu")
+    utility = make_utility("learned", checkpoint=tmp_path / "tiny.pt", device="cpu", inference_dtype="float32")
     scores = utility.score(voxel_map, POSES)
     with torch.inference_mode():
         expected = model(multiscale_input(voxel_map, POSES)).numpy() * 2.0 + 10.0
@@ -83,7 +85,8 @@ def test_learned_scores_are_the_denormalised_network_output(tmp_path):
     one_by_one = np.concatenate([utility.score(voxel_map, p[None]) for p in POSES])
     np.testing.assert_allclose(scores, one_by_one, rtol=1e-6)  # float32 convolutions vary with the batch size
     np.testing.assert_array_equal(scores, utility.score(voxel_map, POSES))
-    fast = make_utility("learned", checkpoint=tmp_path / "tiny.pt", bfloat16=True).score(voxel_map, POSES)
+    monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: True)  # emulated where the CPU lacks it
+    fast = make_utility("learned", checkpoint=tmp_path / "tiny.pt", inference_dtype="bfloat16").score(voxel_map, POSES)
     np.testing.assert_allclose(fast, expected, rtol=0.05, atol=0.1 * float(np.abs(expected).max()))
 
 
@@ -91,7 +94,7 @@ def test_learned_uses_the_checkpoints_input_layout(tmp_path):
     shifted = MultiScaleConfig(forward_shift=0.375)
     model = tiny_checkpoint(tmp_path / "shifted.pt", layout=multiscale_layout(shifted, 0.4))
     voxel_map = observed_map()
-    scores = make_utility("learned", checkpoint=tmp_path / "shifted.pt").score(voxel_map, POSES)
+    scores = make_utility("learned", checkpoint=tmp_path / "shifted.pt", inference_dtype="float32").score(voxel_map, POSES)
     with torch.inference_mode():
         expected = model(multiscale_input(voxel_map, POSES, shifted)).numpy() * 2.0 + 10.0
     np.testing.assert_allclose(scores, expected, rtol=1e-5, atol=1e-5)

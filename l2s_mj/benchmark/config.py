@@ -15,6 +15,7 @@ from l2s_mj.geometry import CameraSpec
 from l2s_mj.planning.motion import DEFAULT_TRAVEL_LAMBDA
 from l2s_mj.planning.registry import DEFAULT_LOOKAHEAD_BEAM, DEFAULT_LOOKAHEAD_BUDGET, DEFAULT_LOOKAHEAD_DEPTH
 from l2s_mj.starts import DEFAULT_START_POLICY, START_POLICIES
+from l2s_mj.utilities.learned import AUTO, resolve_inference_dtype
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
@@ -52,6 +53,7 @@ class BenchConfig:
     lookahead_depth: int = DEFAULT_LOOKAHEAD_DEPTH
     lookahead_beam: int = DEFAULT_LOOKAHEAD_BEAM
     lookahead_budget: int = DEFAULT_LOOKAHEAD_BUDGET
+    inference_dtype: str = AUTO  # the learned utility's precision (utilities.learned.INFERENCE_DTYPE_CHOICES)
 
     @property
     def variant_runs(self) -> tuple[str, ...]:
@@ -136,6 +138,12 @@ def _check_value(key: str, value, what: str):
         return check_bool(value, what)
     if key == "checkpoint":
         return check_str(value, what)
+    if key == "inference_dtype":
+        try:
+            resolve_inference_dtype(value)
+        except L2SError as error:
+            raise L2SError(f"{what}: {error}") from None
+        return value
     raise L2SError(f"{what}: no check for this key")
 
 
@@ -164,7 +172,14 @@ def number_settings(config: BenchConfig) -> dict:
         settings["checkpoint"] = None
     if config.variants:
         settings.update({key: getattr(config, key) for key in VARIANT_SETTINGS})
+    settings["inference_dtype"] = resolve_inference_dtype(config.inference_dtype) if LEARNED in config.utilities else None
     return settings
+
+
+def resolved(config: BenchConfig) -> BenchConfig:
+    """``config`` with its inference dtype resolved on this machine (auto -> float32 or bfloat16), so that
+    every episode, its key and the results name the one precision the run used."""
+    return dataclasses.replace(config, inference_dtype=resolve_inference_dtype(config.inference_dtype))
 
 
 def settings_digest(settings: dict) -> str:

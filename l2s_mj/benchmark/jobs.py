@@ -13,6 +13,7 @@ from l2s_mj.benchmark.config import DEFAULT_VARIANT, VARIANT_SETTINGS, BenchConf
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
 from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.starts import MANIFEST
+from l2s_mj.utilities.learned import FLOAT32, resolve_inference_dtype
 from l2s_mj.utilities.registry import LEARNED, UTILITIES
 
 EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "starts")
@@ -45,6 +46,9 @@ class EpisodeJob:
             settings["start_manifest_sha256"] = manifest_digest(self.scene)
         if self.utility == LEARNED:
             settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
+            dtype = resolve_inference_dtype(config.inference_dtype)
+            if dtype != FLOAT32:  # only then: float32 episodes keep the keys they had before the setting
+                settings["inference_dtype"] = dtype
         if self.utility not in UTILITIES:  # a plugin: a change to its module file reruns its episodes
             settings["utility_module_sha256"] = utility_provenance(self.utility)["module_sha256"]
         job = asdict(self)

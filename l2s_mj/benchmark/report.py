@@ -11,6 +11,7 @@ from pathlib import Path
 from l2s_mj.benchmark import aggregate
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
+from l2s_mj.utilities.learned import BFLOAT16, DEFAULT_CHECKPOINT, FLOAT32, resolve_inference_dtype
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
 PAPER_NORMALISED = {"frontier": "0.09-0.57", "average_entropy": "0.26-0.50", "proximity_count": "0.23-0.60",
@@ -50,14 +51,17 @@ def _environment() -> dict:
 
 
 def _spearman(config: BenchConfig, heldout: list[Path]) -> list[dict]:
-    """Table 1: the learned checkpoint's Spearman's rho on ``spearman_data`` and the generated held-out sets."""
+    """Table 1: the learned checkpoint's Spearman's rho on ``spearman_data`` and the generated held-out sets,
+    in the run's inference dtype."""
     datasets = list(config.spearman_data) + [str(folder) for folder in heldout]
     if not datasets:
         return []
-    from l2s_mj.learning.evaluate import evaluate_checkpoint
-    from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
+    import torch
 
-    result = evaluate_checkpoint(config.checkpoint or DEFAULT_CHECKPOINT, datasets)
+    from l2s_mj.learning.evaluate import evaluate_checkpoint
+
+    dtype = torch.bfloat16 if resolve_inference_dtype(config.inference_dtype) == BFLOAT16 else None
+    result = evaluate_checkpoint(config.checkpoint or DEFAULT_CHECKPOINT, datasets, autocast_dtype=dtype)
     return [row for row in result["rows"] if row["samples"]]
 
 
@@ -76,7 +80,8 @@ def render_report(results: dict) -> str:
     lines = [f"# Benchmark `{config['name']}`", "",
              f"{len(config['scenes'])} scenes x {len(config['utilities'])} utilities x {config['episodes']} episodes "
              f"of {config['steps']} steps, camera {config['width']}x{config['height']}, seed {config['seed']}, "
-             f"starts from the {config.get('starts', 'uniform')} policy; "
+             f"starts from the {config.get('starts', 'uniform')} policy, learned utility in "
+             f"{inference_dtype(results)}; "
              f"wall time {results['wall_time_s']:.0f} s on {results['machine']['cores']} cores "
              f"({results['machine']['cpu']}){_episode_time(results)}, commit {results['git_commit']}.", ""]
     lines += ["## Table 1: Spearman's rho of predicted vs oracle scores", ""]
@@ -147,6 +152,11 @@ def render_report(results: dict) -> str:
     lines += ["", "## Comparison with the paper", ""] + _discussion(results) + [""]
     lines += ["Plots: `obs_surf_<scene>.png` (observed surface vs step, std bands), `efficiency.png`."]
     return "\n".join(lines) + "\n"
+
+
+def inference_dtype(results: dict) -> str:
+    """The learned utility's precision in a run (results written before the setting ran float32)."""
+    return results["config"].get("inference_dtype", FLOAT32)
 
 
 def _episode_time(results: dict) -> str:

@@ -14,6 +14,7 @@ from l2s_mj.benchmark.config import (
     NUMBER_SETTINGS,
     BenchConfig,
     number_settings,
+    resolved,
     settings_difference,
     settings_digest,
     split_variant,
@@ -66,6 +67,7 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         mask_dynamic=config.mask_dynamic,
         planner=planner, motion=motion, travel_lambda=config.travel_lambda, lookahead_depth=config.lookahead_depth,
         lookahead_beam=config.lookahead_beam, lookahead_budget=config.lookahead_budget,
+        inference_dtype=config.inference_dtype,
     )
     identity = {"key": job.key(config), "scene": job.scene, "utility": job.utility, "noise": job.noise,
                 "variant": job.variant,
@@ -91,6 +93,7 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         "unreachable_steps": len(trace.lazy.get("unreachable_steps", [])),
         "fallback_steps": len(trace.lazy.get("fallback_steps", [])),
         "budget_steps": len(trace.lazy.get("budget_steps", [])),
+        "inference_dtype": trace.inference_dtype,
     }
     if job.noise != NOISE_FREE:
         result["replay_efficiency"] = float(replay_efficiency(trace))
@@ -160,9 +163,11 @@ def run_benchmark(
     """Run every job of ``config`` not already finished in ``out_dir``; write and return the results.
 
     ``out_dir`` must be missing, empty or this config's results folder (``force``: any folder; its
-    files are kept); the number-changing settings of its results must be the config's.
+    files are kept); the number-changing settings of its results must be the config's. The run uses
+    (and records) the inference dtype resolved on this machine.
     """
     out_dir = Path(out_dir)
+    config = resolved(config)
     with output_dir(out_dir, "bench", force=force, recognise=_is_bench_output, temp_names=OUTPUT_FILES):
         _claim_settings(config, out_dir)
         return _run(config, out_dir, workers, ray_address, show_progress)

@@ -19,6 +19,8 @@ def register(subparsers) -> None:
     parser.add_argument("--episodes", type=int, help="override the config's episodes per scene")
     parser.add_argument("--steps", type=int, help="override the config's steps per episode")
     parser.add_argument("--checkpoint", help="learned utility checkpoint (default: the shipped one)")
+    parser.add_argument("--inference-dtype", help="override the config's inference_dtype (auto, float32 or bfloat16: "
+                        "the learned utility's precision)")
     parser.add_argument("--json", action="store_true", help="print the tables as JSON instead of a summary")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
@@ -31,7 +33,8 @@ def run(args) -> int:
     from l2s_mj.benchmark.report import summary_table
     from l2s_mj.errors import L2SError
 
-    config = load_config(args.config, episodes=args.episodes, steps=args.steps, checkpoint=args.checkpoint)
+    config = load_config(args.config, episodes=args.episodes, steps=args.steps, checkpoint=args.checkpoint,
+                         inference_dtype=args.inference_dtype)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if not 1 <= workers <= MAX_WORKERS:
         raise L2SError(f"--workers must be between 1 and {MAX_WORKERS}, got {workers}")

@@ -36,6 +36,8 @@ def register(subparsers) -> None:
     explore.add_argument("--no-mesh", action="store_true", help="leave the scene mesh out of run.rrd")
     explore.add_argument("--checkpoint", default=None, help="weights of the learned utility")
     explore.add_argument("--device", default="cpu", help="torch device of the learned utility (default cpu)")
+    explore.add_argument("--inference-dtype", default="auto", help="the learned utility's precision: auto (default: "
+                         "bfloat16 on a CPU with AMX or AVX512-BF16, else float32), float32 or bfloat16")
     add_planner_arguments(explore)
     explore.set_defaults(func=explore_command)
 
@@ -72,6 +74,7 @@ def explore_command(args) -> int:
         scene=args.scene, utility=args.utility, steps=args.steps, seed=args.seed, noise=args.noise,
         camera=CameraSpec(args.width, args.height, args.hfov), lazy=not args.no_lazy,
         rerun_every=args.rerun_every, checkpoint=args.checkpoint, device=args.device,
+        inference_dtype=args.inference_dtype,
         start_index=args.start_index, rerun_mesh=not args.no_mesh, rerun_oracle=args.log_oracle,
         **({"starts": args.starts} if args.starts else {}), **planner_options(args),
     )
@@ -87,6 +90,7 @@ def explore_command(args) -> int:
         "efficiency": trace.efficiency, "final_obs_surf": float(trace.obs_surf[-1]),
         "collisions": trace.collisions, "lazy": trace.lazy, "planner": config.planner, "motion": config.motion,
         "path_length_m": trace.path_length_m, "path_collisions": len(trace.path_collision_steps),
+        "inference_dtype": trace.inference_dtype,
         "mean_step_seconds": {phase: sum(v) / max(len(v), 1) for phase, v in trace.phase_times.items()},
         "trace": str(out / "trace.json"), "rerun": str(out / "run.rrd"),
     }, indent=1))

@@ -34,6 +34,8 @@ def register(subparsers) -> None:
     datagen.add_argument("--policy", help="utility that drives the episodes: oracle (default) "
                          "(the paper's) or learned (DAgger-style on-policy states; needs --checkpoint)")
     datagen.add_argument("--checkpoint", default=None, help="weights of the learned policy")
+    datagen.add_argument("--inference-dtype", help="the learned policy's precision: auto (default: bfloat16 on a CPU "
+                         "with AMX or AVX512-BF16, else float32), float32 or bfloat16")
     datagen.add_argument("--starts",
                          help="start policy: informative (default; each episode's seed draws its start) or uniform")
     datagen.add_argument("--input-forward-shift", type=float,
@@ -84,9 +86,8 @@ def register(subparsers) -> None:
     evaluate.add_argument("--json", default=None, help="write the results JSON here")
     evaluate.add_argument("--markdown", default=None, help="write the Table-1 style markdown table here")
     evaluate.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
-    precision = evaluate.add_mutually_exclusive_group()
-    precision.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the forward pass")
-    precision.add_argument("--float32", action="store_true", help="float32 forward pass")
+    evaluate.add_argument("--inference-dtype", default="auto", help="precision of the forward pass: auto (default: "
+                          "bfloat16 on a CPU with AMX or AVX512-BF16, else float32), float32 or bfloat16")
     evaluate.set_defaults(func=run_eval_command)
 
 
@@ -103,7 +104,8 @@ def run_datagen_command(args) -> int:
                            ray_bin_statistic=args.ray_bin_statistic, checkpoint=args.checkpoint,
                            planner=changed_planner_options(args),
                            **_given(args, steps="steps", seed="seed", policy="policy", starts="starts",
-                                    forward_shift="input_forward_shift"))
+                                    forward_shift="input_forward_shift",
+                                    inference_dtype="inference_dtype"))
     result = run_datagen(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                          force=args.force)
     print(json.dumps({
@@ -161,13 +163,13 @@ def run_eval_command(args) -> int:
     import torch
 
     from l2s_mj.learning.evaluate import check_report_paths, evaluate_checkpoint, markdown_table, write_report
-    from l2s_mj.utilities.learned import default_bfloat16
+    from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
 
     device = _check_device(args.device)
     check_report_paths(args.json, args.markdown)
-    bfloat16 = args.bf16 or (not args.float32 and default_bfloat16(device))
+    dtype = resolve_inference_dtype(args.inference_dtype, device)
     result = evaluate_checkpoint(args.checkpoint, args.data, device=device,
-                                 autocast_dtype=torch.bfloat16 if bfloat16 else None)
+                                 autocast_dtype=torch.bfloat16 if dtype == BFLOAT16 else None)
     write_report(result, args.json, args.markdown)
     sys.stdout.write(markdown_table(result))
     print(json.dumps(result))

@@ -54,6 +54,12 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
     for name in ("lookahead_depth", "lookahead_beam", "lookahead_budget"):
         setattr(config, name, check_int(getattr(config, name), f"episode: {name}", 1))
     config.device = check_str(config.device, "episode: device", max_length=100)
+    from l2s_mj.utilities.learned import resolve_inference_dtype
+
+    try:
+        resolve_inference_dtype(config.inference_dtype, config.device)
+    except L2SError as error:
+        raise L2SError(f"episode: {error}") from None
     config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
     config.mask_dynamic = check_bool(config.mask_dynamic, "episode: mask_dynamic")
     from l2s_mj.scenes.actors import ActorSettings
@@ -95,6 +101,7 @@ class EpisodeConfig:
     rerun_every: int = 1  # log the map at most every k steps (1: whenever it changes)
     checkpoint: str | None = None
     device: str = "cpu"
+    inference_dtype: str = "auto"  # the learned utility's precision: auto, float32 or bfloat16 (utilities.learned)
     start_index: int = 0
     starts: str = DEFAULT_START_POLICY  # start policy: "manifest", "informative" or "uniform" (l2s_mj.starts)
     clear_box_m: float = 6.0

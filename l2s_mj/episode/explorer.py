@@ -91,6 +91,7 @@ class Explorer:
             "ray_source": self.world.ground_truth_rays,
             "stride": self.config.utility_stride,
             "device": self.config.device,
+            "inference_dtype": self.config.inference_dtype,
             "seed": self.config.seed,
         } | ({"checkpoint": self.config.checkpoint} if self.config.checkpoint else {})
 
@@ -240,6 +241,7 @@ class Explorer:
             path_collision_steps=list(self.path_collision_steps),
             surface_voxels=len(self.world.surface_flat), wall_seconds=time.perf_counter() - self.wall_start,
             wrongly_occupied=self.world.wrongly_occupied(),
+            inference_dtype=getattr(self.utility, "inference_dtype", None),
         )
 
     def _planner_stats(self) -> dict:

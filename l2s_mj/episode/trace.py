@@ -41,6 +41,7 @@ class Trace:
     path_collision_steps: list = field(default_factory=list)
     wall_seconds: float = 0.0
     wrongly_occupied: dict | None = None  # map voxels occupied where the ground truth is free (World.wrongly_occupied)
+    inference_dtype: str | None = None  # the precision the utility scored in (the learned one's; None: not a network)
 
     def __post_init__(self):
         steps = len(self.poses)
@@ -100,6 +101,7 @@ class Trace:
             "path_collision_steps": list(self.path_collision_steps),
             "wall_seconds": self.wall_seconds,
             "wrongly_occupied": self.wrongly_occupied,
+            "inference_dtype": self.inference_dtype,
         }, indent=1)
 
     @classmethod
@@ -117,7 +119,7 @@ class Trace:
                 phase_times={k: list(v) for k, v in data["phase_times"].items()},
                 collision_steps=list(data["collision_steps"]), lazy=dict(data["lazy"]),
                 surface_voxels=int(data["surface_voxels"]), wall_seconds=float(data.get("wall_seconds", 0.0)),
-                wrongly_occupied=data.get("wrongly_occupied"),
+                wrongly_occupied=data.get("wrongly_occupied"), inference_dtype=data.get("inference_dtype"),
                 travel_m=_optional_floats(data.get("travel_m")), turn_deg=_optional_floats(data.get("turn_deg")),
                 path_collision_steps=list(data.get("path_collision_steps", [])),
             )

@@ -64,6 +64,7 @@ class DatagenConfig:
     starts: str = "informative"  # start policy (l2s_mj.starts): each episode's seed draws its own start
     forward_shift: float = 0.0  # the input grid pushed forward by this fraction of its extent (authors: 3/8)
     planner: dict = field(default_factory=dict)  # EpisodeConfig planner settings that differ from the default
+    inference_dtype: str = "auto"  # a learned policy's precision (l2s_mj.utilities.learned), resolved here
 
     def __post_init__(self):
         if isinstance(self.camera, dict):
@@ -81,6 +82,12 @@ class DatagenConfig:
             raise L2SError("datagen: --policy learned needs --checkpoint")
         if self.policy == ORACLE and self.checkpoint:
             raise L2SError("datagen: --checkpoint is only used with --policy learned")
+        from l2s_mj.utilities.learned import resolve_inference_dtype
+
+        try:
+            self.inference_dtype = resolve_inference_dtype(self.inference_dtype)
+        except L2SError as error:
+            raise L2SError(f"datagen: --inference-dtype: {error}") from None
         if self.starts not in ("informative", "uniform"):
             raise L2SError(f"datagen: --starts must be informative or uniform, got {self.starts!r} (a manifest "
                            "holds too few starts for a dataset's episodes)")
@@ -132,7 +139,14 @@ class DatagenConfig:
             "render_backend": self.render_backend,
             "starts": self.starts,
         } | ({"checkpoint_sha256": file_sha256(self.checkpoint)} if self.checkpoint else {}) \
-            | ({"planner": dict(sorted(self.planner.items()))} if self.planner else {})
+            | ({"planner": dict(sorted(self.planner.items()))} if self.planner else {}) \
+            | self._policy_precision()
+
+    def _policy_precision(self) -> dict:
+        """A learned policy's inference dtype when not float32 (float32 manifests keep their settings)."""
+        from l2s_mj.utilities.learned import FLOAT32
+
+        return {"inference_dtype": self.inference_dtype} if self.policy == LEARNED and self.inference_dtype != FLOAT32 else {}
 
 
 def datagen_command(manifest: DatasetManifest) -> str:
@@ -154,7 +168,8 @@ def datagen_command(manifest: DatasetManifest) -> str:
     for name, value in generator.get("planner", {}).items():
         parts += [f"--{name.replace('_', '-')}", str(value)]
     if "checkpoint_sha256" in generator:
-        parts += ["--checkpoint", f"CHECKPOINT_WITH_SHA256_{generator['checkpoint_sha256'][:16]}"]
+        parts += ["--checkpoint", f"CHECKPOINT_WITH_SHA256_{generator['checkpoint_sha256'][:16]}",
+                  "--inference-dtype", str(generator.get("inference_dtype", "float32"))]
     return " ".join(parts + ["--out", str(manifest.root)])
 
 
@@ -262,6 +277,7 @@ def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
         ray_bin_deg=config.ray_bin_deg,
         ray_bin_statistic=config.ray_bin_statistic,
         starts=config.starts,
+        inference_dtype=config.inference_dtype,
         **config.planner,
     )
     run_episode(episode_config, observer=recorder)

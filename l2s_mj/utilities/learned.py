@@ -9,15 +9,16 @@ forward shift, outside values) is read from the checkpoint's input layout and ch
 the map's voxel size on the first score.
 
 Context: ``checkpoint`` (default ``l2s_mj/data/checkpoints/learned.pt``), ``device`` (torch
-device, default cpu), ``bfloat16`` (autocast to bfloat16 on CPU: True, False, or None for the
-default). The default is float32 while ``BFLOAT16_WHERE_SUPPORTED`` is False; set True, it is
-bfloat16 on a CPU with native bfloat16 arithmetic (AMX or AVX512-BF16: 64 candidates about 3x
-faster, rho within 0.005, ``eval/bench_learned.py``) and float32 elsewhere. ``inference_dtype``
-names the choice.
+device, default cpu), ``inference_dtype`` (``INFERENCE_DTYPE_CHOICES``: "auto", the default, is
+bfloat16 autocast on a CPU with native bfloat16 arithmetic, AMX or AVX512-BF16, where 64
+candidates score about 3x faster with rho within 0.005 (``eval/bench_learned.py``), and float32
+elsewhere; "float32" or "bfloat16" pin it). ``resolve_inference_dtype`` is the one place that
+decides; the utility's ``inference_dtype`` names the resolved choice.
 """
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -27,13 +28,12 @@ from l2s_mj.utilities.base import Utility
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "learned.pt"
 BATCH = 256
-# The one switch of the default inference precision. False keeps float32 everywhere (the numbers of
-# the committed results); True picks bfloat16 where the CPU supports it natively. Flipping it moves
-# the learned utility's benchmark numbers: regenerate the results (and the refactor guard) with it.
-BFLOAT16_WHERE_SUPPORTED = False
+FLOAT32, BFLOAT16, AUTO = "float32", "bfloat16", "auto"
+INFERENCE_DTYPE_CHOICES = (AUTO, FLOAT32, BFLOAT16)
 BFLOAT16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
 
 
+@functools.lru_cache(maxsize=1)
 def cpu_supports_bfloat16() -> bool:
     """Whether this CPU has native bfloat16 arithmetic (an AMX or AVX512-BF16 flag in /proc/cpuinfo)."""
     try:
@@ -44,12 +44,20 @@ def cpu_supports_bfloat16() -> bool:
     return any(flag in flags for flag in BFLOAT16_CPU_FLAGS)
 
 
-def default_bfloat16(device) -> bool:
-    """The default inference precision on ``device``: bfloat16 only where ``BFLOAT16_WHERE_SUPPORTED``
-    and the device is a CPU with native bfloat16."""
-    import torch
-
-    return BFLOAT16_WHERE_SUPPORTED and torch.device(device).type == "cpu" and cpu_supports_bfloat16()
+def resolve_inference_dtype(choice: str | None = AUTO, device="cpu") -> str:
+    """The precision the learned utility runs in on ``device`` for ``choice`` (None: auto): auto is
+    bfloat16 on a CPU with native bfloat16 and float32 elsewhere; bfloat16 asked of a CPU without
+    it is an L2SError (it would be emulated, slower than float32, and its numbers another machine's)."""
+    choice = AUTO if choice is None else choice
+    if not isinstance(choice, str) or choice not in INFERENCE_DTYPE_CHOICES:
+        raise L2SError(f"inference dtype {choice!r}: unknown (choose from {', '.join(INFERENCE_DTYPE_CHOICES)})")
+    on_cpu = (getattr(device, "type", None) or str(device).partition(":")[0]) == "cpu"
+    if choice == AUTO:
+        return BFLOAT16 if on_cpu and cpu_supports_bfloat16() else FLOAT32
+    if choice == BFLOAT16 and on_cpu and not cpu_supports_bfloat16():
+        raise L2SError(f"inference dtype bfloat16: this CPU has no native bfloat16 ({' or '.join(BFLOAT16_CPU_FLAGS)} "
+                       "flag in /proc/cpuinfo); use float32 or auto")
+    return choice
 
 
 class LearnedUtility(Utility):
@@ -57,7 +65,7 @@ class LearnedUtility(Utility):
 
     rescore_batch = 4  # a CPU forward pass of 4 poses costs about one of 1 (oneDNN conv3d)
 
-    def __init__(self, checkpoint=None, device="cpu", bfloat16: bool | None = None):
+    def __init__(self, checkpoint=None, device="cpu", inference_dtype: str | None = AUTO):
         import torch
 
         from l2s_mj.learning.model import load_checkpoint
@@ -71,15 +79,13 @@ class LearnedUtility(Utility):
             self.device = torch.device(device)
         except (RuntimeError, TypeError):
             raise L2SError(f"utility learned: unknown torch device {device!r}") from None
-        if bfloat16 is None:
-            bfloat16 = default_bfloat16(self.device)
-        if bfloat16 and self.device.type != "cpu":
-            raise L2SError(f"utility learned: bfloat16 autocast is the CPU option, the device is {self.device}")
+        try:
+            self.inference_dtype = resolve_inference_dtype(inference_dtype, self.device)
+        except L2SError as error:
+            raise L2SError(f"utility learned: {error}") from None
         model, self.meta = load_checkpoint(path, self.device)
         self.model = model.folded()
         self.checkpoint = path
-        self.bfloat16 = bool(bfloat16)
-        self.inference_dtype = "bfloat16" if self.bfloat16 else "float32"
         self.multiscale = self._multiscale_config(MultiScaleConfig)
         self._checked_resolution = None
 
@@ -119,7 +125,8 @@ class LearnedUtility(Utility):
 
         self._check_layout(voxel_map)
         scores = []
-        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bfloat16):
+        with torch.inference_mode(), torch.autocast(self.device.type, dtype=torch.bfloat16,
+                                                   enabled=self.inference_dtype == BFLOAT16):
             for start in range(0, len(poses), BATCH):
                 inputs = multiscale_input(voxel_map, poses[start:start + BATCH], self.multiscale).to(self.device)
                 scores.append(self.model(inputs).float().cpu().numpy())

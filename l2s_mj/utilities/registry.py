@@ -29,7 +29,7 @@ _NAMES = {path: name for name, path in UTILITIES.items()}
 
 CONTEXT_KEYS = (
     "camera_spec", "stride", "max_range", "free_below", "occupied_above",
-    "surface_flat", "ray_source", "checkpoint", "device", "bfloat16", "seed",
+    "surface_flat", "ray_source", "checkpoint", "device", "inference_dtype", "seed",
 )
 
 
@@ -50,7 +50,7 @@ def make_utility(name: str, **context):
     """Build utility ``name`` from the episode's context; each takes the keys it needs.
 
     Context keys: camera_spec, stride, max_range, free_below, occupied_above (ray-cast
-    utilities); surface_flat, ray_source (oracle); checkpoint, device, bfloat16 (learned);
+    utilities); surface_flat, ray_source (oracle); checkpoint, device, inference_dtype (learned);
     seed (random). A key outside this list -> L2SError (it is most likely a typo).
     """
     unknown = sorted(set(context) - set(CONTEXT_KEYS))
