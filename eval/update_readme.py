@@ -13,6 +13,8 @@ import json
 import sys
 from pathlib import Path
 
+from l2s_mj.benchmark.report import inference_dtype
+
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- RESULTS:BEGIN -->", "<!-- RESULTS:END -->"
 STEP_BEGIN, STEP_END = "<!-- STEP:BEGIN -->", "<!-- STEP:END -->"
@@ -28,7 +30,8 @@ def results_table(results: dict) -> tuple[str, dict]:
         f"camera {config['width']}x{config['height']}, {results['machine']['cores']} cores "
         f"({results['machine'].get('cpu') or 'unknown CPU'}), "
         f"wall time {results['wall_time_s']:.0f} s, commit `{(results['git_commit'] or '')[:10]}`, starts from the "
-        f"`{config.get('starts', 'uniform')}` policy. Efficiency normalised by the oracle (the paper's ratio of means "
+        f"`{config.get('starts', 'uniform')}` policy, learned utility in {inference_dtype(results)}. "
+        "Efficiency normalised by the oracle (the paper's ratio of means "
         "over the same starts) with its 95 % bootstrap interval over starts and the starts behind it (n); coverage "
         "AUC (mean of ObsSurf_t / |Surf| over the episode) beside it; time per step in seconds.",
         "",

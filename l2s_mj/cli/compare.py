@@ -22,6 +22,8 @@ def register(subparsers) -> None:
     compare.add_argument("--height", type=int, default=240, help="depth image height (default 240)")
     compare.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view, deg (default 90)")
     compare.add_argument("--checkpoint", default=None, help="weights of the learned utility")
+    compare.add_argument("--inference-dtype", default="auto", help="the learned utility's precision: auto (default: "
+                         "bfloat16 on a CPU with AMX or AVX512-BF16, else float32), float32 or bfloat16")
     compare.add_argument("--no-mesh", action="store_true", help="leave the scene mesh out of the recording")
     compare.add_argument("--out", default=None,
                          help="the .rrd to write (default runs/compare-SCENE-A-B-sSEED-iSTART.rrd)")
@@ -55,7 +57,8 @@ def compare_command(args) -> int:
         raise L2SError(f"--out {out}: the recording must end in .rrd")
     configs = [EpisodeConfig(scene=args.scene, utility=name, steps=args.steps, seed=args.seed, noise=args.noise,
                              camera=CameraSpec(args.width, args.height, args.hfov), checkpoint=args.checkpoint,
-                             start_index=args.start_index, rerun_mesh=not args.no_mesh)
+                             inference_dtype=args.inference_dtype, start_index=args.start_index,
+                             rerun_mesh=not args.no_mesh)
                for name in utilities]
     name = f"compare-{scene}-{'-vs-'.join(utilities)}-s{args.seed}-i{args.start_index}"
     recording = Recording(out, name, compare_blueprint(load_scene(args.scene), prefixes))
@@ -70,7 +73,8 @@ def compare_command(args) -> int:
     print(json.dumps({
         "scene": scene, "seed": args.seed, "start_index": args.start_index, "steps": args.steps, "rerun": str(out),
         "runs": [{"utility": trace.utility, "entity_prefix": prefix, "efficiency": trace.efficiency,
-                  "final_obs_surf": float(trace.obs_surf[-1]), "start_pose": trace.poses[0].tolist()}
+                  "final_obs_surf": float(trace.obs_surf[-1]), "start_pose": trace.poses[0].tolist(),
+                  "inference_dtype": trace.inference_dtype}
                  for trace, prefix in zip(traces, prefixes)],
     }, indent=1))
     return 0
