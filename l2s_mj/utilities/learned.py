@@ -10,7 +10,7 @@ the map's voxel size on the first score.
 
 Context: ``checkpoint`` (default ``l2s_mj/data/checkpoints/learned.pt``), ``device`` (torch
 device, default cpu), ``inference_dtype`` (``INFERENCE_DTYPE_CHOICES``: "auto", the default, is
-bfloat16 autocast on a CPU with native bfloat16 arithmetic, AMX or AVX512-BF16, where 64
+bfloat16 on a CPU with native bfloat16 arithmetic, AMX or AVX512-BF16, where 64
 candidates score about 3x faster with rho within 0.005 (``eval/bench_learned.py``), and float32
 elsewhere; "float32" or "bfloat16" pin it). ``resolve_inference_dtype`` is the one place that
 decides; the utility's ``inference_dtype`` names the resolved choice.
@@ -84,7 +84,9 @@ class LearnedUtility(Utility):
         except L2SError as error:
             raise L2SError(f"utility learned: {error}") from None
         model, self.meta = load_checkpoint(path, self.device)
-        self.model = model.folded()
+        # bfloat16: the folded weights converted once; the same numbers as autocast, which casts them on every call
+        self.dtype = torch.bfloat16 if self.inference_dtype == BFLOAT16 else torch.float32
+        self.model = model.folded().to(self.dtype)
         self.checkpoint = path
         self.multiscale = self._multiscale_config(MultiScaleConfig)
         self._checked_resolution = None
@@ -125,9 +127,9 @@ class LearnedUtility(Utility):
 
         self._check_layout(voxel_map)
         scores = []
-        with torch.inference_mode(), torch.autocast(self.device.type, dtype=torch.bfloat16,
-                                                   enabled=self.inference_dtype == BFLOAT16):
+        with torch.inference_mode():
             for start in range(0, len(poses), BATCH):
-                inputs = multiscale_input(voxel_map, poses[start:start + BATCH], self.multiscale).to(self.device)
+                inputs = multiscale_input(voxel_map, poses[start:start + BATCH], self.multiscale)
+                inputs = inputs.to(self.device, self.dtype)
                 scores.append(self.model(inputs).float().cpu().numpy())
         return self.meta.denormalise(np.concatenate(scores).astype(np.float64))
