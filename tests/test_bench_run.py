@@ -7,7 +7,6 @@ import pytest
 from l2s_mj.benchmark import run_benchmark
 from l2s_mj.benchmark.config import parse_config
 from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs
-from l2s_mj.benchmark.runner import _claim_settings
 from l2s_mj.errors import L2SError
 from l2s_mj.utilities import learned
 from l2s_mj.utilities.learned import BFLOAT16, FLOAT32, resolve_inference_dtype
@@ -81,7 +80,7 @@ def test_learned_run_generates_heldout_sets_for_table_1(tmp_path, monkeypatch):
     other = FLOAT32 if dtype == BFLOAT16 else BFLOAT16
     monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: True)  # a folder of one precision refuses the other
     with pytest.raises(L2SError, match=f"inference_dtype '{dtype}' -> '{other}'"):
-        _claim_settings(parse_config(dict(raw, inference_dtype=other)), out)
+        run_benchmark(parse_config(dict(raw, inference_dtype=other)), out, show_progress=False)
 
 
 def test_local_ray_gives_the_same_numbers(tiny_run, tmp_path):
