@@ -21,7 +21,7 @@ from l2s_mj.errors import L2SError
 from l2s_mj.planning.candidates import CandidateSet
 from l2s_mj.planning.travel import PathFinder, Travel, lower_bound_cost_m
 
-DEFAULT_TRAVEL_LAMBDA = 0.05  # per metre: a view 14 m away counts half
+DEFAULT_TRAVEL_LAMBDA = 0.05  # per metre (a view 14 m away counts half): chosen on dev scenes, eval/travel_lambda_sweep.py
 
 
 def weighted(scores, weights) -> np.ndarray:
