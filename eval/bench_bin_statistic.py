@@ -19,6 +19,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from l2s_mj.sensor.noises import NOISE_FREE
+
 STATISTICS = ("min", "median")
 
 
@@ -31,7 +33,7 @@ def run_one(job: tuple) -> float:
     config = EpisodeConfig(scene=scene, utility=utility, steps=steps, noise=noise, start_index=start,
                            camera=CameraSpec(width, height), ray_bin_statistic=statistic)
     trace = run_episode(config)
-    return trace.efficiency if noise == "none" else replay_efficiency(trace)
+    return trace.efficiency if noise == NOISE_FREE else replay_efficiency(trace)
 
 
 def main(argv=None) -> int:
@@ -50,13 +52,13 @@ def main(argv=None) -> int:
         return 2
     os.environ.setdefault("MUJOCO_GL", "egl")
     jobs = [(args.scene, args.utility, noise, start, statistic, args.steps, args.width, args.height)
-            for statistic in STATISTICS for noise in ("none", args.noise) for start in range(args.starts)]
+            for statistic in STATISTICS for noise in (NOISE_FREE, args.noise) for start in range(args.starts)]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         efficiencies = dict(zip(jobs, pool.map(run_one, jobs)))
     results = {}
     for statistic in STATISTICS:
-        clean = np.array([efficiencies[job] for job in jobs if job[4] == statistic and job[2] == "none"])
-        noisy = np.array([efficiencies[job] for job in jobs if job[4] == statistic and job[2] != "none"])
+        clean = np.array([efficiencies[job] for job in jobs if job[4] == statistic and job[2] == NOISE_FREE])
+        noisy = np.array([efficiencies[job] for job in jobs if job[4] == statistic and job[2] != NOISE_FREE])
         results[statistic] = {"noise_free_mean": float(clean.mean()), "noisy_replayed_mean": float(noisy.mean()),
                               "ratio_of_means": float(noisy.mean() / clean.mean()),
                               "per_episode_ratios": [round(float(r), 3) for r in noisy / clean]}

@@ -25,6 +25,7 @@ import numpy as np
 
 from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, ratio_of_sums
 from l2s_mj.io import atomic_write_text
+from l2s_mj.sensor.noises import NOISE_FREE
 
 CASES = {"off": "dynamics_static", "on": "dynamics_actors", "on_masked": "dynamics_masked"}
 TARGET = 0.95
@@ -35,7 +36,7 @@ def _episodes(results: dict) -> dict:
     """{(scene, utility): [episode result by start index]} of the noise-free episodes."""
     table = {}
     for episode in results["episodes"]:
-        if episode["noise"] == "none":
+        if episode["noise"] == NOISE_FREE:
             table.setdefault((episode["scene"], episode["utility"]), {})[episode["start_index"]] = episode
     return {key: [starts[k] for k in sorted(starts)] for key, starts in table.items()}
 

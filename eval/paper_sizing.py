@@ -19,6 +19,8 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from l2s_mj.sensor.noises import NOISE_FREE
+
 
 def cpu_seconds(job: tuple) -> float:
     """CPU seconds of one episode (and its replay for a noise case), in this fresh process."""
@@ -29,7 +31,7 @@ def cpu_seconds(job: tuple) -> float:
     before = resource.getrusage(resource.RUSAGE_SELF)
     trace = run_episode(EpisodeConfig(scene=scene, utility=utility, steps=steps, noise=noise,
                                       camera=CameraSpec(width, height), rerun_mesh=False))
-    if noise != "none":
+    if noise != NOISE_FREE:
         replay_efficiency(trace)
     after = resource.getrusage(resource.RUSAGE_SELF)
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -46,7 +48,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("eval/results/paper_sizing.json"))
     args = parser.parse_args(argv)
     config = load_config("paper")
-    kinds = [(utility, "none") for utility in config.utilities] + [("frontier", noise) for noise in config.noise_levels]
+    kinds = [(utility, NOISE_FREE) for utility in config.utilities] + [("frontier", noise) for noise in config.noise_levels]
     seconds = {}
     for utility, noise in kinds:
         with ProcessPoolExecutor(max_workers=1) as pool:
@@ -56,9 +58,9 @@ def main(argv=None) -> int:
         print(f"{utility} {noise}: {seconds[f'{utility}.{noise}']:.1f} CPU s per {config.steps}-step episode",
               file=sys.stderr, flush=True)
     jobs = plan_jobs(config)
-    clean_mean = sum(seconds[f"{u}.none"] for u in config.utilities) / len(config.utilities)
-    total = sum(seconds[f"{j.utility}.none"] if j.noise == "none" else seconds[f"frontier.{j.noise}"]
-                * seconds.get(f"{j.utility}.none", clean_mean) / seconds["frontier.none"] for j in jobs)
+    clean_mean = sum(seconds[f"{u}.{NOISE_FREE}"] for u in config.utilities) / len(config.utilities)
+    total = sum(seconds[f"{j.utility}.{NOISE_FREE}"] if j.noise == NOISE_FREE else seconds[f"frontier.{j.noise}"]
+                * seconds.get(f"{j.utility}.{NOISE_FREE}", clean_mean) / seconds[f"frontier.{NOISE_FREE}"] for j in jobs)
     report = {
         "config": "paper", "scene_measured": args.scene, "steps_measured": args.steps, "steps": config.steps,
         "camera": [config.width, config.height], "cpu_seconds_per_episode": seconds,
