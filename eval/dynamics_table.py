@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, ratio_of_sums
+from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_text
 from l2s_mj.sensor.noises import NOISE_FREE
 
@@ -162,7 +163,12 @@ def main(argv=None) -> int:
     for case, folder in CASES.items():
         parser.add_argument(f"--{case.replace('on_', '')}", dest=case, default=folder, help=f"results folder ({folder})")
     args = parser.parse_args(argv)
-    table = dynamics_table(args.results, {case: getattr(args, case) for case in CASES})
+    try:
+        table = dynamics_table(args.results, {case: getattr(args, case) for case in CASES})
+    except (L2SError, OSError, KeyError, ValueError) as error:
+        print(f"dynamics_table: {args.results}: {error} (the actors-on traces are the bench's local "
+              f"episodes/ folders, not committed: rerun the dynamics configs first)", file=sys.stderr)
+        return 2
     text = json.dumps(table, indent=1)
     atomic_write_text(args.out, text + "\n")
     atomic_write_text(args.out.with_suffix(".md"), markdown(table))
