@@ -109,7 +109,8 @@ def sweep_config(scenes, utilities, lam: float, args) -> BenchConfig:
     return parse_config({"name": "travel_lambda_sweep", "scenes": list(scenes),
                          "utilities": list(dict.fromkeys([ORACLE, *utilities])), "variant_utilities": list(utilities),
                          "episodes": args.episodes, "steps": args.steps, "width": args.width, "height": args.height,
-                         "seed": args.seed, "variants": [COST_AWARE], "travel_lambda": float(lam), "rerun": False})
+                         "seed": args.seed, "variants": [COST_AWARE], "travel_lambda": float(lam), "rerun": False,
+                         "inference_dtype": "float32"})  # the committed sweep's precision, on any CPU
 
 
 def run_sweep(scenes, utilities, lambdas, args) -> dict:
