@@ -96,97 +96,84 @@ def _bin_keys(directions, ranges, no_return, bin_deg, n_yaw, n_pitch):
 
 
 @njit(cache=True)
-def _bin_minimum(bins, keys, n_bins):
-    """Indices (sorted) of the first ray with the minimum key in each occupied bin."""
-    best = np.full(n_bins, -1, np.int64)
-    for i in range(bins.shape[0]):
-        b = bins[i]
-        if b >= 0 and (best[b] < 0 or keys[i] < keys[best[b]]):
-            best[b] = i
-    chosen = best[best >= 0]
-    chosen.sort()
-    return chosen
-
-
-@njit(cache=True, inline="always")
-def _ranks_before(a, b, keys):
-    """Ray ``a`` ranks before ray ``b``: a smaller key, or an equal key and a smaller index."""
-    return keys[a] < keys[b] or (keys[a] == keys[b] and a < b)
-
-
-@njit(cache=True)
-def _select_rank(work, count, rank, keys):
-    """The ray of rank ``rank`` among ``work[:count]`` (reordered) by (key, index): quickselect
-    with a median-of-three pivot, an insertion sort below a dozen rays."""
-    lo, hi = 0, count - 1
+def _select_packed(values, rank):
+    """The element of rank ``rank`` of ``values`` (reordered in place): quickselect with a
+    median-of-three pivot, an insertion sort below a dozen values."""
+    lo, hi = 0, values.shape[0] - 1
     while hi - lo >= 12:
         mid = (lo + hi) // 2
-        if _ranks_before(work[mid], work[lo], keys):
-            work[lo], work[mid] = work[mid], work[lo]
-        if _ranks_before(work[hi], work[lo], keys):
-            work[lo], work[hi] = work[hi], work[lo]
-        if _ranks_before(work[hi], work[mid], keys):
-            work[mid], work[hi] = work[hi], work[mid]
-        work[mid], work[hi] = work[hi], work[mid]
-        pivot = work[hi]
+        if values[mid] < values[lo]:
+            values[lo], values[mid] = values[mid], values[lo]
+        if values[hi] < values[lo]:
+            values[lo], values[hi] = values[hi], values[lo]
+        if values[hi] < values[mid]:
+            values[mid], values[hi] = values[hi], values[mid]
+        values[mid], values[hi] = values[hi], values[mid]
+        pivot = values[hi]
         store = lo
         for i in range(lo, hi):
-            if _ranks_before(work[i], pivot, keys):
-                work[i], work[store] = work[store], work[i]
+            if values[i] < pivot:
+                values[i], values[store] = values[store], values[i]
                 store += 1
-        work[store], work[hi] = work[hi], work[store]
+        values[store], values[hi] = values[hi], values[store]
         if rank == store:
-            return work[store]
+            return values[store]
         if rank < store:
             hi = store - 1
         else:
             lo = store + 1
     for i in range(lo + 1, hi + 1):
-        ray = work[i]
+        value = values[i]
         slot = i
-        while slot > lo and _ranks_before(ray, work[slot - 1], keys):
-            work[slot] = work[slot - 1]
+        while slot > lo and value < values[slot - 1]:
+            values[slot] = values[slot - 1]
             slot -= 1
-        work[slot] = ray
-    return work[rank]
+        values[slot] = value
+    return values[rank]
 
 
 @njit(cache=True)
-def _bin_median(bins, keys, n_bins):
-    """Indices (sorted) of the median-key ray (the lower middle, ties by index) of each occupied
-    bin: a counting sort of the rays by bin, then a selection among each bin's rays."""
+def _bin_select_packed(bins, packed, n_bins, median):
+    """Indices (sorted) of the ray each occupied bin keeps: the one of rank (count - 1) // 2
+    (``median``: the lower middle) or 0 (the minimum) by ``packed``, the rays' order keys (distinct,
+    ordered by (key, index), the ray's index in the low 32 bits). A counting sort of the keys by
+    bin, then a quickselect among each bin's plain integers."""
+    n = bins.shape[0]
     starts = np.zeros(n_bins + 1, np.int64)
-    for i in range(bins.shape[0]):
+    for i in range(n):
         if bins[i] >= 0:
             starts[bins[i] + 1] += 1
-    occupied = 0
     for b in range(n_bins):
-        occupied += starts[b + 1] > 0
         starts[b + 1] += starts[b]
-    order = np.empty(starts[n_bins], np.int64)
+    order = np.empty(starts[n_bins], np.uint64)
     fill = starts[:n_bins].copy()
-    for i in range(bins.shape[0]):
+    for i in range(n):
         b = bins[i]
         if b >= 0:
-            order[fill[b]] = i
+            order[fill[b]] = packed[i]
             fill[b] += 1
-    chosen = np.empty(occupied, np.int64)
-    k = 0
+    kept = np.zeros(n, np.bool_)
     for b in range(n_bins):
         first, end = starts[b], starts[b + 1]
-        if first == end:
-            continue
-        chosen[k] = _select_rank(order[first:end], end - first, (end - first - 1) // 2, keys)
-        k += 1
-    chosen.sort()
-    return chosen
+        if first != end:
+            rank = (end - first - 1) // 2 if median else 0
+            kept[_select_packed(order[first:end], rank) & np.uint64(0xFFFFFFFF)] = True
+    return np.nonzero(kept)[0]
 
 
-def _bin_select(bins, keys, n_bins: int, statistic: str):
-    """Sorted indices of the ray each occupied bin keeps under ``statistic``."""
-    if resolve_ray_bin_statistic(statistic) == "median":
-        return _bin_median(bins, keys, n_bins)
-    return _bin_minimum(bins, keys, n_bins)
+def _order_keys(keys: np.ndarray) -> np.ndarray:
+    """uint64 order keys of rays with sort keys ``keys``: (rank by (key, index)) << 32 | index."""
+    index = np.arange(len(keys), dtype=np.uint64)
+    rank = np.empty(len(keys), np.uint64)
+    rank[np.argsort(keys, kind="stable")] = index
+    return (rank << np.uint64(32)) | index
+
+
+def _bin_select(bins, packed, n_bins: int, statistic: str):
+    """Sorted indices of the ray each occupied bin keeps under ``statistic`` (order keys ``packed``)."""
+    if len(bins) >= 1 << 32:
+        raise L2SError(f"ray binning: {len(bins)} rays, over the 2^32 a bin's order keys can index")
+    return _bin_select_packed(bins, packed, n_bins, resolve_ray_bin_statistic(statistic) == "median")
 
 
 def resolve_ray_bin_statistic(statistic: str | None) -> str:
@@ -215,7 +202,7 @@ def reduce_rays(rays: Rays, bin_deg: float | None, statistic: str = DEFAULT_RAY_
     n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
     bins, keys = _bin_keys(np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
                            np.ascontiguousarray(rays.no_return), float(bin_deg), n_yaw, n_pitch)
-    return subset_rays(rays, _bin_select(bins, keys, n_yaw * n_pitch, statistic))
+    return subset_rays(rays, _bin_select(bins, _order_keys(keys), n_yaw * n_pitch, statistic))
 
 
 @functools.lru_cache(maxsize=16)
@@ -237,11 +224,16 @@ def _level_camera_bins(spec: CameraSpec, bin_deg: float):
 
 @njit(cache=True)
 def _level_bin_keys(planar, no_return, dropped, norms, azimuth, pitch_bins, yaw_deg, bin_deg, n_yaw):
-    """Per pixel of a level camera: its world yaw/pitch bin (-1 if dropped) and its range (+inf
-    for no return); ``azimuth`` in [0, 360], ``yaw_deg`` in [0, 360)."""
-    bins = np.full(planar.shape[0], -1, np.int64)
-    keys = np.full(planar.shape[0], np.inf, np.float32)
-    for i in range(planar.shape[0]):
+    """Per pixel of a level camera: its world yaw/pitch bin (-1 if dropped), its range (+inf for
+    no return) and its order key; ``azimuth`` in [0, 360], ``yaw_deg`` in [0, 360). The ranges are
+    positive float32 or +inf, whose bit patterns order as their values: (bits << 32) | index orders
+    the pixels by (range, index)."""
+    n = planar.shape[0]
+    bins = np.full(n, -1, np.int64)
+    keys = np.full(n, np.inf, np.float32)
+    packed = np.empty(n, np.uint64)
+    bits = keys.view(np.uint32)
+    for i in range(n):
         if dropped[i]:
             continue
         if not no_return[i]:
@@ -253,7 +245,8 @@ def _level_bin_keys(planar, no_return, dropped, norms, azimuth, pitch_bins, yaw_
         if yaw >= 360.0:
             yaw -= 360.0
         bins[i] = pitch_bins[i] * n_yaw + min(int(yaw / bin_deg), n_yaw - 1)
-    return bins, keys
+        packed[i] = (np.uint64(bits[i]) << np.uint64(32)) | np.uint64(i)
+    return bins, keys, packed
 
 
 def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, bin_deg: float,
@@ -282,9 +275,10 @@ def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, 
         return reduce_rays(rays, bin_deg, statistic)
     n_yaw = int(math.ceil(360.0 / bin_deg))
     n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
-    bins, keys = _level_bin_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return, dropped, norms,
-                                 azimuth, pitch_bins, float(pose.yaw) % 360.0, float(bin_deg), n_yaw)
-    chosen = _bin_select(bins, keys, n_yaw * n_pitch, statistic)
+    bins, keys, packed = _level_bin_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return,
+                                         dropped, norms, azimuth, pitch_bins, float(pose.yaw) % 360.0, float(bin_deg),
+                                         n_yaw)
+    chosen = _bin_select(bins, packed, n_yaw * n_pitch, statistic)
     directions = units[chosen] @ pose.rotation().T.astype(np.float32)
     return Rays(pose.position, directions, keys[chosen], no_return[chosen])
 
