@@ -64,8 +64,7 @@ def wrongly_occupied(scene, voxel_map) -> dict:
     slack), has nothing: their count, their share of such voxels, and the count among the voxels
     the map calls occupied (p above its ``occupied_above``)."""
     truth = np.asarray(scene.occupied, dtype=bool)
-    occupancy = voxel_map.occupancy()
-    cells = np.argwhere(occupancy > 0.5)
+    cells = voxel_map.occupied_beyond_half()
     near = np.zeros(len(cells), dtype=bool)
     high = np.asarray(truth.shape) - 1
     for offset in np.indices((3, 3, 3)).reshape(3, -1).T - 1:

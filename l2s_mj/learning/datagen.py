@@ -201,7 +201,6 @@ class SampleRecorder:
         self.steps: list[np.ndarray] = []
         self.poses: list[np.ndarray] = []
         self.obs_surf: list[np.ndarray] = []
-        self.mask = None
 
     def on_step(self, state) -> None:
         from l2s_mj.mapping import multiscale_input, oracle_gains, surface_mask
@@ -209,11 +208,10 @@ class SampleRecorder:
         poses = np.asarray(state.neighbours, dtype=np.float64).reshape(-1, 6)
         if not len(poses):
             return
-        if self.mask is None:
-            self.mask = surface_mask(state.map, state.context["surface_flat"])
+        mask = surface_mask(state.map, state.context["surface_flat"])
         ray_source = state.context["ray_source"]
         inputs = multiscale_input(state.map, poses, self.multiscale)
-        gains = oracle_gains(state.map, self.mask, [ray_source(pose) for pose in poses])
+        gains = oracle_gains(state.map, mask, [ray_source(pose) for pose in poses])
         count = len(poses)
         self.inputs.append(inputs.numpy().astype(np.float16))
         self.targets.append(np.asarray(gains, dtype=np.float32))

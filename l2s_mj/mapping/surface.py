@@ -18,10 +18,17 @@ def _flat_indices(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
 
 
 def surface_mask(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
-    """bool [grid.size]: True at the ground-truth surface voxels (flat indices)."""
-    mask = np.zeros(voxel_map.grid.size, np.bool_)
-    mask[_flat_indices(voxel_map, surface_flat)] = True
-    return mask
+    """bool [grid.size]: True at the ground-truth surface voxels (flat indices; read-only). The map
+    keeps one mask per index array, so the oracle's planner and datagen share it and its gains."""
+    surface_flat = _flat_indices(voxel_map, surface_flat)
+
+    def make() -> np.ndarray:
+        mask = np.zeros(voxel_map.grid.size, np.bool_)
+        mask[surface_flat] = True
+        mask.flags.writeable = False
+        return mask
+
+    return voxel_map.surface_mask(surface_flat, make)
 
 
 def obs_surf(voxel_map: VoxelMap, surface_flat) -> float:
@@ -37,7 +44,7 @@ def _check_mask(voxel_map: VoxelMap, mask) -> np.ndarray:
             f"oracle: surface mask must be a bool array of {voxel_map.grid.size} voxels, got "
             f"{mask.dtype} {mask.shape} (use mapping.surface_mask)"
         )
-    return np.ascontiguousarray(mask.reshape(-1))
+    return mask if mask.ndim == 1 and mask.flags.c_contiguous else np.ascontiguousarray(mask.reshape(-1))
 
 
 def oracle_gain(voxel_map: VoxelMap, surface_mask_flat, rays) -> float:

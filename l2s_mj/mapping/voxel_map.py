@@ -60,6 +60,11 @@ class VoxelMap:
     Stable attributes (read by other rooms; arrays of shape ``grid.shape`` unless said):
     ``grid``, ``sensor_model``, ``logodds`` float32, ``obs_count`` uint16, ``occlusion_distance``
     float32 (+inf where none was recorded), ``occlusion_extent`` (m), ``n_levels``.
+
+    ``observation_gain`` keeps each (rays, surface mask) pair's gain until the map next changes
+    (``integrate``, ``clear_box``, ``trial``, ``refresh``), so the oracle's planner and datagen's
+    labels, asking for the same candidate on the same map, run its rays once; after editing
+    ``obs_count`` directly call ``refresh()``.
     """
 
     def __init__(self, grid: Grid, sensor_model: SensorModel | None = None, *, n_levels: int = 3,
@@ -95,6 +100,8 @@ class VoxelMap:
         self.occlusion_distance = np.full(shape, np.inf, np.float32)
         self._mark = np.zeros(grid.size, np.uint8)
         self._behind_scratch = {}
+        self._gains = {}
+        self._surface_mask = None
         self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
         self._levels = []
         self._level_flags = []
@@ -135,6 +142,7 @@ class VoxelMap:
 
     def integrate(self, rays: Rays) -> IntegrationResult:
         """Insert one image's rays: each touched voxel updated once (hit wins) and observed once."""
+        self._gains.clear()
         behind, valid, visits, box = self._mark_rays(rays, record_behind=True)
         capacity = self._box_volume(box)
         out_flat = np.empty(capacity, np.int64)
@@ -170,17 +178,41 @@ class VoxelMap:
         return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
 
     def observation_gain(self, rays: Rays, surface_mask_flat: np.ndarray) -> float:
-        """sum over surface voxels the rays would observe of u(n) - u(n + 1); the map is unchanged."""
+        """sum over surface voxels the rays would observe of u(n) - u(n + 1); the map is unchanged.
+
+        The gain is kept for these very objects (``rays``, ``surface_mask_flat``) until the map changes.
+        """
+        key = (id(rays), id(surface_mask_flat))
+        kept = self._gains.get(key)
+        if kept is not None and kept[0] is rays and kept[1] is surface_mask_flat:
+            return kept[2]
         _, _, _, box = self._mark_rays(rays)
-        return float(kernels.collect_gain(
+        gain = float(kernels.collect_gain(
             self._mark, box, self.grid.shape_array, self.obs_count.reshape(-1), surface_mask_flat,
             self._u_table, MAX_COUNT,
         ))
+        self._gains[key] = (rays, surface_mask_flat, gain)
+        return gain
+
+    def surface_mask(self, surface_flat: np.ndarray, make) -> np.ndarray:
+        """The surface mask ``make()`` builds for the index array ``surface_flat``; the latest is
+        kept, so that all users of this map and that array object share one mask (and its gains)."""
+        if self._surface_mask is None or self._surface_mask[0] is not surface_flat:
+            self._surface_mask = (surface_flat, make())
+        return self._surface_mask[1]
 
     # ---------------------------------------------------------------- queries
-    def occupancy(self) -> np.ndarray:
-        """Occupancy probability p = sigmoid(log-odds), float32 [nx, ny, nz] (never observed: 0.5)."""
-        return (1.0 / (1.0 + np.exp(-self.logodds))).astype(np.float32)
+    def occupancy(self, flat: np.ndarray | None = None) -> np.ndarray:
+        """Occupancy probability p = sigmoid(log-odds), float32 [nx, ny, nz] (never observed: 0.5),
+        or [len(flat)] at the voxels of flat indices ``flat``."""
+        logodds = self.logodds if flat is None else self.logodds.reshape(-1)[flat]
+        return (1.0 / (1.0 + np.exp(-logodds))).astype(np.float32)
+
+    def occupied_beyond_half(self) -> np.ndarray:
+        """[N, 3] indices (C order) of the voxels with p > 0.5; only positive log-odds can have it,
+        so the sigmoid runs on those alone (identical to ``np.argwhere(occupancy() > 0.5)``)."""
+        positive = np.flatnonzero(self.logodds.reshape(-1) > 0)
+        return np.stack(np.unravel_index(positive[self.occupancy(positive) > 0.5], self.grid.shape), axis=1)
 
     def uncertainty(self) -> np.ndarray:
         """u = exp(-eta n), float32 [nx, ny, nz] (never observed: 1)."""
@@ -228,6 +260,7 @@ class VoxelMap:
             raise L2SError(f"clear_box: center must be 3 finite numbers, got {center.tolist()}")
         if not (np.isfinite(size) and size > 0):
             raise L2SError(f"clear_box: size must be positive, got {size}")
+        self._gains.clear()
         lo, hi = self.grid.box_ranges(center.reshape(1, 3), size)
         lo = np.maximum(lo[0], 0)
         hi = np.minimum(hi[0], self.grid.shape_array - 1)
@@ -262,6 +295,7 @@ class VoxelMap:
         finally:
             for array, values in zip(arrays, saved):
                 array[region] = values
+            self._gains.clear()
             self._refresh_region(lo, hi)
 
     def _reach_box(self, rays: Rays) -> tuple[np.ndarray, np.ndarray]:
@@ -280,6 +314,7 @@ class VoxelMap:
     def refresh(self) -> None:
         """Recompute states and coarse levels from ``logodds``/``obs_count`` after editing them directly."""
         model = self.sensor_model
+        self._gains.clear()
         self._states[:] = UNKNOWN
         self._states[self.logodds < model.log_free_below] = FREE
         self._states[self.logodds > model.log_occupied_above] = OCCUPIED

@@ -151,7 +151,10 @@ class _RendererPool:
 
     Depth frames come from a renderer without multisampling (``multisample=False``): the model's
     4x MSAA costs half the CPU time of a software (llvmpipe) depth frame and changes no depth value
-    there (``eval/bench_datagen.py``); RGB (stereo) and segmentation keep the model's setting.
+    there (``eval/bench_datagen.py``); RGB (stereo) and segmentation keep the model's setting. Each
+    renderer's offscreen buffer is its own resolution, not the model's ``offwidth`` x ``offheight``
+    (at least twice the camera's, for other viewers): the whole buffer is cleared every frame, and
+    a 640x480 depth frame in a 1280x960 buffer costs about 10 % more CPU time, with the same pixels.
     """
 
     def __init__(self):
@@ -173,6 +176,7 @@ class _RendererPool:
         samples = model.vis.quality.offsamples
         try:
             model.vis.quality.offsamples = samples if multisample else 0
+            model.vis.global_.offwidth, model.vis.global_.offheight = width, height
             renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as error:  # GL context creation fails in many library-specific ways
             message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
@@ -180,6 +184,7 @@ class _RendererPool:
                            f"{INSTALL_HINT}") from error
         finally:
             model.vis.quality.offsamples = samples
+            model.vis.global_.offwidth, model.vis.global_.offheight = buffer
         flags = renderer.scene.flags
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG,

@@ -34,19 +34,9 @@ class OracleUtility(Utility):
                            f"got {surface_flat.dtype} {surface_flat.shape}")
         self.surface_flat = surface_flat
         self.ray_source = ray_source
-        self._mask = None
-        self._mask_size = -1
-
-    def _surface_mask(self, voxel_map) -> np.ndarray:
-        from l2s_mj.mapping import surface_mask
-
-        if self._mask_size != voxel_map.grid.size:
-            self._mask = surface_mask(voxel_map, self.surface_flat)
-            self._mask_size = voxel_map.grid.size
-        return self._mask
 
     def _score(self, voxel_map, poses: np.ndarray) -> np.ndarray:
-        from l2s_mj.mapping import oracle_gains
+        from l2s_mj.mapping import oracle_gains, surface_mask
 
         rays = [self.ray_source(Pose(*pose)) for pose in poses]
-        return oracle_gains(voxel_map, self._surface_mask(voxel_map), rays)
+        return oracle_gains(voxel_map, surface_mask(voxel_map, self.surface_flat), rays)
