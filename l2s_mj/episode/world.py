@@ -99,16 +99,21 @@ class World:
 
     def measure(self, pose, step: int):
         """Measure at ``pose`` (noise seeded by episode seed, start index and ``step``) and reduce
-        the frame to rays; returns (frame, rays, seconds)."""
+        the frame to rays; returns (frame, rays, seconds). A noise-free, unmasked measurement's rays
+        are the ground-truth rays of the pose (reduced once, when the oracle scored it)."""
         start = time.perf_counter()
         if self.sensor.noise == NOISE_FREE:
             frame = self._noise_free_frame(as_pose(pose))
         else:
             frame = self.sensor.frame(pose, [self.config.seed, self.config.start_index, step])
         self.stereo_pair = frame.stereo_pair
-        if self.config.mask_dynamic and self.dynamics is not None:
+        masked = self.config.mask_dynamic and self.dynamics is not None
+        if masked:
             frame = self.dynamics.mask(frame, self.sensor.camera, pose)
-        rays = self.sensor.reduce(frame)
+        if self.sensor.noise == NOISE_FREE and not masked:
+            rays = self.ground_truth_rays(pose)
+        else:
+            rays = self.sensor.reduce(frame)
         return frame, rays, time.perf_counter() - start
 
     def ground_truth_rays(self, pose):

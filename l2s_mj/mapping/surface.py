@@ -34,7 +34,7 @@ def surface_mask(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
 def obs_surf(voxel_map: VoxelMap, surface_flat) -> float:
     """ObsSurf(M) = sum over surface voxels of (1 - u(v)), in float64."""
     counts = voxel_map.obs_count.reshape(-1)[_flat_indices(voxel_map, surface_flat)]
-    return float(np.sum(1.0 - voxel_map._u_table[counts]))
+    return float(np.sum(voxel_map._observed_table[counts]))
 
 
 def _check_mask(voxel_map: VoxelMap, mask) -> np.ndarray:

@@ -103,6 +103,7 @@ class VoxelMap:
         self._gains = {}
         self._surface_mask = None
         self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
+        self._observed_table = 1.0 - self._u_table  # 1 - u(n), ObsSurf's terms
         self._levels = []
         self._level_flags = []
         for level in range(1, n_levels + 1):

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
@@ -99,6 +100,34 @@ def _unit_pixel_directions(spec: CameraSpec, stride: int) -> tuple[np.ndarray, n
     camera_dirs = spec.pixel_directions(stride).reshape(-1, 3)
     norms = np.linalg.norm(camera_dirs, axis=1)
     return (camera_dirs / norms[:, None]).astype(np.float32), norms.astype(np.float32)
+
+
+def _depth_coefficients(model: mujoco.MjModel) -> tuple[float, float]:
+    """(c, d) of reversed-Z planar depth = d / (buffer + c), in float32 as ``mujoco.Renderer``
+    computes them (MuJoCo 4: the float32 projection coefficients of the GL frustum)."""
+    extent = model.stat.extent
+    zfar = np.float32(model.vis.map.zfar * extent)
+    znear = np.float32(model.vis.map.znear * extent)
+    c_coef = -(zfar + znear) / (zfar - znear)
+    d_coef = -(np.float32(2) * zfar * znear) / (zfar - znear)
+    return float(np.float32(-0.5) * c_coef - np.float32(0.5)), float(np.float32(-0.5) * d_coef)
+
+
+@njit(cache=True)
+def _linear_depth(buffer, c_coef, d_coef, limit):
+    """Planar depth [H, W] float32 from the reversed-Z depth buffer (GL rows bottom up;
+    ``mujoco.Renderer``'s float64 linearisation, cast to float32) and the no-return mask (depth not
+    below ``limit``; NaN there)."""
+    height = buffer.shape[0]
+    planar = np.empty(buffer.shape, np.float32)
+    no_return = np.empty(buffer.shape, np.bool_)
+    for i in range(height):
+        for j in range(buffer.shape[1]):
+            depth = np.float32(d_coef / (np.float64(buffer[height - 1 - i, j]) + c_coef))
+            far = not depth < limit
+            no_return[i, j] = far
+            planar[i, j] = np.nan if far else depth
+    return planar, no_return
 
 
 def _name_id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
@@ -244,6 +273,11 @@ class DepthCamera:
         self._raycaster = None
         if backend == "render":
             self._renderer = RENDERERS.acquire(model, spec.width, spec.height, multisample=False)
+            if self._renderer._mjr_context.readDepthMap != mujoco.mjtDepthMap.mjDEPTH_ZEROFAR:
+                raise L2SError("camera: the render backend needs MuJoCo 4's reversed-Z depth readback "
+                               "(mujoco.Renderer with readDepthMap = mjDEPTH_ZEROFAR)")
+            self._depth_buffer = np.empty((spec.height, spec.width), np.float32)
+            self._depth_coefficients = _depth_coefficients(model)
         else:
             self._raycaster = RayCaster(model, self.rig_body, cutoff=self.far)
         directions = spec.pixel_directions().reshape(-1, 3)
@@ -269,16 +303,35 @@ class DepthCamera:
         """A noise-free metric depth frame from ``pose``."""
         self.set_pose(pose)
         if self._renderer is not None:
-            self._renderer.enable_depth_rendering()
-            self._renderer.update_scene(self._data, self.camera_ids[0], self._option)
-            planar = self._renderer.render()
+            planar, no_return = self._render_depth()
         else:
             rotation = pose.rotation()
             distances, _ = self._raycaster.cast(pose.position, self._unit_directions @ rotation.T)
             planar = (distances / self._ray_norms).astype(np.float32).reshape(self.spec.height, self.spec.width)
-        no_return = ~(planar < FAR_FRACTION * self.far)
-        planar[no_return] = np.nan
+            no_return = ~(planar < FAR_FRACTION * self.far)
+            planar[no_return] = np.nan
         return DepthFrame(planar, no_return, np.zeros_like(no_return), pose, self.spec)
+
+    def _render_depth(self) -> tuple[np.ndarray, np.ndarray]:
+        """Planar depth and no-return mask of the rig's depth camera as placed by ``set_pose``.
+
+        What ``mujoco.Renderer.render()`` does in depth mode (segmentation colours, no lighting),
+        with the float64 linearisation and the far test in one compiled pass instead of NumPy's
+        five; the pixels are the same (``tests/test_sensor_camera.py``).
+        """
+        renderer = self._renderer
+        renderer.update_scene(self._data, self.camera_ids[0], self._option)
+        flags = renderer.scene.flags
+        original = flags.copy()
+        try:
+            flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+            # mujoco.Renderer keeps its GL context, rectangle and MjrContext private; render() uses them so.
+            renderer._gl_context.make_current()
+            mujoco.mjr_render(renderer._rect, renderer.scene, renderer._mjr_context)
+            mujoco.mjr_readPixels(None, self._depth_buffer, renderer._rect, renderer._mjr_context)
+        finally:
+            flags[:] = original
+        return _linear_depth(self._depth_buffer, *self._depth_coefficients, np.float32(FAR_FRACTION * self.far))
 
     def render_stereo(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
         """Left and right RGB images [H, W, 3] uint8 of the rig at ``pose`` (textures and the
