@@ -12,6 +12,7 @@ Conventions (all rooms follow them):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,8 +53,17 @@ class Pose:
 
 
 def camera_rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
-    """World-from-camera rotation (columns: camera right, down, forward in world coordinates)."""
-    yaw, pitch, roll = np.radians([yaw_deg, pitch_deg, roll_deg])
+    """World-from-camera rotation (columns: camera right, down, forward in world coordinates).
+
+    The lattice's few headings recur: the last rotations are kept by their angles' bytes (so that
+    -0.0 and 0.0 stay apart), and each call returns a copy.
+    """
+    return _camera_rotation(np.array([yaw_deg, pitch_deg, roll_deg], dtype=np.float64).tobytes()).copy()
+
+
+@functools.lru_cache(maxsize=4096)
+def _camera_rotation(angles: bytes) -> np.ndarray:
+    yaw, pitch, roll = np.radians(np.frombuffer(angles, dtype=np.float64))
     forward = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
     right0 = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
     down0 = np.cross(forward, right0)

@@ -133,31 +133,46 @@ def _select_packed(values, rank):
 
 
 @njit(cache=True)
-def _bin_select_packed(bins, packed, n_bins, median):
+def _bin_select_packed(bins, keys, packed, n_bins, median):
     """Indices (sorted) of the ray each occupied bin keeps: the one of rank (count - 1) // 2
-    (``median``: the lower middle) or 0 (the minimum) by ``packed``, the rays' order keys (distinct,
-    ordered by (key, index), the ray's index in the low 32 bits). A counting sort of the keys by
-    bin, then a quickselect among each bin's plain integers."""
+    (``median``: the lower middle) or 0 (the minimum) by (key, index). ``packed`` holds the rays'
+    order keys (distinct, ordered by (key, index), the ray's index in the low 32 bits). A counting
+    sort by bin puts each bin's finite keys at the front of its slot and its no-return rays (key
+    +inf, last by index) at the back in index order, so a quickselect runs among the finite keys
+    only, and a rank among the no-returns is read off."""
     n = bins.shape[0]
     starts = np.zeros(n_bins + 1, np.int64)
-    for i in range(n):
-        if bins[i] >= 0:
-            starts[bins[i] + 1] += 1
-    for b in range(n_bins):
-        starts[b + 1] += starts[b]
-    order = np.empty(starts[n_bins], np.uint64)
-    fill = starts[:n_bins].copy()
+    finite = np.zeros(n_bins, np.int64)
     for i in range(n):
         b = bins[i]
         if b >= 0:
-            order[fill[b]] = packed[i]
-            fill[b] += 1
+            starts[b + 1] += 1
+            finite[b] += keys[i] < np.inf
+    for b in range(n_bins):
+        starts[b + 1] += starts[b]
+    order = np.empty(starts[n_bins], np.uint64)
+    front = starts[:n_bins].copy()
+    back = starts[1:].copy()
+    for i in range(n):
+        b = bins[i]
+        if b >= 0:
+            if keys[i] < np.inf:
+                order[front[b]] = packed[i]
+                front[b] += 1
+            else:
+                back[b] -= 1
+                order[back[b]] = packed[i]
     kept = np.zeros(n, np.bool_)
     for b in range(n_bins):
         first, end = starts[b], starts[b + 1]
-        if first != end:
-            rank = (end - first - 1) // 2 if median else 0
-            kept[_select_packed(order[first:end], rank) & np.uint64(0xFFFFFFFF)] = True
+        if first == end:
+            continue
+        rank = (end - first - 1) // 2 if median else 0
+        if rank < finite[b]:
+            value = _select_packed(order[first:first + finite[b]], rank)
+        else:
+            value = order[end - 1 - (rank - finite[b])]
+        kept[value & np.uint64(0xFFFFFFFF)] = True
     return np.nonzero(kept)[0]
 
 
@@ -169,11 +184,12 @@ def _order_keys(keys: np.ndarray) -> np.ndarray:
     return (rank << np.uint64(32)) | index
 
 
-def _bin_select(bins, packed, n_bins: int, statistic: str):
-    """Sorted indices of the ray each occupied bin keeps under ``statistic`` (order keys ``packed``)."""
+def _bin_select(bins, keys, packed, n_bins: int, statistic: str):
+    """Sorted indices of the ray each occupied bin keeps under ``statistic`` (sort keys ``keys``,
+    order keys ``packed``)."""
     if len(bins) >= 1 << 32:
         raise L2SError(f"ray binning: {len(bins)} rays, over the 2^32 a bin's order keys can index")
-    return _bin_select_packed(bins, packed, n_bins, resolve_ray_bin_statistic(statistic) == "median")
+    return _bin_select_packed(bins, keys, packed, n_bins, resolve_ray_bin_statistic(statistic) == "median")
 
 
 def resolve_ray_bin_statistic(statistic: str | None) -> str:
@@ -202,7 +218,7 @@ def reduce_rays(rays: Rays, bin_deg: float | None, statistic: str = DEFAULT_RAY_
     n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
     bins, keys = _bin_keys(np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
                            np.ascontiguousarray(rays.no_return), float(bin_deg), n_yaw, n_pitch)
-    return subset_rays(rays, _bin_select(bins, _order_keys(keys), n_yaw * n_pitch, statistic))
+    return subset_rays(rays, _bin_select(bins, keys, _order_keys(keys), n_yaw * n_pitch, statistic))
 
 
 @functools.lru_cache(maxsize=16)
@@ -278,7 +294,7 @@ def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, 
     bins, keys, packed = _level_bin_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return,
                                          dropped, norms, azimuth, pitch_bins, float(pose.yaw) % 360.0, float(bin_deg),
                                          n_yaw)
-    chosen = _bin_select(bins, packed, n_yaw * n_pitch, statistic)
+    chosen = _bin_select(bins, keys, packed, n_yaw * n_pitch, statistic)
     directions = units[chosen] @ pose.rotation().T.astype(np.float32)
     return Rays(pose.position, directions, keys[chosen], no_return[chosen])
 

@@ -20,11 +20,11 @@ def _flat_indices(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
 def surface_mask(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
     """bool [grid.size]: True at the ground-truth surface voxels (flat indices; read-only). The map
     keeps one mask per index array, so the oracle's planner and datagen share it and its gains."""
-    surface_flat = _flat_indices(voxel_map, surface_flat)
+    surface_flat = np.asarray(surface_flat)
 
     def make() -> np.ndarray:
         mask = np.zeros(voxel_map.grid.size, np.bool_)
-        mask[surface_flat] = True
+        mask[_flat_indices(voxel_map, surface_flat)] = True
         mask.flags.writeable = False
         return mask
 
