@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from l2s_mj.errors import L2SError
-from l2s_mj.geometry import CameraSpec, Pose
+from l2s_mj.geometry import CameraSpec, Pose, Rays
 from l2s_mj.mapping import Grid, VoxelMap, obs_surf, oracle_gain, oracle_gains, rays_from_depth, surface_mask
 
 GRID = Grid((0.0, 0.0, 0.0), (30, 20, 12), 0.4)
@@ -51,6 +51,32 @@ def test_batched_oracle_matches_single_and_formula():
     u = voxel_map.uncertainty().reshape(-1).astype(np.float64)
     expected = (1 - np.exp(-1 / 3)) * u[observed[mask[observed]]].sum()
     assert batched[0] == pytest.approx(expected, rel=1e-6)
+
+
+def test_gains_are_kept_until_the_map_changes():
+    """A (rays, mask) pair's gain is kept while the map stands still and recomputed after each
+    change; the kept gains equal those of a map that never kept any."""
+    rng = np.random.default_rng(3)
+    voxel_map, fresh = VoxelMap(GRID), VoxelMap(GRID)
+    surface = np.unique(rng.integers(0, GRID.size, 3000))
+    mask = surface_mask(voxel_map, surface)
+    assert surface_mask(voxel_map, surface) is mask and not mask.flags.writeable
+    assert np.array_equal(mask, surface_mask(VoxelMap(GRID), surface.copy()))
+    scans = [random_scan(rng) for _ in range(3)]
+    for step in range(4):
+        gains = oracle_gains(voxel_map, mask, scans)
+        assert oracle_gains(voxel_map, mask, scans).tolist() == gains.tolist()
+        fresh_mask = surface_mask(fresh, surface.copy())
+        assert gains.tolist() == [oracle_gain(fresh, fresh_mask, Rays(r.origin, r.directions.copy(), r.ranges.copy(),
+                                                                       r.no_return.copy())) for r in scans]
+        measured = random_scan(rng)
+        if step == 2:
+            with voxel_map.trial(measured), fresh.trial(measured):
+                assert oracle_gains(voxel_map, mask, scans).tolist() == [
+                    oracle_gain(fresh, fresh_mask, rays) for rays in scans]
+        else:
+            voxel_map.integrate(measured)
+            fresh.integrate(measured)
 
 
 def test_oracle_bad_input():

@@ -98,6 +98,31 @@ def test_rendered_equals_raycast(blocks_model):
             assert np.abs(a.planar[keep].astype(float) - b.planar[keep]).max() <= 1e-3
 
 
+def test_depth_frame_is_mujoco_renderers_depth_image(blocks_model):
+    """The camera's own readback (flip, float64 linearisation, far test) gives mujoco.Renderer's
+    depth image pixel for pixel, on poses with ground, boxes and sky; the renderer's flags are kept."""
+    spec = CameraSpec(160, 120, 90.0)
+    samples = blocks_model.vis.quality.offsamples
+    blocks_model.vis.quality.offsamples = 0
+    reference = mujoco.Renderer(blocks_model, height=spec.height, width=spec.width)
+    blocks_model.vis.quality.offsamples = samples
+    with DepthCamera(blocks_model, spec) as camera, reference:
+        flags = camera._renderer.scene.flags.copy()
+        reference.enable_depth_rendering()
+        seen = set()
+        for pose in (Pose(0, 0, 2, 10), Pose(-5, 3, 12, 340, -20), Pose(2, -2, 1.5, 30, 5, 10), Pose(0, 0, 3, 200)):
+            frame = camera.render(pose)
+            reference.update_scene(camera.data, camera.camera_ids[0], camera._option)
+            expected = reference.render()
+            sky = ~(expected < 0.99 * camera.far)
+            seen |= {"sky"} if sky.any() else set()
+            seen |= {"surface"} if not sky.all() else set()
+            assert np.array_equal(frame.no_return, sky)
+            assert np.array_equal(frame.planar[~sky], expected[~sky]) and np.isnan(frame.planar[sky]).all()
+        assert seen == {"sky", "surface"}
+        assert np.array_equal(camera._renderer.scene.flags, flags)
+
+
 def test_raycast_sees_visual_geoms_outside_their_hulls(blocks_model):
     pose = Pose(0, 0, 10, 10, -10)
     with DepthCamera(blocks_model, SMALL, "raycast") as cast, DepthCamera(blocks_model, SMALL) as rendered:
