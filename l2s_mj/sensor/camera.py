@@ -34,7 +34,7 @@ from numba import njit
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
 from l2s_mj.scenes.rig import DEPTH_CAMERA, LEFT_CAMERA, RIG_BODY, RIG_JOINT, RIGHT_CAMERA, place_rig
-from l2s_mj.sensor.gl import INSTALL_HINT, select_gl_backend
+from l2s_mj.sensor.gl import INSTALL_HINT, colour_mask, select_gl_backend
 from l2s_mj.sensor.raycast import SENSED_GEOM_GROUPS, RayCaster
 
 BACKENDS = ("render", "raycast")
@@ -278,6 +278,7 @@ class DepthCamera:
                                "(mujoco.Renderer with readDepthMap = mjDEPTH_ZEROFAR)")
             self._depth_buffer = np.empty((spec.height, spec.width), np.float32)
             self._depth_coefficients = _depth_coefficients(model)
+            self._colour_mask = colour_mask(select_gl_backend())
         else:
             self._raycaster = RayCaster(model, self.rig_body, cutoff=self.far)
         directions = spec.pixel_directions().reshape(-1, 3)
@@ -316,8 +317,9 @@ class DepthCamera:
         """Planar depth and no-return mask of the rig's depth camera as placed by ``set_pose``.
 
         What ``mujoco.Renderer.render()`` does in depth mode (segmentation colours, no lighting),
-        with the float64 linearisation and the far test in one compiled pass instead of NumPy's
-        five; the pixels are the same (``tests/test_sensor_camera.py``).
+        with colour writes off (``gl.colour_mask``) and the float64 linearisation and the far test
+        in one compiled pass instead of NumPy's five; the pixels are the same
+        (``tests/test_sensor_camera.py``).
         """
         renderer = self._renderer
         renderer.update_scene(self._data, self.camera_ids[0], self._option)
@@ -327,10 +329,14 @@ class DepthCamera:
             flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
             # mujoco.Renderer keeps its GL context, rectangle and MjrContext private; render() uses them so.
             renderer._gl_context.make_current()
+            if self._colour_mask is not None:
+                self._colour_mask(False)
             mujoco.mjr_render(renderer._rect, renderer.scene, renderer._mjr_context)
             mujoco.mjr_readPixels(None, self._depth_buffer, renderer._rect, renderer._mjr_context)
         finally:
             flags[:] = original
+            if self._colour_mask is not None:
+                self._colour_mask(True)
         return _linear_depth(self._depth_buffer, *self._depth_coefficients, np.float32(FAR_FRACTION * self.far))
 
     def render_stereo(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
