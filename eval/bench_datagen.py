@@ -6,11 +6,14 @@
 The old path is the ``l2s_mj`` package of ``--baseline`` (main without the datagen speed-ups),
 unpacked with ``git archive`` into a temporary folder; the new one is this tree's. Each path first
 runs a 2-step warm-up (numba compiles into its own cache), then the runs alternate old, new, new,
-old, old, new ... (so that neither path always runs first) on one worker (``run_datagen(..., workers=1)``), so both see the same machine load. Two rates
-per run, per-episode set-up included, imports excluded: samples per second of wall time (what
-``l2s datagen`` reports per core on an idle machine) and samples per CPU second of the process (all
-its threads, the renderer's included: the per-core rate, which a loaded, shared machine distorts
-less than the wall rate, though still by 10-30 % per kernel through shared caches). The best run of each path is the least disturbed by other jobs; its speed-up is given beside
+old, old, new ... (so that neither path always runs first) on one worker (``run_datagen(..., workers=1)``), so both see the same machine load. Each run's
+process first generates one 0-step episode (``start_cpu_seconds``, the process start: the lazy
+imports of torch, scipy and the scene builder, numba's cache loads, the first GL context, and that
+episode), then the timed run. Rates per run, per-episode set-up included: samples per second of wall time (what
+``l2s datagen`` reports per core on an idle machine), samples per CPU second of the process (all
+its threads, the renderer's included: the per-core rate of a running datagen worker, which a
+loaded, shared machine distorts less than the wall rate, though still by 10-30 % per kernel
+through shared caches), and samples per CPU second with the process start counted. The best run of each path is the least disturbed by other jobs; its speed-up is given beside
 the medians'. Every run's shards are compared array by array with the first old
 run's: ``identical`` is true when all samples (inputs, targets, steps, poses, ObsSurf) are equal.
 Both paths read the same scene folder. Timings depend on the machine's load; the JSON records it.
@@ -43,10 +46,14 @@ a = json.loads(sys.argv[1])
 config = DatagenConfig(scene=a["scene"], samples=10**9, steps=a["steps"], seed=a["seed"], max_episodes=a["episodes"],
                        camera=CameraSpec(a["width"], a["height"], 90.0))
 cpu = time.process_time()
+run_datagen(DatagenConfig(scene=a["scene"], samples=10**9, steps=0, seed=a["seed"] + 1, max_episodes=1,
+                          camera=config.camera), a["out"] + "-start", workers=1, progress=False)
+start = time.process_time() - cpu
+cpu = time.process_time()
 result = run_datagen(config, a["out"], workers=1, progress=False)
 cpu = time.process_time() - cpu
 print(json.dumps({"samples": result.samples, "seconds": result.seconds, "cpu_seconds": cpu,
-                  "bytes_per_sample": result.bytes_per_sample}))
+                  "start_cpu_seconds": start, "bytes_per_sample": result.bytes_per_sample}))
 """
 
 
@@ -73,6 +80,7 @@ def run_datagen(tree: Path, scene: str, out: Path, args, episodes: int, steps: i
     run = json.loads(done.stdout.strip().splitlines()[-1])
     run["samples_per_second"] = run["samples"] / run["seconds"]
     run["samples_per_cpu_second"] = run["samples"] / run["cpu_seconds"]
+    run["samples_per_cpu_second_with_start"] = run["samples"] / (run["cpu_seconds"] + run["start_cpu_seconds"])
     return run
 
 
@@ -181,6 +189,8 @@ def main() -> None:
         "seed": args.seed, "baseline": args.baseline,
         "samples_per_run": runs["new"][0]["samples"],
         "samples_per_cpu_second": rates("samples_per_cpu_second"),
+        "samples_per_cpu_second_with_start": rates("samples_per_cpu_second_with_start"),
+        "start_cpu_seconds": rates("start_cpu_seconds")["median"],
         "samples_per_second_one_worker": rates("samples_per_second"),
         "identical_samples": bool(identical),
         "depth_frame": depth_frame_cpu_ms(args.scene, args.width, args.height),
