@@ -142,12 +142,9 @@ def _bin_select_packed(bins, keys, packed, n_bins, median):
     only, and a rank among the no-returns is read off."""
     n = bins.shape[0]
     starts = np.zeros(n_bins + 1, np.int64)
-    finite = np.zeros(n_bins, np.int64)
     for i in range(n):
-        b = bins[i]
-        if b >= 0:
-            starts[b + 1] += 1
-            finite[b] += keys[i] < np.inf
+        starts[bins[i] + 1] += 1  # the rays of bin -1 count into starts[0], reset below
+    starts[0] = 0
     for b in range(n_bins):
         starts[b + 1] += starts[b]
     order = np.empty(starts[n_bins], np.uint64)
@@ -167,11 +164,12 @@ def _bin_select_packed(bins, keys, packed, n_bins, median):
         first, end = starts[b], starts[b + 1]
         if first == end:
             continue
+        finite = front[b] - first
         rank = (end - first - 1) // 2 if median else 0
-        if rank < finite[b]:
-            value = _select_packed(order[first:first + finite[b]], rank)
+        if rank < finite:
+            value = _select_packed(order[first:first + finite], rank)
         else:
-            value = order[end - 1 - (rank - finite[b])]
+            value = order[end - 1 - (rank - finite)]
         kept[value & np.uint64(0xFFFFFFFF)] = True
     return np.nonzero(kept)[0]
 
@@ -245,7 +243,7 @@ def _level_bin_keys(planar, no_return, dropped, norms, azimuth, pitch_bins, yaw_
     positive float32 or +inf, whose bit patterns order as their values: (bits << 32) | index orders
     the pixels by (range, index)."""
     n = planar.shape[0]
-    bins = np.full(n, -1, np.int64)
+    bins = np.full(n, -1, np.int32)
     keys = np.full(n, np.inf, np.float32)
     packed = np.empty(n, np.uint64)
     bits = keys.view(np.uint32)
