@@ -113,20 +113,22 @@ def _depth_coefficients(model: mujoco.MjModel) -> tuple[float, float]:
     return float(np.float32(-0.5) * c_coef - np.float32(0.5)), float(np.float32(-0.5) * d_coef)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _linear_depth(buffer, c_coef, d_coef, limit):
     """Planar depth [H, W] float32 from the reversed-Z depth buffer (GL rows bottom up;
-    ``mujoco.Renderer``'s float64 linearisation, cast to float32) and the no-return mask (depth not
-    below ``limit``; NaN there)."""
+    ``mujoco.Renderer``'s float64 linearisation, cast to float32, IEEE division as NumPy's) and the
+    no-return mask (depth not below ``limit``; NaN there)."""
     height = buffer.shape[0]
     planar = np.empty(buffer.shape, np.float32)
     no_return = np.empty(buffer.shape, np.bool_)
+    nan = np.float32(np.nan)
     for i in range(height):
+        source, depths, far = buffer[height - 1 - i], planar[i], no_return[i]
         for j in range(buffer.shape[1]):
-            depth = np.float32(d_coef / (np.float64(buffer[height - 1 - i, j]) + c_coef))
-            far = not depth < limit
-            no_return[i, j] = far
-            planar[i, j] = np.nan if far else depth
+            depth = np.float32(d_coef / (np.float64(source[j]) + c_coef))
+            beyond = not depth < limit
+            far[j] = beyond
+            depths[j] = nan if beyond else depth
     return planar, no_return
 
 
