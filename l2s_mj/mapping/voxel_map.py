@@ -19,6 +19,7 @@ MAX_COUNT = np.iinfo(np.uint16).max
 # 4 GiB: the tallest catalogue scene (sanfrancisco, 510 x 510 x 525 voxels) needs 1.7 GiB.
 DEFAULT_MEMORY_BUDGET = 4 << 30
 LEVEL_REDUCTIONS = ("mean", "max")
+GAINS_KEPT = 32  # a step's new candidates (at most 9 lattice neighbours) with room to spare
 
 
 @dataclass
@@ -61,10 +62,10 @@ class VoxelMap:
     ``grid``, ``sensor_model``, ``logodds`` float32, ``obs_count`` uint16, ``occlusion_distance``
     float32 (+inf where none was recorded), ``occlusion_extent`` (m), ``n_levels``.
 
-    ``observation_gain`` keeps each (rays, surface mask) pair's gain until the map next changes
-    (``integrate``, ``clear_box``, ``trial``, ``refresh``), so the oracle's planner and datagen's
-    labels, asking for the same candidate on the same map, run its rays once; after editing
-    ``obs_count`` directly call ``refresh()``.
+    ``observation_gain`` keeps the latest ``GAINS_KEPT`` (rays, surface mask) pairs' gains until the
+    map next changes (``integrate``, ``clear_box``, ``trial``, ``refresh``), so the oracle's planner
+    and datagen's labels, asking for the same candidate on the same map, run its rays once; after
+    editing ``obs_count`` directly call ``refresh()``.
     """
 
     def __init__(self, grid: Grid, sensor_model: SensorModel | None = None, *, n_levels: int = 3,
@@ -192,6 +193,8 @@ class VoxelMap:
             self._mark, box, self.grid.shape_array, self.obs_count.reshape(-1), surface_mask_flat,
             self._u_table, MAX_COUNT,
         ))
+        if len(self._gains) >= GAINS_KEPT:
+            del self._gains[next(iter(self._gains))]
         self._gains[key] = (rays, surface_mask_flat, gain)
         return gain
 
