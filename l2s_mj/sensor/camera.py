@@ -29,11 +29,12 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
 from l2s_mj.scenes.rig import DEPTH_CAMERA, LEFT_CAMERA, RIG_BODY, RIG_JOINT, RIGHT_CAMERA, place_rig
-from l2s_mj.sensor.gl import INSTALL_HINT, select_gl_backend
+from l2s_mj.sensor.gl import INSTALL_HINT, colour_mask, select_gl_backend
 from l2s_mj.sensor.raycast import SENSED_GEOM_GROUPS, RayCaster
 
 BACKENDS = ("render", "raycast")
@@ -101,6 +102,36 @@ def _unit_pixel_directions(spec: CameraSpec, stride: int) -> tuple[np.ndarray, n
     return (camera_dirs / norms[:, None]).astype(np.float32), norms.astype(np.float32)
 
 
+def _depth_coefficients(model: mujoco.MjModel) -> tuple[float, float]:
+    """(c, d) of reversed-Z planar depth = d / (buffer + c), in float32 as ``mujoco.Renderer``
+    computes them (MuJoCo 4: the float32 projection coefficients of the GL frustum)."""
+    extent = model.stat.extent
+    zfar = np.float32(model.vis.map.zfar * extent)
+    znear = np.float32(model.vis.map.znear * extent)
+    c_coef = -(zfar + znear) / (zfar - znear)
+    d_coef = -(np.float32(2) * zfar * znear) / (zfar - znear)
+    return float(np.float32(-0.5) * c_coef - np.float32(0.5)), float(np.float32(-0.5) * d_coef)
+
+
+@njit(cache=True, error_model="numpy")
+def _linear_depth(buffer, c_coef, d_coef, limit):
+    """Planar depth [H, W] float32 from the reversed-Z depth buffer (GL rows bottom up;
+    ``mujoco.Renderer``'s float64 linearisation, cast to float32, IEEE division as NumPy's) and the
+    no-return mask (depth not below ``limit``; NaN there)."""
+    height = buffer.shape[0]
+    planar = np.empty(buffer.shape, np.float32)
+    no_return = np.empty(buffer.shape, np.bool_)
+    nan = np.float32(np.nan)
+    for i in range(height):
+        source, depths, far = buffer[height - 1 - i], planar[i], no_return[i]
+        for j in range(buffer.shape[1]):
+            depth = np.float32(d_coef / (np.float64(source[j]) + c_coef))
+            beyond = not depth < limit
+            far[j] = beyond
+            depths[j] = nan if beyond else depth
+    return planar, no_return
+
+
 def _name_id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
     index = mujoco.mj_name2id(model, kind, name)
     if index < 0:
@@ -151,7 +182,10 @@ class _RendererPool:
 
     Depth frames come from a renderer without multisampling (``multisample=False``): the model's
     4x MSAA costs half the CPU time of a software (llvmpipe) depth frame and changes no depth value
-    there (``eval/bench_datagen.py``); RGB (stereo) and segmentation keep the model's setting.
+    there (``eval/bench_datagen.py``); RGB (stereo) and segmentation keep the model's setting. Each
+    renderer's offscreen buffer is its own resolution, not the model's ``offwidth`` x ``offheight``
+    (at least twice the camera's, for other viewers): the whole buffer is cleared every frame, and
+    a 640x480 depth frame in a 1280x960 buffer costs about 10 % more CPU time, with the same pixels.
     """
 
     def __init__(self):
@@ -173,6 +207,7 @@ class _RendererPool:
         samples = model.vis.quality.offsamples
         try:
             model.vis.quality.offsamples = samples if multisample else 0
+            model.vis.global_.offwidth, model.vis.global_.offheight = width, height
             renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as error:  # GL context creation fails in many library-specific ways
             message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
@@ -180,6 +215,7 @@ class _RendererPool:
                            f"{INSTALL_HINT}") from error
         finally:
             model.vis.quality.offsamples = samples
+            model.vis.global_.offwidth, model.vis.global_.offheight = buffer
         flags = renderer.scene.flags
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG,
@@ -239,6 +275,12 @@ class DepthCamera:
         self._raycaster = None
         if backend == "render":
             self._renderer = RENDERERS.acquire(model, spec.width, spec.height, multisample=False)
+            if self._renderer._mjr_context.readDepthMap != mujoco.mjtDepthMap.mjDEPTH_ZEROFAR:
+                raise L2SError("camera: the render backend needs MuJoCo 4's reversed-Z depth readback "
+                               "(mujoco.Renderer with readDepthMap = mjDEPTH_ZEROFAR)")
+            self._depth_buffer = np.empty((spec.height, spec.width), np.float32)
+            self._depth_coefficients = _depth_coefficients(model)
+            self._colour_mask = colour_mask(select_gl_backend())
         else:
             self._raycaster = RayCaster(model, self.rig_body, cutoff=self.far)
         directions = spec.pixel_directions().reshape(-1, 3)
@@ -264,16 +306,40 @@ class DepthCamera:
         """A noise-free metric depth frame from ``pose``."""
         self.set_pose(pose)
         if self._renderer is not None:
-            self._renderer.enable_depth_rendering()
-            self._renderer.update_scene(self._data, self.camera_ids[0], self._option)
-            planar = self._renderer.render()
+            planar, no_return = self._render_depth()
         else:
             rotation = pose.rotation()
             distances, _ = self._raycaster.cast(pose.position, self._unit_directions @ rotation.T)
             planar = (distances / self._ray_norms).astype(np.float32).reshape(self.spec.height, self.spec.width)
-        no_return = ~(planar < FAR_FRACTION * self.far)
-        planar[no_return] = np.nan
+            no_return = ~(planar < FAR_FRACTION * self.far)
+            planar[no_return] = np.nan
         return DepthFrame(planar, no_return, np.zeros_like(no_return), pose, self.spec)
+
+    def _render_depth(self) -> tuple[np.ndarray, np.ndarray]:
+        """Planar depth and no-return mask of the rig's depth camera as placed by ``set_pose``.
+
+        What ``mujoco.Renderer.render()`` does in depth mode (segmentation colours, no lighting),
+        with colour writes off (``gl.colour_mask``) and the float64 linearisation and the far test
+        in one compiled pass instead of NumPy's five; the pixels are the same
+        (``tests/test_sensor_camera.py``).
+        """
+        renderer = self._renderer
+        renderer.update_scene(self._data, self.camera_ids[0], self._option)
+        flags = renderer.scene.flags
+        original = flags.copy()
+        try:
+            flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+            # mujoco.Renderer keeps its GL context, rectangle and MjrContext private; render() uses them so.
+            renderer._gl_context.make_current()
+            if self._colour_mask is not None:
+                self._colour_mask(False)
+            mujoco.mjr_render(renderer._rect, renderer.scene, renderer._mjr_context)
+            mujoco.mjr_readPixels(None, self._depth_buffer, renderer._rect, renderer._mjr_context)
+        finally:
+            flags[:] = original
+            if self._colour_mask is not None:
+                self._colour_mask(True)
+        return _linear_depth(self._depth_buffer, *self._depth_coefficients, np.float32(FAR_FRACTION * self.far))
 
     def render_stereo(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
         """Left and right RGB images [H, W, 3] uint8 of the rig at ``pose`` (textures and the
