@@ -177,3 +177,15 @@ def test_cli_explore_and_replay(tmp_path, capsys):
                  "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
     assert not [p for p in Path(tmp_path).iterdir() if p.name.startswith(".")]
+
+
+def test_explore_command_defaults_are_the_episode_config_defaults():
+    from l2s_mj.cli import build_parser
+
+    args = build_parser().parse_args(["explore", "--scene", "default", "--utility", "frontier"])
+    config, camera = EpisodeConfig(scene="default", utility="frontier"), CameraSpec()
+    assert (args.steps, args.seed, args.start_index, args.noise, args.rerun_every, args.device, args.inference_dtype) == (
+        config.steps, config.seed, config.start_index, config.noise, config.rerun_every, config.device,
+        config.inference_dtype)
+    assert (args.width, args.height, args.hfov) == (camera.width, camera.height, camera.hfov_deg)
+    assert (args.planner, args.motion, args.travel_lambda) == (config.planner, config.motion, config.travel_lambda)

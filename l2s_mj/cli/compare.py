@@ -6,24 +6,34 @@ import json
 import re
 from pathlib import Path
 
+from l2s_mj.cli.defaults import episode_defaults
 from l2s_mj.errors import L2SError
+
+COMPARE_STEPS = 100  # shorter episodes and a smaller camera than explore's: a side-by-side look, not a run
+COMPARE_WIDTH, COMPARE_HEIGHT = 320, 240
 
 
 def register(subparsers) -> None:
+    defaults = episode_defaults()
     compare = subparsers.add_parser("compare", help="run utilities from the same start into one .rrd, side by side")
     compare.add_argument("--scene", required=True, help="scene name or folder")
     compare.add_argument("--utilities", required=True,
                          help="comma-separated utilities (registry names, entry points or package.module:Class)")
-    compare.add_argument("--start-index", type=int, default=0, help="which of the seed's start poses (default 0)")
-    compare.add_argument("--seed", type=int, default=0, help="seed of the start poses and noise (default 0)")
-    compare.add_argument("--steps", type=int, default=100, help="episode length (default 100)")
-    compare.add_argument("--noise", default="none", help="depth noise level (default none)")
-    compare.add_argument("--width", type=int, default=320, help="depth image width (default 320)")
-    compare.add_argument("--height", type=int, default=240, help="depth image height (default 240)")
-    compare.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view, deg (default 90)")
+    compare.add_argument("--start-index", type=int, default=defaults["start_index"],
+                         help=f"which of the seed's start poses (default {defaults['start_index']})")
+    compare.add_argument("--seed", type=int, default=defaults["seed"],
+                         help=f"seed of the start poses and noise (default {defaults['seed']})")
+    compare.add_argument("--steps", type=int, default=COMPARE_STEPS, help=f"episode length (default {COMPARE_STEPS})")
+    compare.add_argument("--noise", default=defaults["noise"], help=f"depth noise level (default {defaults['noise']})")
+    compare.add_argument("--width", type=int, default=COMPARE_WIDTH, help=f"depth image width (default {COMPARE_WIDTH})")
+    compare.add_argument("--height", type=int, default=COMPARE_HEIGHT,
+                         help=f"depth image height (default {COMPARE_HEIGHT})")
+    compare.add_argument("--hfov", type=float, default=defaults["hfov_deg"],
+                         help=f"horizontal field of view, deg (default {defaults['hfov_deg']:g})")
     compare.add_argument("--checkpoint", default=None, help="weights of the learned utility")
-    compare.add_argument("--inference-dtype", default="auto", help="the learned utility's precision: auto (default: "
-                         "bfloat16 on a CPU with AMX or AVX512-BF16, else float32), float32 or bfloat16")
+    compare.add_argument("--inference-dtype", default=defaults["inference_dtype"],
+                         help="the learned utility's precision: auto (default: bfloat16 on a CPU with AMX or "
+                              "AVX512-BF16, else float32), float32 or bfloat16")
     compare.add_argument("--no-mesh", action="store_true", help="leave the scene mesh out of the recording")
     compare.add_argument("--out", default=None,
                          help="the .rrd to write (default runs/compare-SCENE-A-B-sSEED-iSTART.rrd)")

@@ -5,39 +5,49 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from l2s_mj.cli.defaults import episode_defaults
 from l2s_mj.cli.planner_options import add_planner_arguments, planner_options
 
 
 def register(subparsers) -> None:
+    defaults = episode_defaults()
     explore = subparsers.add_parser("explore", help="run one exploration episode with a utility")
     explore.add_argument("--scene", required=True, help="scene name or folder")
     explore.add_argument("--utility", required=True, help="utility: a registry name, an entry point of group "
                          "l2s_mj.utilities, or package.module:Class (docs/EXTENDING.md)")
-    explore.add_argument("--steps", type=int, default=200, help="episode length t_e (default 200)")
-    explore.add_argument("--seed", type=int, default=0, help="seed of the start poses and noise (default 0)")
-    explore.add_argument("--start-index", type=int, default=0,
-                         help="which start pose: of the scene's manifest, or of the seed's draws (default 0)")
+    explore.add_argument("--steps", type=int, default=defaults["steps"],
+                         help=f"episode length t_e (default {defaults['steps']})")
+    explore.add_argument("--seed", type=int, default=defaults["seed"],
+                         help=f"seed of the start poses and noise (default {defaults['seed']})")
+    explore.add_argument("--start-index", type=int, default=defaults["start_index"],
+                         help=f"which start pose: of the scene's manifest, or of the seed's draws "
+                              f"(default {defaults['start_index']})")
     explore.add_argument("--starts", default=None,
                          help="start policy: manifest (default), informative or uniform (the paper's)")
-    explore.add_argument("--noise", default="none", help="depth noise level (default none)")
+    explore.add_argument("--noise", default=defaults["noise"], help=f"depth noise level (default {defaults['noise']})")
     explore.add_argument("--out", default=None, help="output folder (default runs/SCENE-UTILITY-sSEED); "
                          "a non-empty folder must be an earlier l2s explore output")
     explore.add_argument("--force", action="store_true",
                          help="write into a non-empty --out of other files (they are kept)")
     explore.add_argument("--no-lazy", action="store_true", help="score every candidate every step")
-    explore.add_argument("--width", type=int, default=640, help="depth image width (default 640)")
-    explore.add_argument("--height", type=int, default=480, help="depth image height (default 480)")
-    explore.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view, deg (default 90)")
-    explore.add_argument("--rerun-every", type=int, default=1,
-                         help="log the map at most every k steps (default 1: whenever it changes)")
+    explore.add_argument("--width", type=int, default=defaults["width"],
+                         help=f"depth image width (default {defaults['width']})")
+    explore.add_argument("--height", type=int, default=defaults["height"],
+                         help=f"depth image height (default {defaults['height']})")
+    explore.add_argument("--hfov", type=float, default=defaults["hfov_deg"],
+                         help=f"horizontal field of view, deg (default {defaults['hfov_deg']:g})")
+    explore.add_argument("--rerun-every", type=int, default=defaults["rerun_every"],
+                         help=f"log the map at most every k steps (default {defaults['rerun_every']}: whenever it changes)")
     explore.add_argument("--log-oracle", action="store_true",
                          help="also log the oracle's scores of the same candidates and Spearman's rho (analysis "
                               "only: never used to choose)")
     explore.add_argument("--no-mesh", action="store_true", help="leave the scene mesh out of run.rrd")
     explore.add_argument("--checkpoint", default=None, help="weights of the learned utility")
-    explore.add_argument("--device", default="cpu", help="torch device of the learned utility (default cpu)")
-    explore.add_argument("--inference-dtype", default="auto", help="the learned utility's precision: auto (default: "
-                         "bfloat16 on a CPU with AMX or AVX512-BF16, else float32), float32 or bfloat16")
+    explore.add_argument("--device", default=defaults["device"],
+                         help=f"torch device of the learned utility (default {defaults['device']})")
+    explore.add_argument("--inference-dtype", default=defaults["inference_dtype"],
+                         help="the learned utility's precision: auto (default: bfloat16 on a CPU with AMX or "
+                              "AVX512-BF16, else float32), float32 or bfloat16")
     add_planner_arguments(explore)
     explore.set_defaults(func=explore_command)
 

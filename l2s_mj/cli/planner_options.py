@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
+from l2s_mj.cli.defaults import episode_defaults
 
 
 def _defaults() -> dict:
-    from l2s_mj.episode import EpisodeConfig
     from l2s_mj.episode.config import PLANNER_SETTINGS
 
-    return {f.name: f.default for f in dataclasses.fields(EpisodeConfig) if f.name in PLANNER_SETTINGS}
+    return {name: value for name, value in episode_defaults().items() if name in PLANNER_SETTINGS}
 
 
 def add_planner_arguments(parser) -> None:
