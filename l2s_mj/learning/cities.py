@@ -110,9 +110,9 @@ class CitiesConfig:
     catalogue: tuple = ("washington2", "sanfrancisco")
     osm: tuple = ("osm_paris",)
     steps: int = 200
-    width: int = 640
-    height: int = 480
-    hfov: float = 90.0
+    width: int = CameraSpec.width  # the camera's fields flat, as the TOML's [datagen] table spells them
+    height: int = CameraSpec.height
+    hfov: float = CameraSpec.hfov_deg
     datagen_seed: int = 0
     forward_shift: float = 0.0
     camera: CameraSpec = field(init=False)
