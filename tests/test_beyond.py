@@ -205,3 +205,20 @@ def test_bad_variant_configs_are_refused(raw, message):
     base = {"name": "bad", "scenes": ["default"], "utilities": ["oracle", "frontier"]}
     with pytest.raises(L2SError, match=message):
         parse_config(base | raw)
+
+
+def test_a_variant_setting_changes_only_the_keys_of_the_variants_that_read_it():
+    from l2s_mj.benchmark.jobs import EpisodeJob
+
+    base = {"name": "keys", "scenes": ["default"], "utilities": ["oracle", "frontier"],
+            "variants": ["greedy/local", "greedy/cost_aware", "lookahead/teleport"]}
+    jobs = {variant: EpisodeJob("default", "frontier", 0, variant=variant)
+            for variant in ("greedy/teleport", "greedy/local", "greedy/cost_aware", "lookahead/teleport")}
+
+    def keys(**changes):
+        config = parse_config(base | changes)
+        return {variant: job.key(config) for variant, job in jobs.items()}
+
+    before, new_lambda, new_depth = keys(), keys(travel_lambda=0.1), keys(lookahead_depth=3)
+    assert {v for v in jobs if new_lambda[v] != before[v]} == {"greedy/cost_aware"}
+    assert {v for v in jobs if new_depth[v] != before[v]} == {"lookahead/teleport"}

@@ -9,8 +9,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import l2s_mj
-from l2s_mj.benchmark.config import DEFAULT_VARIANT, VARIANT_SETTINGS, BenchConfig
+from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig, split_variant
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
+from l2s_mj.planning.registry import settings_read
 from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.starts import MANIFEST
 from l2s_mj.utilities.learned import FLOAT32, resolve_inference_dtype
@@ -55,7 +56,7 @@ class EpisodeJob:
         if self.variant == DEFAULT_VARIANT:  # the paper's planner keeps the keys it had before variants
             del job["variant"]
         else:
-            settings.update({name: getattr(config, name) for name in VARIANT_SETTINGS})
+            settings.update({name: getattr(config, name) for name in settings_read(*split_variant(self.variant))})
         payload = {"job": job, "settings": settings, "version": l2s_mj.__version__}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 

@@ -38,6 +38,7 @@ class Motion:
 
     name = "teleport"
     uses_travel = False
+    settings_read: tuple[str, ...] = ()  # the episode settings it reads (they enter benchmark job keys)
 
     def __init__(self, paths: PathFinder):
         self.paths = paths
@@ -132,6 +133,7 @@ class LocalMotion(TravelWeightedMotion):
 
 class CostAwareMotion(TravelWeightedMotion):
     name = "cost_aware"
+    settings_read = ("travel_lambda",)
 
     def __init__(self, paths: PathFinder, travel_lambda: float = DEFAULT_TRAVEL_LAMBDA):
         super().__init__(paths)

@@ -24,6 +24,18 @@ ENTRY_POINT_GROUP = "l2s_mj.planners"
 DEFAULT_LOOKAHEAD_DEPTH = 2
 DEFAULT_LOOKAHEAD_BEAM = 3
 DEFAULT_LOOKAHEAD_BUDGET = 2000  # utility evaluations per step in simulated branches
+LOOKAHEAD_SETTINGS = ("lookahead_depth", "lookahead_beam", "lookahead_budget")
+
+
+def settings_read(planner: str, motion: str) -> tuple[str, ...]:
+    """The episode settings a planner and motion mode read (the motion class's ``settings_read``):
+    greedy none, the lookahead and any plugin planner (its context carries them) the lookahead's."""
+    from l2s_mj.planning.motion import MOTION_MODES
+
+    planner_settings = () if PLANNERS.get(planner) == PLANNERS["greedy"] else LOOKAHEAD_SETTINGS
+    return planner_settings + MOTION_MODES[motion].settings_read
+
+
 PLANNER_REGISTRY = ClassRegistry("planner", PLANNERS, ENTRY_POINT_GROUP, GreedySelector,
                                  "l2s_mj.planning.GreedySelector", "implement select")
 
