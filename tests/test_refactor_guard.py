@@ -5,24 +5,14 @@ exactly the committed ``eval/results/refactor_guard.json`` (rewrite it with
 Table 1's loss and MSE are float32 torch sums whose order follows torch's thread count, which an
 earlier test in the same process may have set; they are compared to 1e-6, everything else exactly."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _guard_module():
-    spec = importlib.util.spec_from_file_location("refactor_guard", ROOT / "eval" / "refactor_guard.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from eval_scripts import load_eval_script
 
 
 def test_tiny_benchmark_numbers_equal_the_committed_ones():
-    guard = _guard_module()
+    guard = load_eval_script("refactor_guard")
     committed = json.loads(guard.COMMITTED.read_text())
     fresh = json.loads(json.dumps(guard.guard_numbers(), sort_keys=True))
     assert fresh["config"] == committed["config"]

@@ -1,25 +1,14 @@
 """eval/travel_lambda_sweep.py: its selection rule on known numbers, a tiny sweep end to end through
 the benchmark's episode job, and refused input (an evaluation scene, a negative lambda)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from eval_scripts import load_eval_script
 
 from l2s_mj.errors import L2SError
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _sweep_module():
-    spec = importlib.util.spec_from_file_location("travel_lambda_sweep", ROOT / "eval" / "travel_lambda_sweep.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-sweep = _sweep_module()
+sweep = load_eval_script("travel_lambda_sweep")
 
 
 def point(auc, per_100m):
