@@ -97,7 +97,6 @@ NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 # the settings that change an episode's numbers: a results folder holds results of one value of each
 NUMBER_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint", "spearman_seed", "starts", "actors",
                    "mask_dynamic")
-VARIANT_SETTINGS = ("travel_lambda", "lookahead_depth", "lookahead_beam", "lookahead_budget")  # when variants run
 DEFAULT_VARIANT = "greedy/teleport"
 
 
@@ -171,7 +170,9 @@ def number_settings(config: BenchConfig) -> dict:
     else:
         settings["checkpoint"] = None
     if config.variants:
-        settings.update({key: getattr(config, key) for key in VARIANT_SETTINGS})
+        from l2s_mj.planning.registry import variant_settings
+
+        settings.update({key: getattr(config, key) for key in variant_settings()})
     settings["inference_dtype"] = resolve_inference_dtype(config.inference_dtype) if LEARNED in config.utilities else None
     return settings
 

@@ -32,8 +32,15 @@ def settings_read(planner: str, motion: str) -> tuple[str, ...]:
     greedy none, the lookahead and any plugin planner (its context carries them) the lookahead's."""
     from l2s_mj.planning.motion import MOTION_MODES
 
-    planner_settings = () if PLANNERS.get(planner) == PLANNERS["greedy"] else LOOKAHEAD_SETTINGS
-    return planner_settings + MOTION_MODES[motion].settings_read
+    return (() if planner == "greedy" else LOOKAHEAD_SETTINGS) + MOTION_MODES[motion].settings_read
+
+
+def variant_settings() -> tuple[str, ...]:
+    """Every setting some motion mode or planner reads: a results folder records them when variants run."""
+    from l2s_mj.planning.motion import MOTION_MODES
+
+    motion = dict.fromkeys(name for mode in MOTION_MODES.values() for name in mode.settings_read)
+    return (*motion, *LOOKAHEAD_SETTINGS)
 
 
 PLANNER_REGISTRY = ClassRegistry("planner", PLANNERS, ENTRY_POINT_GROUP, GreedySelector,
