@@ -4,7 +4,7 @@ per held-out city and efficiency (learned / oracle) on the held-out scenes; JSON
     python eval/ablation.py --out DIR [--scales 200000 1000000] [--arms one_city procedural procedural_osm]
         [--layouts centred forward] [--cities eval/configs/cities_1m.toml] [--workers N]
         [--epochs 30 --patience 3] [--heldout-episodes 4 --heldout-steps 100]
-        [--efficiency-starts 4 --efficiency-steps 100] [--json eval/results/ablation.json]
+        [--efficiency-starts 4 --efficiency-steps 100] [--init CHECKPOINT] [--json eval/results/ablation.json]
 
 Arms: ``one_city`` (washington2 only), ``procedural`` (the cities file's new layouts of every style
 and its catalogue scenes), ``procedural_osm`` (the same plus its OSM training scenes). Layouts:
@@ -17,7 +17,10 @@ a larger one's). Held-out sets: ``--heldout-episodes`` oracle episodes, seed 100
 (``l2s_mj.learning.cities.EVALUATION_SCENES``, never in any arm's training data). Efficiency: the
 learned utility's final ObsSurf over the oracle's, as a ratio of means over ``--efficiency-starts``
 manifest starts of ``--efficiency-steps`` steps per evaluation scene (0 starts: not measured).
-Everything is resumable: a rerun with the same ``--out`` reuses finished datasets, models and oracle
+``--init CHECKPOINT`` fine-tunes every cell's model from that checkpoint's weights (``l2s train
+--init``) instead of training from scratch, and adds a first row per layout: the checkpoint itself,
+unchanged, on the same held-out sets and starts (arm ``init``, scale = the new samples, 0), the
+baseline a fine-tuned row has to beat. Everything is resumable: a rerun with the same ``--out`` reuses finished datasets, models and oracle
 episodes. Each held-out generation and each table cell runs in a fresh process.
 """
 
@@ -92,7 +95,7 @@ def train_model(folders: list[Path], path: Path, args) -> dict:
     from l2s_mj.learning.train import TrainConfig, train
 
     config = TrainConfig(max_epochs=args.epochs, patience=args.patience, seed=0, bfloat16=args.bf16,
-                         device="cuda" if _cuda() else "cpu")
+                         device="cuda" if _cuda() else "cpu", init_checkpoint=args.init)
     started = time.perf_counter()
     result = train(folders, path, config, progress=False)
     return {"epochs": result.epochs, "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
@@ -149,13 +152,24 @@ def run_cell(arm: str, layout: str, scale: int, heldout: dict, args) -> dict:
     from l2s_mj.learning.dataset import ShardedDataset
 
     folders = training_folders(arm, layout, scale, args)
-    model = Path(args.out) / "models" / f"{arm}-{layout}-{scale}.pt"
+    tag = "-init" if args.init else ""
+    model = Path(args.out) / "models" / f"{arm}-{layout}-{scale}{tag}.pt"
     summary = train_model(folders, model, args)
     row = {"arm": arm, "layout": layout, "forward_shift": LAYOUTS[layout], "scale": scale,
-           "train_samples": len(ShardedDataset(folders)), "cities": len(folders), **summary,
+           "train_samples": len(ShardedDataset(folders)), "cities": len(folders), "init": args.init, **summary,
            "rho": rho_per_scene(model, heldout)}
     if args.efficiency_starts:
         row["efficiency"] = efficiency(model, args)
+    return row
+
+
+def init_row(layout: str, heldout: dict, args) -> dict:
+    """The ``--init`` checkpoint as it is, on one layout's held-out sets and starts."""
+    checkpoint = Path(args.init)
+    row = {"arm": "init", "layout": layout, "forward_shift": LAYOUTS[layout], "scale": 0, "train_samples": 0,
+           "cities": 0, "init": args.init, "rho": rho_per_scene(checkpoint, heldout)}
+    if args.efficiency_starts:
+        row["efficiency"] = efficiency(checkpoint, args)
     return row
 
 
@@ -192,6 +206,8 @@ def main() -> None:
     parser.add_argument("--heldout-steps", type=int, default=100)
     parser.add_argument("--efficiency-starts", type=int, default=4)
     parser.add_argument("--efficiency-steps", type=int, default=100)
+    parser.add_argument("--init", default=None, metavar="CHECKPOINT",
+                        help="fine-tune every model from this checkpoint, and report it unchanged as a first row")
     parser.add_argument("--label", default="full scale", help="what the run is (recorded in the JSON)")
     parser.add_argument("--json", default=None, help="write the JSON here too")
     args = parser.parse_args()
@@ -202,6 +218,10 @@ def main() -> None:
     # each step in a fresh process (spawned, one task each), so that no step's maps outlive it
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), max_tasks_per_child=1) as pool:
         heldout = {layout: pool.submit(heldout_folders, layout, args).result() for layout in args.layouts}
+        if args.init:
+            for layout in args.layouts:
+                rows.append(pool.submit(init_row, layout, heldout[layout], args).result())
+                print(json.dumps(rows[-1]), file=sys.stderr)
         for scale in sorted(args.scales):
             for layout in args.layouts:
                 for arm in args.arms:

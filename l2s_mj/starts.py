@@ -118,12 +118,11 @@ class FirstView:
     """Counts the ground-truth surface voxels that one noise-free measurement observes."""
 
     def __init__(self, scene, camera: CameraSpec = CRITERION_CAMERA):
-        import mujoco
-
         from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, Grid, VoxelMap, frame_rays
+        from l2s_mj.scenes import scene_model
         from l2s_mj.sensor import Sensor
 
-        model = mujoco.MjModel.from_xml_path(str(scene.xml_path))
+        model = scene_model(scene)
         reduce = partial(frame_rays, bin_deg=DEFAULT_RAY_BIN_DEG, statistic=DEFAULT_RAY_BIN_STATISTIC)
         self.sensor = Sensor(model, camera, reduce=reduce)
         grid = Grid.from_scene(scene)

@@ -210,6 +210,13 @@ def test_cli_bad_input_exits_with_2(tmp_path, capsys):
     assert "empty" in capsys.readouterr().err
     assert main(["datagen", "--scene", "default", "--samples", "0", "--out", str(tmp_path / "d")]) == 2
     capsys.readouterr()
+    make_dataset(tmp_path / "one", episodes=1)
+    make_dataset(tmp_path / "another", scene="other_city", episodes=1)
+    assert main(["train", "--data", str(tmp_path / "one"), str(tmp_path / "another"), "--out",
+                 str(tmp_path / "m.pt"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "2 episodes in 2 folders" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "m.pt").exists()
     other = {"voxel_size": 0.2, "input_layout": make_input_layout(3, GRID, 0.2)}
     make_dataset(tmp_path / "other", episodes=2, map_config=other)
     assert main(["train", "--data", str(tmp_path / "data"), str(tmp_path / "other"), "--out", str(tmp_path / "m.pt"),

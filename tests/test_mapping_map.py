@@ -12,6 +12,7 @@ from l2s_mj.mapping import (
     Grid,
     SensorModel,
     VoxelMap,
+    binned_depth_rays,
     frame_rays,
     log_camera_frustum,
     log_map,
@@ -225,6 +226,35 @@ def test_binned_frame_rays_equal_reducing_the_full_bundle(pose, statistic):
     assert np.array_equal(binned.no_return, expected.no_return)
     assert np.allclose(binned.directions, expected.directions, atol=1e-6)
     assert len(frame_rays(frame, None)) == 160 * 120
+
+
+@pytest.mark.parametrize("statistic", ["median", "min"])
+def test_grouped_binning_equals_per_pixel_bins_at_every_lattice_yaw(statistic):
+    """Level poses on the yaw lattice reuse yaw 0's pixel groups; the kept rays are exactly those
+    of binning every pixel at that yaw."""
+    from l2s_mj.geometry import YAW_STEP_DEG
+    from l2s_mj.mapping import reduction
+
+    spec = CameraSpec(160, 120, 90.0)
+    rng = np.random.default_rng(5)
+    planar = np.round(rng.uniform(0.5, 30.0, (120, 160)), 0).astype(np.float32)  # many equal depths
+    no_return = rng.random((120, 160)) < 0.2
+    dropped = rng.random((120, 160)) < 0.1
+    planar[no_return | dropped] = np.nan
+    planar[:, :40] = np.nan  # whole bins of no return
+    no_return[:, :40] = ~dropped[:, :40]
+    units, norms, azimuth, pitch_bins = reduction._level_camera_bins(spec, 1.0)
+    flat = planar.reshape(-1)
+    for yaw in range(-360, 360, YAW_STEP_DEG):
+        pose = Pose(1, 2, 3, float(yaw))
+        assert reduction._same_groups(spec, 1.0, float(yaw) % 360.0)
+        bins, keys, packed = reduction._level_bin_keys(flat, no_return.reshape(-1), dropped.reshape(-1), norms,
+                                                       azimuth, pitch_bins, float(yaw) % 360.0, 1.0, 360)
+        chosen = reduction._bin_select(bins, keys, packed, 360 * 181, statistic)
+        rays = binned_depth_rays(planar, no_return, dropped, pose, spec, 1.0, statistic)
+        assert np.array_equal(rays.ranges, keys[chosen])
+        assert np.array_equal(rays.directions, units[chosen] @ pose.rotation().T.astype(np.float32))
+    assert not reduction._same_groups(spec, 1.0, 0.5)
 
 
 def test_bad_input():

@@ -123,6 +123,40 @@ def test_depth_frame_is_mujoco_renderers_depth_image(blocks_model):
         assert np.array_equal(camera._renderer.scene.flags, flags)
 
 
+def test_a_closed_cameras_renderer_serves_the_next_camera_with_the_same_depth(blocks_model):
+    """A renderer nobody holds stays open for the next camera on the same model (the next
+    episode in a worker) and renders what a fresh model's renderer renders; a forked child
+    forgets the parent's renderers."""
+    import os
+
+    from l2s_mj.sensor.camera import IDLE_RENDERERS_KEPT, RENDERERS
+
+    spec = CameraSpec(96, 72, 90.0)
+    poses = (Pose(0, 0, 2, 10), Pose(-5, 3, 12, 340, -20))
+    with DepthCamera(blocks_model, spec) as camera:
+        first = camera._renderer
+        before = [camera.render(pose).planar for pose in poses]
+    with DepthCamera(blocks_model, spec) as camera:
+        assert camera._renderer is first
+        again = [camera.render(pose).planar for pose in poses[::-1]][::-1]
+    with DepthCamera(mujoco.MjModel.from_xml_string(blocks_xml()), spec) as camera:
+        fresh = [camera.render(pose).planar for pose in poses]
+    for a, b, c in zip(before, again, fresh):
+        assert np.array_equal(a, b, equal_nan=True) and np.array_equal(a, c, equal_nan=True)
+    others = [mujoco.MjModel.from_xml_string(blocks_xml()) for _ in range(IDLE_RENDERERS_KEPT + 1)]
+    for model in others:
+        DepthCamera(model, spec).close()
+    idle = [entry[0] for entry in RENDERERS._entries.values() if entry[2] <= 0]
+    assert len(idle) == IDLE_RENDERERS_KEPT and all(model is not blocks_model for model in idle)
+    read, write = os.pipe()
+    child = os.fork()
+    if child == 0:
+        os.write(write, bytes([len(RENDERERS._entries)]))
+        os._exit(0)
+    os.waitpid(child, 0)
+    assert os.read(read, 1) == bytes([0]) and len(RENDERERS._entries) > 0
+
+
 def test_raycast_sees_visual_geoms_outside_their_hulls(blocks_model):
     pose = Pose(0, 0, 10, 10, -10)
     with DepthCamera(blocks_model, SMALL, "raycast") as cast, DepthCamera(blocks_model, SMALL) as rendered:

@@ -60,17 +60,15 @@ class World:
     """
 
     def __init__(self, config: EpisodeConfig, model=None):
-        import mujoco
-
         from l2s_mj.mapping import Grid, frame_rays
-        from l2s_mj.scenes import load_scene
+        from l2s_mj.scenes import load_scene, scene_model
         from l2s_mj.sensor import Sensor
 
         self.config = config
         self.scene = load_scene(config.scene)
         self.dynamics = Dynamics.of(self.scene, config.actors, model)
         model = self.dynamics.model if self.dynamics is not None else model
-        self.model = model if model is not None else mujoco.MjModel.from_xml_path(str(self.scene.xml_path))
+        self.model = model if model is not None else scene_model(self.scene)
         reduce = partial(frame_rays, bin_deg=config.ray_bin_deg, statistic=config.ray_bin_statistic)
         self.sensor = Sensor(self.model, config.camera, config.render_backend, config.noise, reduce)
         self.stereo_pair = None

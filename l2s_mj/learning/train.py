@@ -109,7 +109,8 @@ def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = Tr
     train_set, val_set = dataset.split(config.validation_fraction, config.seed)
     if not len(train_set) or not len(val_set):
         raise L2SError(
-            f"train: need at least 2 episodes for a train/validation split, dataset has {len(dataset.shards)}"
+            f"train: no dataset folder holds the 2 episodes a train/validation split by episode needs "
+            f"(each folder is split on its own; {len(dataset.shards)} episodes in {len(dataset.manifests)} folders)"
         )
     if dataset.input_shape and tuple(dataset.input_shape) != config.net.input_shape:
         raise L2SError(f"train: dataset inputs are {list(dataset.input_shape)}, network expects {list(config.net.input_shape)}")

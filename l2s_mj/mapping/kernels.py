@@ -6,7 +6,7 @@ every end voxel of a ray with a return (a hit wins over a miss), and lists the v
 behind each hit; ``apply_marks`` scans the bounding box of the marks in grid order, updates
 every marked voxel once, clears the marks and lists the level-1 cells to refresh;
 ``record_occlusion`` then keeps the minimum distance behind a hit of the voxels still unknown.
-``collect_marks`` / ``collect_gain`` read and clear the marks without touching the map. The
+``collect_marks`` / ``collect_surface_marks`` read and clear the marks without touching the map. The
 parallel pass only stores the same value (1) into shared bytes; every other shared write runs
 serially, so results never depend on thread timing.
 """
@@ -257,10 +257,11 @@ def collect_marks(mark, box, shape, out_flat, out_hit):
 
 
 @njit(cache=True)
-def collect_gain(mark, box, shape, counts, surface, u_table, max_count):
-    """Clear the marks of the box; return the ObsSurf increase one more observation would give."""
+def collect_surface_marks(mark, box, shape, surface, out):
+    """Clear the marks of the box; list the marked surface voxels in ``out`` (ascending flat
+    index); returns how many."""
     ny, nz = shape[1], shape[2]
-    gain = 0.0
+    k = 0
     for ix in range(box[0], box[3] + 1):
         for iy in range(box[1], box[4] + 1):
             row = (ix * ny + iy) * nz
@@ -269,8 +270,19 @@ def collect_gain(mark, box, shape, counts, surface, u_table, max_count):
                 if mark[v] != 0:
                     mark[v] = 0
                     if surface[v]:
-                        n = counts[v]
-                        gain += u_table[n] - u_table[min(n + 1, max_count)]
+                        out[k] = v
+                        k += 1
+    return k
+
+
+@njit(cache=True)
+def footprint_gain(flat, counts, u_table, max_count):
+    """The ObsSurf increase one more observation of the voxels ``flat`` would give (summed in
+    their order)."""
+    gain = 0.0
+    for v in flat:
+        n = counts[v]
+        gain += u_table[n] - u_table[min(n + 1, max_count)]
     return gain
 
 

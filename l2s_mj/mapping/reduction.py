@@ -263,6 +263,95 @@ def _level_bin_keys(planar, no_return, dropped, norms, azimuth, pitch_bins, yaw_
     return bins, keys, packed
 
 
+def _level_columns(azimuth, yaw_deg: float, bin_deg: float, n_yaw: int) -> np.ndarray:
+    """Per pixel the world yaw bin at camera yaw ``yaw_deg``, as ``_level_bin_keys`` computes it."""
+    yaw = azimuth + yaw_deg
+    yaw = np.where(yaw >= 360.0, yaw - 360.0, yaw)
+    return np.minimum((yaw / bin_deg).astype(np.int64), n_yaw - 1)
+
+
+@functools.lru_cache(maxsize=16)
+def _level_groups(spec: CameraSpec, bin_deg: float):
+    """The pixels of a level camera at yaw 0 grouped by bin: the pixel indices [N] int64 (by bin,
+    ascending within a bin), the groups' starts [G + 1] int64 and the largest group's size."""
+    n_yaw = int(math.ceil(360.0 / bin_deg))
+    _, _, azimuth, pitch_bins = _level_camera_bins(spec, bin_deg)
+    bins = pitch_bins * n_yaw + _level_columns(azimuth, 0.0, bin_deg, n_yaw)
+    order = np.argsort(bins, kind="stable")
+    sorted_bins = bins[order]
+    starts = np.flatnonzero(np.r_[True, sorted_bins[1:] != sorted_bins[:-1], True])
+    return order, starts, int(np.diff(starts).max())
+
+
+@functools.lru_cache(maxsize=512)
+def _same_groups(spec: CameraSpec, bin_deg: float, yaw_deg: float) -> bool:
+    """Whether the bins at camera yaw ``yaw_deg`` group the pixels exactly as at yaw 0 (a yaw turn
+    by whole bins only relabels them; a pixel on a bin edge may fall apart under rounding)."""
+    n_yaw = int(math.ceil(360.0 / bin_deg))
+    _, _, azimuth, pitch_bins = _level_camera_bins(spec, bin_deg)
+    order, starts, _ = _level_groups(spec, bin_deg)
+    bins = (pitch_bins * n_yaw + _level_columns(azimuth, yaw_deg, bin_deg, n_yaw))[order]
+    inside = np.ones(len(bins) - 1, bool)
+    inside[starts[1:-1] - 1] = False
+    firsts = bins[starts[:-1]]
+    return bool(np.all(bins[1:][inside] == bins[:-1][inside]) and len(np.unique(firsts)) == len(firsts))
+
+
+@njit(cache=True)
+def _level_keys(planar, no_return, dropped, norms):
+    """Per pixel its range (+inf for no return, NaN if dropped or invalid) and order key, as
+    ``_level_bin_keys``."""
+    n = planar.shape[0]
+    keys = np.full(n, np.nan, np.float32)
+    packed = np.empty(n, np.uint64)
+    bits = keys.view(np.uint32)
+    for i in range(n):
+        if dropped[i]:
+            continue
+        if no_return[i]:
+            keys[i] = np.inf
+        else:
+            r = np.float32(planar[i] * norms[i])
+            if not (math.isfinite(r) and r > 0.0):
+                continue
+            keys[i] = r
+        packed[i] = (np.uint64(bits[i]) << np.uint64(32)) | np.uint64(i)
+    return keys, packed
+
+
+@njit(cache=True)
+def _group_select_packed(order, starts, largest, keys, packed, median):
+    """``_bin_select_packed`` over precomputed groups (``order`` by group, ascending within one):
+    each group's kept pixel among those with a key that is not NaN; sorted indices."""
+    kept = np.zeros(keys.shape[0], np.bool_)
+    finite_keys = np.empty(largest, np.uint64)
+    for g in range(starts.shape[0] - 1):
+        finite = 0
+        returns = 0
+        for j in range(starts[g], starts[g + 1]):
+            key = keys[order[j]]
+            if key < np.inf:
+                finite_keys[finite] = packed[order[j]]
+                finite += 1
+            elif key == np.inf:
+                returns += 1
+        count = finite + returns
+        if count == 0:
+            continue
+        rank = (count - 1) // 2 if median else 0
+        if rank < finite:
+            kept[_select_packed(finite_keys[:finite], rank) & np.uint64(0xFFFFFFFF)] = True
+            continue
+        skip = rank - finite
+        for j in range(starts[g], starts[g + 1]):
+            if keys[order[j]] == np.inf:
+                if skip == 0:
+                    kept[order[j]] = True
+                    break
+                skip -= 1
+    return np.nonzero(kept)[0]
+
+
 def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, bin_deg: float,
                       statistic: str = DEFAULT_RAY_BIN_STATISTIC) -> Rays:
     """``reduce_rays(rays of the depth image, bin_deg, statistic)`` straight from the image [H, W].
@@ -287,10 +376,19 @@ def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, 
         ranges[dropped] = np.nan
         rays = Rays(pose.position, units @ pose.rotation().T.astype(np.float32), ranges, free)
         return reduce_rays(rays, bin_deg, statistic)
+    yaw_deg = float(pose.yaw) % 360.0
+    if _same_groups(spec, float(bin_deg), yaw_deg):
+        order, starts, largest = _level_groups(spec, float(bin_deg))
+        keys, packed = _level_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return, dropped,
+                                   norms)
+        chosen = _group_select_packed(order, starts, largest, keys, packed,
+                                      resolve_ray_bin_statistic(statistic) == "median")
+        directions = units[chosen] @ pose.rotation().T.astype(np.float32)
+        return Rays(pose.position, directions, keys[chosen], no_return[chosen])
     n_yaw = int(math.ceil(360.0 / bin_deg))
     n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
     bins, keys, packed = _level_bin_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return,
-                                         dropped, norms, azimuth, pitch_bins, float(pose.yaw) % 360.0, float(bin_deg),
+                                         dropped, norms, azimuth, pitch_bins, yaw_deg, float(bin_deg),
                                          n_yaw)
     chosen = _bin_select(bins, keys, packed, n_yaw * n_pitch, statistic)
     directions = units[chosen] @ pose.rotation().T.astype(np.float32)

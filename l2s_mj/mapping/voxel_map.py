@@ -19,7 +19,7 @@ MAX_COUNT = np.iinfo(np.uint16).max
 # 4 GiB: the tallest catalogue scene (sanfrancisco, 510 x 510 x 525 voxels) needs 1.7 GiB.
 DEFAULT_MEMORY_BUDGET = 4 << 30
 LEVEL_REDUCTIONS = ("mean", "max")
-GAINS_KEPT = 32  # a step's new candidates (at most 9 lattice neighbours) with room to spare
+FOOTPRINTS_KEPT = 1024  # candidate views whose observed surface voxels are kept (a lazy greedy episode's)
 
 
 @dataclass
@@ -62,10 +62,11 @@ class VoxelMap:
     ``grid``, ``sensor_model``, ``logodds`` float32, ``obs_count`` uint16, ``occlusion_distance``
     float32 (+inf where none was recorded), ``occlusion_extent`` (m), ``n_levels``.
 
-    ``observation_gain`` keeps the latest ``GAINS_KEPT`` (rays, surface mask) pairs' gains until the
-    map next changes (``integrate``, ``clear_box``, ``trial``, ``refresh``), so the oracle's planner
-    and datagen's labels, asking for the same candidate on the same map, run its rays once; after
-    editing ``obs_count`` directly call ``refresh()``.
+    ``observation_gain`` keeps, for the latest ``FOOTPRINTS_KEPT`` (rays, surface mask) pairs, the
+    surface voxels those rays observe (its footprint: it depends on the rays and the grid, not on
+    the map's contents), so the oracle's planner and datagen's labels, asking for the same
+    candidate again on the same or a later map, run its rays once and then only read the
+    footprint's observation counts. A scored ``Rays`` object is taken as unchanged from then on.
     """
 
     def __init__(self, grid: Grid, sensor_model: SensorModel | None = None, *, n_levels: int = 3,
@@ -101,7 +102,7 @@ class VoxelMap:
         self.occlusion_distance = np.full(shape, np.inf, np.float32)
         self._mark = np.zeros(grid.size, np.uint8)
         self._behind_scratch = {}
-        self._gains = {}
+        self._footprints = {}
         self._surface_mask = None
         self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
         self._observed_table = 1.0 - self._u_table  # 1 - u(n), ObsSurf's terms
@@ -144,7 +145,6 @@ class VoxelMap:
 
     def integrate(self, rays: Rays) -> IntegrationResult:
         """Insert one image's rays: each touched voxel updated once (hit wins) and observed once."""
-        self._gains.clear()
         behind, valid, visits, box = self._mark_rays(rays, record_behind=True)
         capacity = self._box_volume(box)
         out_flat = np.empty(capacity, np.int64)
@@ -182,25 +182,30 @@ class VoxelMap:
     def observation_gain(self, rays: Rays, surface_mask_flat: np.ndarray) -> float:
         """sum over surface voxels the rays would observe of u(n) - u(n + 1); the map is unchanged.
 
-        The gain is kept for these very objects (``rays``, ``surface_mask_flat``) until the map changes.
+        The rays' footprint (the surface voxels they observe) is kept for these very objects
+        (``rays``, ``surface_mask_flat``); the gain is read off the current observation counts.
         """
+        footprint = self._footprint(rays, surface_mask_flat)
+        return float(kernels.footprint_gain(footprint, self.obs_count.reshape(-1), self._u_table, MAX_COUNT))
+
+    def _footprint(self, rays: Rays, surface_mask_flat: np.ndarray) -> np.ndarray:
+        """Ascending flat indices of the surface voxels ``rays`` observe (kept per rays and mask)."""
         key = (id(rays), id(surface_mask_flat))
-        kept = self._gains.get(key)
+        kept = self._footprints.get(key)
         if kept is not None and kept[0] is rays and kept[1] is surface_mask_flat:
             return kept[2]
         _, _, _, box = self._mark_rays(rays)
-        gain = float(kernels.collect_gain(
-            self._mark, box, self.grid.shape_array, self.obs_count.reshape(-1), surface_mask_flat,
-            self._u_table, MAX_COUNT,
-        ))
-        if len(self._gains) >= GAINS_KEPT:
-            del self._gains[next(iter(self._gains))]
-        self._gains[key] = (rays, surface_mask_flat, gain)
-        return gain
+        out = np.empty(self._box_volume(box), np.int64)
+        k = kernels.collect_surface_marks(self._mark, box, self.grid.shape_array, surface_mask_flat, out)
+        footprint = out[:k].copy()
+        if len(self._footprints) >= FOOTPRINTS_KEPT:
+            del self._footprints[next(iter(self._footprints))]
+        self._footprints[key] = (rays, surface_mask_flat, footprint)
+        return footprint
 
     def surface_mask(self, surface_flat: np.ndarray, make) -> np.ndarray:
         """The surface mask ``make()`` builds for the index array ``surface_flat``; the latest is
-        kept, so that all users of this map and that array object share one mask (and its gains)."""
+        kept, so that all users of this map and that array object share one mask (and its footprints)."""
         if self._surface_mask is None or self._surface_mask[0] is not surface_flat:
             self._surface_mask = (surface_flat, make())
         return self._surface_mask[1]
@@ -264,7 +269,6 @@ class VoxelMap:
             raise L2SError(f"clear_box: center must be 3 finite numbers, got {center.tolist()}")
         if not (np.isfinite(size) and size > 0):
             raise L2SError(f"clear_box: size must be positive, got {size}")
-        self._gains.clear()
         lo, hi = self.grid.box_ranges(center.reshape(1, 3), size)
         lo = np.maximum(lo[0], 0)
         hi = np.minimum(hi[0], self.grid.shape_array - 1)
@@ -299,8 +303,7 @@ class VoxelMap:
         finally:
             for array, values in zip(arrays, saved):
                 array[region] = values
-            self._gains.clear()
-            self._refresh_region(lo, hi)
+                self._refresh_region(lo, hi)
 
     def _reach_box(self, rays: Rays) -> tuple[np.ndarray, np.ndarray]:
         """Inclusive voxel index box (clipped to the grid) holding every voxel ``integrate(rays)`` may touch."""
@@ -318,7 +321,6 @@ class VoxelMap:
     def refresh(self) -> None:
         """Recompute states and coarse levels from ``logodds``/``obs_count`` after editing them directly."""
         model = self.sensor_model
-        self._gains.clear()
         self._states[:] = UNKNOWN
         self._states[self.logodds < model.log_free_below] = FREE
         self._states[self.logodds > model.log_occupied_above] = OCCUPIED

@@ -11,10 +11,11 @@ from l2s_mj.scenes.scene import (
     read_scene,
     resolve_scene,
     scene_directory,
+    scene_model,
 )
 
 __all__ = ["SCENE_NAMES", "SCENES_ROOT", "Scene", "build_scene", "import_scene", "imported_names", "load_scene", "read_scene",
-           "resolve_scene", "scene_directory"]
+           "resolve_scene", "scene_directory", "scene_model"]
 
 
 def import_scene(path, name: str, **kwargs):

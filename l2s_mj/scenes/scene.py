@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +26,8 @@ OSM_SCENES = {
 }
 OSM_NAMES = tuple(OSM_SCENES)
 SCENE_NAMES = PROCEDURAL_NAMES + OSM_NAMES
+MODELS_KEPT = 2  # scene models a process shares (the latest scene files it loaded)
+_MODELS: OrderedDict = OrderedDict()
 
 
 @dataclass
@@ -92,6 +95,25 @@ def read_scene(directory) -> Scene:
         voxel_size = float(data["voxel_size"])
     return Scene(meta["name"], directory, xml_path, voxel_size, origin, shape,
                  np.asarray(meta["bounds_min"], float), np.asarray(meta["bounds_max"], float), surface, occupied, meta)
+
+
+def scene_model(scene: Scene):
+    """The ``mujoco.MjModel`` of ``scene.xml``, one per process for each of the latest
+    ``MODELS_KEPT`` scene files (loaded again when the file changes), so that the episodes of one
+    worker share it and its renderer. A user sets what it changes (the rig cameras' field of view)
+    before each use and changes nothing else."""
+    import mujoco
+
+    stat = scene.xml_path.stat()
+    key = (str(scene.xml_path.resolve()), stat.st_mtime_ns, stat.st_size)
+    model = _MODELS.get(key)
+    if model is None:
+        model = mujoco.MjModel.from_xml_path(str(scene.xml_path))
+        _MODELS[key] = model
+        while len(_MODELS) > MODELS_KEPT:
+            _MODELS.popitem(last=False)
+    _MODELS.move_to_end(key)
+    return model
 
 
 def build_scene(name: str, out_dir=None, seed: int | None = None, size: float | None = None, options=None,

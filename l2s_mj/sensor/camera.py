@@ -25,6 +25,7 @@ from __future__ import annotations
 import atexit
 import functools
 import importlib
+import os
 from dataclasses import dataclass
 
 import mujoco
@@ -38,6 +39,7 @@ from l2s_mj.sensor.gl import INSTALL_HINT, colour_mask, select_gl_backend
 from l2s_mj.sensor.raycast import SENSED_GEOM_GROUPS, RayCaster
 
 BACKENDS = ("render", "raycast")
+IDLE_RENDERERS_KEPT = 2  # renderers kept open with no camera holding them (the next episode's)
 # Depth at or beyond this fraction of the far plane cannot be told from the background.
 FAR_FRACTION = 0.99
 
@@ -180,6 +182,11 @@ def _bind_gl_context(backend: str) -> None:
 class _RendererPool:
     """One ``mujoco.Renderer`` per (model, resolution, multisampling) in the process, shared and reused.
 
+    A renderer no camera holds any more stays open for the next camera on the same model (the
+    episodes of one worker share the scene model, ``scenes.scene_model``): the latest
+    ``IDLE_RENDERERS_KEPT`` idle ones are kept, older ones closed. A forked child forgets the
+    parent's renderers (their GL contexts belong to the parent) without closing them.
+
     Depth frames come from a renderer without multisampling (``multisample=False``): the model's
     4x MSAA costs half the CPU time of a software (llvmpipe) depth frame and changes no depth value
     there (``eval/bench_datagen.py``); RGB (stereo) and segmentation keep the model's setting. Each
@@ -191,12 +198,14 @@ class _RendererPool:
     def __init__(self):
         self._entries: dict[tuple[int, int, int, bool], list] = {}
         self._atexit = False
+        os.register_at_fork(after_in_child=self._entries.clear)
 
     def acquire(self, model: mujoco.MjModel, width: int, height: int, multisample: bool = True) -> mujoco.Renderer:
         key = (id(model), width, height, multisample)
         entry = self._entries.get(key)
         if entry is not None and entry[0] is model:
             entry[2] += 1
+            self._entries[key] = self._entries.pop(key)
             return entry[1]
         buffer = (model.vis.global_.offwidth, model.vis.global_.offheight)
         if width > buffer[0] or height > buffer[1]:
@@ -228,13 +237,13 @@ class _RendererPool:
         return renderer
 
     def release(self, renderer: mujoco.Renderer) -> None:
-        for key, entry in list(self._entries.items()):
+        for entry in self._entries.values():
             if entry[1] is renderer:
                 entry[2] -= 1
-                if entry[2] <= 0:
-                    del self._entries[key]
-                    renderer.close()
-                return
+                break
+        idle = [key for key, entry in self._entries.items() if entry[2] <= 0]
+        for key in idle[:max(len(idle) - IDLE_RENDERERS_KEPT, 0)]:
+            self._entries.pop(key)[1].close()
 
     def close_all(self) -> None:
         for entry in self._entries.values():
