@@ -1,8 +1,8 @@
 """Check (or rewrite, with --write) the committed README.md and recipe.json of every catalogue
 scene against a fresh build of it; prints one JSON object.
 
-The suite checks the cheap procedural scenes (tests/test_scenes_readmes.py); the OSM scenes take
-minutes to build cold (coacd), so they are checked here.
+The suite checks the cheap procedural scenes (tests/test_scenes_readmes.py) and the OSM scenes'
+hull counts (tests/test_scenes_osm.py); whole builds of every scene are checked here.
 
 Usage: python eval/check_scene_readmes.py [--scenes NAME ...] [--write]
 """

@@ -1,5 +1,6 @@
 """The committed scene READMEs and recipes are what a build of the scene writes (the cheap
-procedural scenes here; every catalogue scene, OSM included, in eval/check_scene_readmes.py)."""
+procedural scenes here, the OSM scenes' hull counts in test_scenes_osm.py; every catalogue scene
+in eval/check_scene_readmes.py)."""
 
 import pytest
 

@@ -3,6 +3,9 @@ collisions, the MuJoCo check removing a bad folder, deterministic hulls, and fol
 
 import json
 import multiprocessing
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -171,6 +174,24 @@ def test_mujoco_check_failure_names_the_part_and_leaves_nothing(tmp_path, monkey
         import_scene(folder, "broken", out_dir=out, cache_dir=tmp_path / "c")
     assert "\n" not in str(error.value)
     assert not out.exists() and not list(out.parent.iterdir())
+
+
+def test_coacd_hulls_do_not_depend_on_its_thread_count(tmp_path):
+    """coacd runs one OpenMP thread per core unless OMP_NUM_THREADS says otherwise."""
+    np.savez(tmp_path / "lying.npz", *_lying_l())
+    code = ("import sys, coacd, numpy as np; from l2s_mj.scenes.hulls import COACD_PARAMS; "
+            "coacd.set_log_level('off'); mesh = np.load(sys.argv[1]); "
+            "parts = coacd.run_coacd(coacd.Mesh(mesh['arr_0'], mesh['arr_1']), **COACD_PARAMS); "
+            "np.savez(sys.argv[2], *[np.asarray(v, dtype=np.float64) for v, _ in parts])")
+    hulls = []
+    for threads in ("1", "4"):
+        out = tmp_path / f"hulls{threads}.npz"
+        subprocess.run([sys.executable, "-c", code, str(tmp_path / "lying.npz"), str(out)], check=True,
+                       env={**os.environ, "OMP_NUM_THREADS": threads})
+        with np.load(out) as data:
+            hulls.append([data[f"arr_{k}"] for k in range(len(data.files))])
+    assert len(hulls[0]) >= 2 and len(hulls[0]) == len(hulls[1])
+    assert all(np.array_equal(a, b) for a, b in zip(*hulls))
 
 
 def test_same_hulls_and_digest_with_any_time_budget(tmp_path):

@@ -22,7 +22,7 @@ from l2s_mj.geometry import CameraSpec, Pose
 from l2s_mj.io import atomic_dir
 from l2s_mj.scenes import mjcf, voxels
 from l2s_mj.scenes.folders import carry_start_manifest, check_target, folder_lock
-from l2s_mj.scenes.hulls import MIN_HULL_THICKNESS, collision_hulls
+from l2s_mj.scenes.hulls import MIN_HULL_THICKNESS, collision_hulls, hull_library_versions
 from l2s_mj.scenes.mesh import Part, box_projection_uv, obj_text, validate_mesh
 from l2s_mj.scenes.rig import GROUND_GROUP, RIG_BODY, RIG_GEOM
 from l2s_mj.scenes.textures import png_bytes, sky_texture, texture_image, tile_metres
@@ -353,7 +353,8 @@ def _build(recipe: SceneRecipe, out_dir: Path, options: BuildOptions, cache_dir:
             "ground": "terrain" if recipe.terrain is not None else "plane", "ground_z": float(recipe.ground_z),
             "surface_includes_ground": options.include_ground, "grid_truncated": layout.truncated,
             "camera": {"width": options.camera.width, "height": options.camera.height, "hfov_deg": options.camera.hfov_deg},
-            "counts": counts, "options": recipe.options, "repairs": recipe.repairs, "parts": part_rows,
+            "counts": counts, "hull_libraries": hull_library_versions(), "options": recipe.options, "repairs": recipe.repairs,
+            "parts": part_rows,
             "build_time_s": round(time.perf_counter() - started, 3),
         }
         (tmp / "scene.json").write_text(json.dumps(meta, indent=1) + "\n")

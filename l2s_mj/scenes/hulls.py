@@ -1,9 +1,11 @@
 """Collision hulls per part: known convex pieces, the part's own hull when it is convex, the
 exact 2D decomposition of an extruded footprint with a flat roof, or, per connected piece, its
 convex hull (small pieces), the footprint fallback (open or very large pieces) or coacd's convex
-decomposition (closed pieces; bounded by its iteration parameters and seed, never by a clock,
-and cached by a translation-invariant content hash), so that the same part gives the same hulls
-on any machine.
+decomposition (closed pieces; bounded by its iteration parameters and seed, never by a clock or
+its thread count, and cached by a translation-invariant content hash), so that the same part gives
+the same hulls on any CPU with the same versions of ``HULL_LIBRARIES`` (scene.json records them).
+manifold3d is pinned in pyproject.toml: its triangulation decides a footprint's convex pieces, and
+4.0.0 triangulates otherwise than 3.5.x (osm_munich: 324 hulls instead of 313).
 
 Every hull has volume: a flat part's or coacd's hull thinner than ``MIN_HULL_THICKNESS`` along a
 principal axis is thickened to it (a thin box, as MuJoCo asks for flat pieces); the slivers that
@@ -12,6 +14,7 @@ a known decomposition leaves are dropped."""
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import io
 import multiprocessing
 import time
@@ -31,6 +34,7 @@ CACHE_FORMAT = "deterministic-2"
 MIN_HULL_THICKNESS = 0.01
 SMALL_PIECE = 2.0
 COACD_MAX_FACES = 20_000
+HULL_LIBRARIES = ("coacd", "manifold3d", "scipy", "shapely")
 
 
 @dataclass
@@ -42,6 +46,11 @@ class HullReport:
     fallback_parts: int = 0
     thickened_hulls: int = 0
     dropped_hulls: int = 0
+
+
+def hull_library_versions() -> dict[str, str]:
+    """The installed versions of the libraries whose results decide the hulls."""
+    return {name: importlib.metadata.version(name) for name in HULL_LIBRARIES}
 
 
 def hull_vertices(points: np.ndarray, report: HullReport | None = None, thicken: bool = True) -> np.ndarray | None:

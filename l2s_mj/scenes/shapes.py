@@ -90,7 +90,8 @@ def _band(lower: np.ndarray, upper: np.ndarray, z0: float, z1: float, tile: floa
 
 
 def convex_decomposition(polygon: Polygon) -> list[Polygon]:
-    """Convex pieces of a polygon (with holes): triangulation merged greedily (Hertel-Mehlhorn)."""
+    """Convex pieces of a polygon (with holes): triangulation merged greedily (Hertel-Mehlhorn); the
+    pieces follow manifold3d's triangulation, so its version is pinned."""
     rings = _rings(polygon)
     points = np.concatenate(rings)
     tris = np.asarray(manifold3d.triangulate(rings), dtype=np.int64).reshape(-1, 3)
