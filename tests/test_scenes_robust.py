@@ -337,3 +337,20 @@ def test_a_part_of_walls_only_gets_hulls_that_follow_its_concave_outline():
     assert any(f.contains(shapely.Point(4, 16)) for f in footprints) and any(f.contains(shapely.Point(16, 4)) for f in footprints)
     assert not any(f.contains(shapely.Point(15, 15)) for f in footprints), "the notch of the L stays free"
     assert all(np.isclose(piece[:, 2].max(), 12.0) for piece in pieces)
+
+
+def test_a_build_made_with_other_hull_library_versions_is_not_current(tmp_path):
+    """Such a catalogue build is rebuilt on load: other versions may give other collision hulls."""
+    import json
+
+    from l2s_mj.scenes.build import BUILDER_VERSION
+    from l2s_mj.scenes.hulls import hull_library_versions
+    from l2s_mj.scenes.scene import _is_current
+
+    meta = {"builder_version": BUILDER_VERSION, "hull_libraries": hull_library_versions()}
+    (tmp_path / "scene.json").write_text(json.dumps(meta))
+    assert _is_current(tmp_path)
+    for stale in ({**meta, "hull_libraries": {**meta["hull_libraries"], "manifold3d": "4.0.0"}},
+                  {"builder_version": BUILDER_VERSION}):
+        (tmp_path / "scene.json").write_text(json.dumps(stale))
+        assert not _is_current(tmp_path)

@@ -146,16 +146,19 @@ def scene_recipe(name: str, seed: int | None = None, size: float | None = None):
 
 
 def _is_current(directory: Path) -> bool:
-    """A built catalogue scene made by this builder version (older builds are rebuilt on load)."""
+    """A built catalogue scene made by this builder version with the installed versions of the
+    hull libraries (other builds are rebuilt on load: their collision hulls may differ)."""
     from l2s_mj.scenes.build import BUILDER_VERSION
+    from l2s_mj.scenes.hulls import hull_library_versions
 
     path = directory / "scene.json"
     if not path.is_file():
         return False
     try:
-        return json.loads(path.read_text()).get("builder_version") == BUILDER_VERSION
+        meta = json.loads(path.read_text())
     except json.JSONDecodeError:
         return False
+    return meta.get("builder_version") == BUILDER_VERSION and meta.get("hull_libraries") == hull_library_versions()
 
 
 def load_scene(name_or_dir) -> Scene:
