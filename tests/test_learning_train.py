@@ -288,3 +288,14 @@ def test_rho_is_undefined_when_every_oracle_score_is_equal(tmp_path):
     assert row["spearman"] is None and row["constant_targets"] and row["samples"] == 96
     assert "undefined" in markdown_table(result)
     json.dumps(result, allow_nan=False)
+
+
+def test_a_dataset_is_continued_only_on_the_same_build_of_its_scene(tmp_path):
+    identity = {"name": "train_city", "generator": "washington2", "seed": 1, "size": 200.0, "fingerprint": "ab",
+                "hull_libraries": {"manifold3d": "3.5.5"}}
+    DatasetManifest.open_or_create(tmp_path, MAP_CONFIG, {"scene": "train_city"}, scene=identity)
+    DatasetManifest.open_or_create(tmp_path, MAP_CONFIG, {"scene": "train_city"}, scene=dict(identity))
+    rebuilt = identity | {"hull_libraries": {"manifold3d": "4.0.0"}}
+    with pytest.raises(L2SError, match="another build of its scene in 'hull_libraries'") as error:
+        DatasetManifest.open_or_create(tmp_path, MAP_CONFIG, {"scene": "train_city"}, scene=rebuilt)
+    assert "\n" not in str(error.value)

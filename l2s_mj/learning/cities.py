@@ -51,13 +51,16 @@ def _generator_defaults(name: str) -> tuple[int, float]:
 
 
 def scene_identity(scene) -> dict:
-    """What the split compares: name, generator, seed, size and the content fingerprint."""
+    """What the split compares (name, generator, seed, size and the content fingerprint) and the
+    versions of the libraries its collision hulls were built with (a dataset is continued only on
+    the same build)."""
     from l2s_mj.starts import scene_fingerprint
 
     options = scene.meta.get("options", {})
     size = options.get("size")
     return {"name": scene.name, "generator": options.get("generator"), "seed": scene.meta.get("seed"),
-            "size": float(size) if size is not None else None, "fingerprint": scene_fingerprint(scene)}
+            "size": float(size) if size is not None else None, "fingerprint": scene_fingerprint(scene),
+            "hull_libraries": scene.meta.get("hull_libraries")}
 
 
 def _evaluation_fingerprints() -> dict[str, str]:

@@ -202,7 +202,8 @@ class DatasetManifest:
 
         ``generator``: the settings that produced the samples (scene, steps, camera, ...); appending
         with other settings or another map configuration is refused. ``scene``: the scene's identity
-        (name, generator, seed, size, content fingerprint) for the evaluation split.
+        (``learning.cities.scene_identity``) for the evaluation split; appending on another build of
+        the scene is refused too.
         """
         root = Path(root)
         if (root / MANIFEST).is_file():
@@ -210,6 +211,8 @@ class DatasetManifest:
             check_map_config(manifest.map_config, map_config, f"dataset {root}")
             if generator is not None:
                 _check_same(manifest.generator, generator, f"dataset {root}: generated with other settings")
+            if scene is not None and manifest.scene is not None:
+                _check_same(manifest.scene, scene, f"dataset {root}: generated on another build of its scene")
         else:
             manifest = cls(root, map_config, generator=generator)
         shard_dir = root / SHARD_DIR
