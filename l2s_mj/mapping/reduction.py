@@ -298,58 +298,58 @@ def _same_groups(spec: CameraSpec, bin_deg: float, yaw_deg: float) -> bool:
 
 
 @njit(cache=True)
-def _grouped_select(planar, no_return, dropped, norms, order, starts, largest, median):
-    """``_bin_select_packed`` over precomputed groups (``order``: the pixels by group, ascending
-    within one), each pixel's range and order key made as ``_level_bin_keys`` makes them, in group
-    order; dropped pixels and invalid ranges take no part. Returns the kept pixels (sorted) and
-    their ranges (+inf for no return)."""
+def _level_keys(planar, no_return, dropped, norms):
+    """Per pixel its range (+inf for no return, NaN if dropped or invalid) and order key, as
+    ``_level_bin_keys``."""
     n = planar.shape[0]
-    kept = np.zeros(n, np.bool_)
-    ranges = np.empty(n, np.float32)
-    group_keys = np.empty(largest, np.float32)
-    group_packed = np.empty(largest, np.uint64)
+    keys = np.full(n, np.nan, np.float32)
+    packed = np.empty(n, np.uint64)
+    bits = keys.view(np.uint32)
+    for i in range(n):
+        if dropped[i]:
+            continue
+        if no_return[i]:
+            keys[i] = np.inf
+        else:
+            r = np.float32(planar[i] * norms[i])
+            if not (math.isfinite(r) and r > 0.0):
+                continue
+            keys[i] = r
+        packed[i] = (np.uint64(bits[i]) << np.uint64(32)) | np.uint64(i)
+    return keys, packed
+
+
+@njit(cache=True)
+def _group_select_packed(order, starts, largest, keys, packed, median):
+    """``_bin_select_packed`` over precomputed groups (``order`` by group, ascending within one):
+    each group's kept pixel among those with a key that is not NaN; sorted indices."""
+    kept = np.zeros(keys.shape[0], np.bool_)
     finite_keys = np.empty(largest, np.uint64)
-    bits = group_keys.view(np.uint32)
     for g in range(starts.shape[0] - 1):
-        first = starts[g]
-        size = starts[g + 1] - first
         finite = 0
         returns = 0
-        for j in range(size):
-            i = order[first + j]
-            key = np.float32(np.nan)
-            if not dropped[i]:
-                if no_return[i]:
-                    key = np.float32(np.inf)
-                    returns += 1
-                else:
-                    r = np.float32(planar[i] * norms[i])
-                    if math.isfinite(r) and r > 0.0:
-                        key = r
-            group_keys[j] = key
+        for j in range(starts[g], starts[g + 1]):
+            key = keys[order[j]]
             if key < np.inf:
-                finite_keys[finite] = (np.uint64(bits[j]) << np.uint64(32)) | np.uint64(i)
+                finite_keys[finite] = packed[order[j]]
                 finite += 1
+            elif key == np.inf:
+                returns += 1
         count = finite + returns
         if count == 0:
             continue
         rank = (count - 1) // 2 if median else 0
         if rank < finite:
-            value = _select_packed(finite_keys[:finite], rank)
-            i = value & np.uint64(0xFFFFFFFF)
-            kept[i] = True
-            ranges[i] = np.float32(planar[i] * norms[i])
+            kept[_select_packed(finite_keys[:finite], rank) & np.uint64(0xFFFFFFFF)] = True
             continue
         skip = rank - finite
-        for j in range(size):
-            if group_keys[j] == np.inf:
+        for j in range(starts[g], starts[g + 1]):
+            if keys[order[j]] == np.inf:
                 if skip == 0:
-                    kept[order[first + j]] = True
-                    ranges[order[first + j]] = np.inf
+                    kept[order[j]] = True
                     break
                 skip -= 1
-    chosen = np.nonzero(kept)[0]
-    return chosen, ranges[chosen]
+    return np.nonzero(kept)[0]
 
 
 def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, bin_deg: float,
@@ -379,11 +379,12 @@ def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, 
     yaw_deg = float(pose.yaw) % 360.0
     if _same_groups(spec, float(bin_deg), yaw_deg):
         order, starts, largest = _level_groups(spec, float(bin_deg))
-        chosen, ranges = _grouped_select(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return,
-                                         dropped, norms, order, starts, largest,
-                                         resolve_ray_bin_statistic(statistic) == "median")
+        keys, packed = _level_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return, dropped,
+                                   norms)
+        chosen = _group_select_packed(order, starts, largest, keys, packed,
+                                      resolve_ray_bin_statistic(statistic) == "median")
         directions = units[chosen] @ pose.rotation().T.astype(np.float32)
-        return Rays(pose.position, directions, ranges, no_return[chosen])
+        return Rays(pose.position, directions, keys[chosen], no_return[chosen])
     n_yaw = int(math.ceil(360.0 / bin_deg))
     n_pitch = int(math.ceil(180.0 / bin_deg)) + 1
     bins, keys, packed = _level_bin_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return,
