@@ -272,12 +272,12 @@ def _level_columns(azimuth, yaw_deg: float, bin_deg: float, n_yaw: int) -> np.nd
 
 @functools.lru_cache(maxsize=16)
 def _level_groups(spec: CameraSpec, bin_deg: float):
-    """The pixels of a level camera at yaw 0 grouped by bin: the pixel indices [N] int64 (by bin,
+    """The pixels of a level camera at yaw 0 grouped by bin: the pixel indices [N] int32 (by bin,
     ascending within a bin), the groups' starts [G + 1] int64 and the largest group's size."""
     n_yaw = int(math.ceil(360.0 / bin_deg))
     _, _, azimuth, pitch_bins = _level_camera_bins(spec, bin_deg)
     bins = pitch_bins * n_yaw + _level_columns(azimuth, 0.0, bin_deg, n_yaw)
-    order = np.argsort(bins, kind="stable")
+    order = np.argsort(bins, kind="stable").astype(np.int32)
     sorted_bins = bins[order]
     starts = np.flatnonzero(np.r_[True, sorted_bins[1:] != sorted_bins[:-1], True])
     return order, starts, int(np.diff(starts).max())
@@ -299,12 +299,10 @@ def _same_groups(spec: CameraSpec, bin_deg: float, yaw_deg: float) -> bool:
 
 @njit(cache=True)
 def _level_keys(planar, no_return, dropped, norms):
-    """Per pixel its range (+inf for no return, NaN if dropped or invalid) and order key, as
-    ``_level_bin_keys``."""
+    """Per pixel its range as ``_level_bin_keys`` makes it (+inf for no return, NaN if dropped or
+    invalid)."""
     n = planar.shape[0]
     keys = np.full(n, np.nan, np.float32)
-    packed = np.empty(n, np.uint64)
-    bits = keys.view(np.uint32)
     for i in range(n):
         if dropped[i]:
             continue
@@ -312,26 +310,27 @@ def _level_keys(planar, no_return, dropped, norms):
             keys[i] = np.inf
         else:
             r = np.float32(planar[i] * norms[i])
-            if not (math.isfinite(r) and r > 0.0):
-                continue
-            keys[i] = r
-        packed[i] = (np.uint64(bits[i]) << np.uint64(32)) | np.uint64(i)
-    return keys, packed
+            if math.isfinite(r) and r > 0.0:
+                keys[i] = r
+    return keys
 
 
 @njit(cache=True)
-def _group_select_packed(order, starts, largest, keys, packed, median):
+def _group_select_packed(order, starts, largest, keys, median):
     """``_bin_select_packed`` over precomputed groups (``order`` by group, ascending within one):
-    each group's kept pixel among those with a key that is not NaN; sorted indices."""
+    each group's kept pixel among those with a key that is not NaN; sorted indices. A finite
+    key's order key (range bits << 32 | index) is made as the group is read."""
     kept = np.zeros(keys.shape[0], np.bool_)
     finite_keys = np.empty(largest, np.uint64)
+    bits = keys.view(np.uint32)
     for g in range(starts.shape[0] - 1):
         finite = 0
         returns = 0
         for j in range(starts[g], starts[g + 1]):
-            key = keys[order[j]]
+            i = order[j]
+            key = keys[i]
             if key < np.inf:
-                finite_keys[finite] = packed[order[j]]
+                finite_keys[finite] = (np.uint64(bits[i]) << np.uint64(32)) | np.uint64(i)
                 finite += 1
             elif key == np.inf:
                 returns += 1
@@ -379,10 +378,8 @@ def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, 
     yaw_deg = float(pose.yaw) % 360.0
     if _same_groups(spec, float(bin_deg), yaw_deg):
         order, starts, largest = _level_groups(spec, float(bin_deg))
-        keys, packed = _level_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return, dropped,
-                                   norms)
-        chosen = _group_select_packed(order, starts, largest, keys, packed,
-                                      resolve_ray_bin_statistic(statistic) == "median")
+        keys = _level_keys(np.ascontiguousarray(planar, dtype=np.float32).reshape(-1), no_return, dropped, norms)
+        chosen = _group_select_packed(order, starts, largest, keys, resolve_ray_bin_statistic(statistic) == "median")
         directions = units[chosen] @ pose.rotation().T.astype(np.float32)
         return Rays(pose.position, directions, keys[chosen], no_return[chosen])
     n_yaw = int(math.ceil(360.0 / bin_deg))
