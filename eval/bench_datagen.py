@@ -6,7 +6,8 @@
 The old path is the ``l2s_mj`` package of ``--baseline`` (main without the datagen speed-ups),
 unpacked with ``git archive`` into a temporary folder; the new one is this tree's. Each path first
 runs a 2-step warm-up (numba compiles into its own cache), then the runs alternate old, new, new,
-old, old, new ... (so that neither path always runs first) on one worker (``run_datagen(..., workers=1)``), so both see the same machine load. Each run's
+old, old, new ... (so that neither path always runs first) on one worker (``run_datagen(..., workers=1)``) in the environment of that path's pool workers
+(its ``WORKER_ENV``), so both see the same machine load. Each run's
 process first generates one 0-step episode (``start_cpu_seconds``, the process start: the lazy
 imports of torch, scipy and the scene builder, numba's cache loads, the first GL context, and that
 episode), then the timed run. Rates per run, per-episode set-up included: samples per second of wall time (what
@@ -39,7 +40,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "d56318e"  # main as merged into the issue-16 branch: the code without its datagen speed-ups
 CHILD = """
-import json, sys, time
+import json, os, sys, time
+try:
+    from l2s_mj.executor import WORKER_ENV
+except ImportError:  # trees before the executor room kept it in datagen
+    from l2s_mj.learning.datagen import WORKER_ENV
+os.environ.update(WORKER_ENV)
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.learning.datagen import DatagenConfig, run_datagen
 a = json.loads(sys.argv[1])

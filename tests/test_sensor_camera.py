@@ -157,6 +157,33 @@ def test_a_closed_cameras_renderer_serves_the_next_camera_with_the_same_depth(bl
     assert os.read(read, 1) == bytes([0]) and len(RENDERERS._entries) > 0
 
 
+def test_llvmpipe_without_helper_threads_renders_the_same_depth(tmp_path):
+    """The pool workers' LP_NUM_THREADS (executor.WORKER_ENV) changes no depth value."""
+    import os
+    import subprocess
+    import sys
+
+    from l2s_mj.executor import WORKER_ENV
+
+    script = (
+        "import sys, numpy as np, mujoco\n"
+        "from l2s_mj.geometry import CameraSpec, Pose\n"
+        "from l2s_mj.sensor import DepthCamera\n"
+        "model = mujoco.MjModel.from_xml_string(open(sys.argv[1]).read())\n"
+        "with DepthCamera(model, CameraSpec(160, 120, 90.0)) as camera:\n"
+        "    np.save(sys.argv[2], np.stack([camera.render(p).planar for p in (Pose(0, 0, 2, 10), Pose(-5, 3, 12, 340))]))\n"
+    )
+    (tmp_path / "scene.xml").write_text(blocks_xml())
+    depths = []
+    for threads in (None, WORKER_ENV["LP_NUM_THREADS"]):
+        env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+        env |= {"LP_NUM_THREADS": threads} if threads is not None else {}
+        out = tmp_path / f"depth-{threads}.npy"
+        subprocess.run([sys.executable, "-c", script, str(tmp_path / "scene.xml"), str(out)], env=env, check=True)
+        depths.append(np.load(out))
+    assert np.array_equal(depths[0], depths[1], equal_nan=True) and np.isfinite(depths[0]).any()
+
+
 def test_raycast_sees_visual_geoms_outside_their_hulls(blocks_model):
     pose = Pose(0, 0, 10, 10, -10)
     with DepthCamera(blocks_model, SMALL, "raycast") as cast, DepthCamera(blocks_model, SMALL) as rendered:
