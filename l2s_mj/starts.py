@@ -118,21 +118,16 @@ class FirstView:
     """Counts the ground-truth surface voxels that one noise-free measurement observes."""
 
     def __init__(self, scene, camera: CameraSpec = CRITERION_CAMERA):
-        from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, Grid, VoxelMap, frame_rays
+        from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, Grid, SurfaceCounter, frame_rays
         from l2s_mj.scenes import scene_model
         from l2s_mj.sensor import Sensor
 
-        model = scene_model(scene)
         reduce = partial(frame_rays, bin_deg=DEFAULT_RAY_BIN_DEG, statistic=DEFAULT_RAY_BIN_STATISTIC)
-        self.sensor = Sensor(model, camera, reduce=reduce)
-        grid = Grid.from_scene(scene)
-        self.map = VoxelMap(grid, n_levels=1)
-        self.surface = np.zeros(grid.size, dtype=bool)
-        self.surface[scene.surface_flat] = True
+        self.sensor = Sensor(scene_model(scene), camera, reduce=reduce)
+        self.counter = SurfaceCounter(Grid.from_scene(scene), scene.surface_flat)
 
     def surface_voxels(self, pose) -> int:
-        rays = self.sensor.truth_rays(pose)
-        return int(self.surface[self.map.observed_voxels(rays).flat].sum())
+        return self.counter.count(self.sensor.truth_rays(pose))
 
     def close(self) -> None:
         self.sensor.close()

@@ -257,6 +257,23 @@ def test_grouped_binning_equals_per_pixel_bins_at_every_lattice_yaw(statistic):
     assert not reduction._same_groups(spec, 1.0, 0.5)
 
 
+def test_surface_counter_counts_the_surface_voxels_a_map_would_observe():
+    from l2s_mj.mapping import SurfaceCounter
+
+    rng = np.random.default_rng(2)
+    surface = np.flatnonzero(rng.random(GRID.size) < 0.3)
+    counter = SurfaceCounter(GRID, surface, SensorModel(max_range=6.0))
+    voxel_map = VoxelMap(GRID, SensorModel(max_range=6.0))
+    for _ in range(5):
+        directions = rng.normal(size=(200, 3))
+        directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+        rays = Rays(rng.uniform(1.0, 4.0, 3), directions, rng.uniform(0.5, 8.0, 200), rng.random(200) < 0.2)
+        expected = np.isin(voxel_map.observed_voxels(rays).flat, surface).sum()
+        assert counter.count(rays) == expected > 0
+    with pytest.raises(L2SError, match="outside the map grid"):
+        counter.count(Rays([-5.0, 0, 0], X[None], [1.0], [False]))
+
+
 def test_bad_input():
     spec = CameraSpec(32, 24, 90.0)
     with pytest.raises(L2SError, match="shape"):

@@ -5,16 +5,41 @@ from __future__ import annotations
 import numpy as np
 
 from l2s_mj.errors import L2SError
-from l2s_mj.mapping.voxel_map import VoxelMap
+from l2s_mj.mapping import kernels
+from l2s_mj.mapping.grid import Grid
+from l2s_mj.mapping.sensor_model import SensorModel
+from l2s_mj.mapping.voxel_map import VoxelMap, box_volume, mark_voxels
 
 
 def _flat_indices(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
+    return _checked_indices(voxel_map.grid, surface_flat)
+
+
+def _checked_indices(grid: Grid, surface_flat) -> np.ndarray:
     surface_flat = np.asarray(surface_flat)
     if surface_flat.ndim != 1 or not np.issubdtype(surface_flat.dtype, np.integer):
         raise L2SError(f"obs_surf: surface indices must be a 1-D integer array, got {surface_flat.dtype} {surface_flat.shape}")
-    if len(surface_flat) and (surface_flat.min() < 0 or surface_flat.max() >= voxel_map.grid.size):
-        raise L2SError(f"obs_surf: surface indices must lie in [0, {voxel_map.grid.size})")
+    if len(surface_flat) and (surface_flat.min() < 0 or surface_flat.max() >= grid.size):
+        raise L2SError(f"obs_surf: surface indices must lie in [0, {grid.size})")
     return surface_flat
+
+
+class SurfaceCounter:
+    """How many ground-truth surface voxels a bundle of rays observes, without a map: a scratch of
+    marks over the grid and the surface mask, 2 bytes a voxel (a ``VoxelMap`` holds about 13)."""
+
+    def __init__(self, grid: Grid, surface_flat, sensor_model: SensorModel | None = None):
+        self.grid = grid
+        self.max_range = (sensor_model if sensor_model is not None else SensorModel()).max_range
+        self._mark = np.zeros(grid.size, np.uint8)
+        self._surface = np.zeros(grid.size, np.bool_)
+        self._surface[_checked_indices(grid, surface_flat)] = True
+
+    def count(self, rays) -> int:
+        """The surface voxels ``rays`` observe (``VoxelMap.observed_voxels`` among the surface)."""
+        _, _, box = mark_voxels(self.grid, self.max_range, self._mark, rays)
+        out = np.empty(box_volume(box), np.int64)
+        return int(kernels.collect_surface_marks(self._mark, box, self.grid.shape_array, self._surface, out))
 
 
 def surface_mask(voxel_map: VoxelMap, surface_flat) -> np.ndarray:

@@ -55,6 +55,33 @@ def _check_rays(rays) -> Rays:
     return rays
 
 
+def mark_voxels(grid: Grid, max_range: float, mark: np.ndarray, rays: Rays, extent: float = 0.0, behind=None):
+    """Mark in ``mark`` (uint8 [grid.size], zero outside the marks) the voxels ``rays`` traverse (1)
+    and end in (2); with ``behind`` buffers, list the voxels within ``extent`` m behind each hit.
+    Returns (valid rays, voxel visits, the marks' bounding box [6])."""
+    rays = _check_rays(rays)
+    origin = rays.origin
+    if not np.all(np.isfinite(origin)) or not grid.contains(origin):
+        raise L2SError(
+            f"rays: origin {np.round(origin, 3).tolist()} lies outside the map grid "
+            f"{np.round(grid.origin_array, 3).tolist()} .. {np.round(grid.bounds_max, 3).tolist()}"
+        )
+    if behind is None:
+        behind = (np.empty((len(rays), 0), np.int64), np.empty((len(rays), 0), np.float32), np.empty(len(rays), np.int64))
+    end_flat = np.empty(len(rays), np.int64)
+    valid, visits, *box = kernels.mark_rays(
+        origin, np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
+        np.ascontiguousarray(rays.no_return), float(max_range), grid.origin_array, grid.resolution,
+        grid.shape_array, mark, end_flat, extent, *behind,
+    )
+    return int(valid), int(visits), np.array(box, np.int64)
+
+
+def box_volume(box) -> int:
+    """Voxels in a bounding box [lo_x, lo_y, lo_z, hi_x, hi_y, hi_z] (inclusive)."""
+    return int(np.prod(box[3:] - box[:3] + 1))
+
+
 class VoxelMap:
     """Per voxel: log-odds occupancy, observation count n (u = exp(-eta n)), state, occlusion distance.
 
@@ -122,31 +149,15 @@ class VoxelMap:
 
     def _mark_rays(self, rays: Rays, record_behind: bool = False):
         """Mark the image's voxels in the scratch array; returns (behind buffers, valid, visits, box)."""
-        rays = _check_rays(rays)
-        origin = rays.origin
-        if not np.all(np.isfinite(origin)) or not self.grid.contains(origin):
-            raise L2SError(
-                f"rays: origin {np.round(origin, 3).tolist()} lies outside the map grid "
-                f"{np.round(self.grid.origin_array, 3).tolist()} .. {np.round(self.grid.bounds_max, 3).tolist()}"
-            )
-        end_flat = np.empty(len(rays), np.int64)
         behind = self._behind_buffers(len(rays), record_behind)
-        valid, visits, *box = kernels.mark_rays(
-            origin, np.ascontiguousarray(rays.directions), np.ascontiguousarray(rays.ranges),
-            np.ascontiguousarray(rays.no_return), float(self.sensor_model.max_range),
-            self.grid.origin_array, self.grid.resolution, self.grid.shape_array, self._mark, end_flat,
-            self.occlusion_extent if record_behind else 0.0, *behind,
-        )
-        return behind, int(valid), int(visits), np.array(box, np.int64)
-
-    @staticmethod
-    def _box_volume(box) -> int:
-        return int(np.prod(box[3:] - box[:3] + 1))
+        valid, visits, box = mark_voxels(self.grid, self.sensor_model.max_range, self._mark, rays,
+                                         self.occlusion_extent if record_behind else 0.0, behind)
+        return behind, valid, visits, box
 
     def integrate(self, rays: Rays) -> IntegrationResult:
         """Insert one image's rays: each touched voxel updated once (hit wins) and observed once."""
         behind, valid, visits, box = self._mark_rays(rays, record_behind=True)
-        capacity = self._box_volume(box)
+        capacity = box_volume(box)
         out_flat = np.empty(capacity, np.int64)
         out_hit = np.empty(capacity, np.bool_)
         out_cells = np.empty(capacity, np.int64)
@@ -173,7 +184,7 @@ class VoxelMap:
     def observed_voxels(self, rays: Rays) -> IntegrationResult:
         """The voxels ``integrate(rays)`` would observe (and hit), without changing the map."""
         _, valid, visits, box = self._mark_rays(rays)
-        capacity = self._box_volume(box)
+        capacity = box_volume(box)
         out_flat = np.empty(capacity, np.int64)
         out_hit = np.empty(capacity, np.bool_)
         k = kernels.collect_marks(self._mark, box, self.grid.shape_array, out_flat, out_hit)
@@ -195,7 +206,7 @@ class VoxelMap:
         if kept is not None and kept[0] is rays and kept[1] is surface_mask_flat:
             return kept[2]
         _, _, _, box = self._mark_rays(rays)
-        out = np.empty(self._box_volume(box), np.int64)
+        out = np.empty(box_volume(box), np.int64)
         k = kernels.collect_surface_marks(self._mark, box, self.grid.shape_array, surface_mask_flat, out)
         footprint = out[:k].copy()
         if len(self._footprints) >= FOOTPRINTS_KEPT:
