@@ -276,6 +276,18 @@ def collect_surface_marks(mark, box, shape, surface, out):
 
 
 @njit(cache=True)
+def observed_terms(flat, counts, table, out):
+    """out[i] = table[counts[flat[i]]] (ObsSurf's terms); False if an index lies outside ``counts``."""
+    size = counts.shape[0]
+    for i in range(flat.shape[0]):
+        v = flat[i]
+        if v < 0 or v >= size:
+            return False
+        out[i] = table[counts[v]]
+    return True
+
+
+@njit(cache=True)
 def footprint_gain(flat, counts, u_table, max_count):
     """The ObsSurf increase one more observation of the voxels ``flat`` would give (summed in
     their order)."""

@@ -57,9 +57,15 @@ def surface_mask(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
 
 
 def obs_surf(voxel_map: VoxelMap, surface_flat) -> float:
-    """ObsSurf(M) = sum over surface voxels of (1 - u(v)), in float64."""
-    counts = voxel_map.obs_count.reshape(-1)[_flat_indices(voxel_map, surface_flat)]
-    return float(np.sum(voxel_map._observed_table[counts]))
+    """ObsSurf(M) = sum over surface voxels of (1 - u(v)), in float64 (NumPy's pairwise sum of the
+    terms in index order)."""
+    surface_flat = np.asarray(surface_flat)
+    if surface_flat.ndim != 1 or not np.issubdtype(surface_flat.dtype, np.integer):
+        _flat_indices(voxel_map, surface_flat)  # raises the one-line error
+    terms = np.empty(len(surface_flat), np.float64)
+    if not kernels.observed_terms(surface_flat, voxel_map.obs_count.reshape(-1), voxel_map._observed_table, terms):
+        _flat_indices(voxel_map, surface_flat)  # raises the one-line error
+    return float(np.sum(terms))
 
 
 def _check_mask(voxel_map: VoxelMap, mask) -> np.ndarray:
