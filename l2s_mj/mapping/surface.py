@@ -11,10 +11,6 @@ from l2s_mj.mapping.sensor_model import SensorModel
 from l2s_mj.mapping.voxel_map import VoxelMap, box_volume, mark_voxels
 
 
-def _flat_indices(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
-    return _checked_indices(voxel_map.grid, surface_flat)
-
-
 def _checked_indices(grid: Grid, surface_flat) -> np.ndarray:
     surface_flat = np.asarray(surface_flat)
     if surface_flat.ndim != 1 or not np.issubdtype(surface_flat.dtype, np.integer):
@@ -49,7 +45,7 @@ def surface_mask(voxel_map: VoxelMap, surface_flat) -> np.ndarray:
 
     def make() -> np.ndarray:
         mask = np.zeros(voxel_map.grid.size, np.bool_)
-        mask[_flat_indices(voxel_map, surface_flat)] = True
+        mask[_checked_indices(voxel_map.grid, surface_flat)] = True
         mask.flags.writeable = False
         return mask
 
@@ -61,10 +57,10 @@ def obs_surf(voxel_map: VoxelMap, surface_flat) -> float:
     terms in index order)."""
     surface_flat = np.asarray(surface_flat)
     if surface_flat.ndim != 1 or not np.issubdtype(surface_flat.dtype, np.integer):
-        _flat_indices(voxel_map, surface_flat)  # raises the one-line error
+        _checked_indices(voxel_map.grid, surface_flat)  # raises the one-line error
     terms = np.empty(len(surface_flat), np.float64)
     if not kernels.observed_terms(surface_flat, voxel_map.obs_count.reshape(-1), voxel_map._observed_table, terms):
-        _flat_indices(voxel_map, surface_flat)  # raises the one-line error
+        _checked_indices(voxel_map.grid, surface_flat)  # raises the one-line error
     return float(np.sum(terms))
 
 
