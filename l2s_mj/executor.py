@@ -18,7 +18,7 @@ from l2s_mj.errors import L2SError
 from l2s_mj.io import die_with_parent
 
 # LP_NUM_THREADS=0: Mesa's llvmpipe rasterises in the rendering thread instead of handing tiles to
-# helper threads (the same pixels; about 5 % fewer CPU seconds per datagen sample, eval/bench_datagen.py).
+# helper threads (the same pixels, tests/test_sensor_camera.py; a worker already has a core of its own).
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1", "LP_NUM_THREADS": "0"}
 LOCAL_RAY = "local"
 LOCAL_RAY_CPUS = os.cpu_count() or 1
