@@ -156,21 +156,23 @@ def run_cell(arm: str, layout: str, scale: int, heldout: dict, args) -> dict:
     model = Path(args.out) / "models" / f"{arm}-{layout}-{scale}{tag}.pt"
     summary = train_model(folders, model, args)
     row = {"arm": arm, "layout": layout, "forward_shift": LAYOUTS[layout], "scale": scale,
-           "train_samples": len(ShardedDataset(folders)), "cities": len(folders), "init": args.init, **summary,
-           "rho": rho_per_scene(model, heldout)}
+           "train_samples": len(ShardedDataset(folders)), "cities": len(folders), "init": args.init, **summary}
+    return evaluated(row, model, heldout, args)
+
+
+def evaluated(row: dict, checkpoint: Path, heldout: dict, args) -> dict:
+    """``row`` with the checkpoint's rho per held-out set and, unless switched off, its efficiency."""
+    row["rho"] = rho_per_scene(checkpoint, heldout)
     if args.efficiency_starts:
-        row["efficiency"] = efficiency(model, args)
+        row["efficiency"] = efficiency(checkpoint, args)
     return row
 
 
 def init_row(layout: str, heldout: dict, args) -> dict:
     """The ``--init`` checkpoint as it is, on one layout's held-out sets and starts."""
-    checkpoint = Path(args.init)
     row = {"arm": "init", "layout": layout, "forward_shift": LAYOUTS[layout], "scale": 0, "train_samples": 0,
-           "cities": 0, "init": args.init, "rho": rho_per_scene(checkpoint, heldout)}
-    if args.efficiency_starts:
-        row["efficiency"] = efficiency(checkpoint, args)
-    return row
+           "cities": 0, "init": args.init}
+    return evaluated(row, Path(args.init), heldout, args)
 
 
 def markdown(rows: list[dict], scenes: list[str]) -> str:

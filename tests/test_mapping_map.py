@@ -207,7 +207,7 @@ def test_median_binning_keeps_the_middle_range_and_no_return_counts_as_farthest(
     assert np.allclose(strided.directions[0], rays.directions[2 * 64 + 2])
 
 
-@pytest.mark.parametrize("pose", [Pose(5, 3, 2, 0.0), Pose(5, 3, 2, 235.0), Pose(5, 3, 2, -40.0),
+@pytest.mark.parametrize("pose", [Pose(5, 3, 2, 0.0), Pose(5, 3, 2, 235.0), Pose(5, 3, 2, -40.0), Pose(5, 3, 2, 12.3),
                                   Pose(5, 3, 2, 95.0, 12.0, 4.0)])
 @pytest.mark.parametrize("statistic", ["median", "min"])
 def test_binned_frame_rays_equal_reducing_the_full_bundle(pose, statistic):

@@ -236,35 +236,8 @@ def _level_camera_bins(spec: CameraSpec, bin_deg: float):
     return units.astype(np.float32), norms.astype(np.float32), azimuth, pitch_bins
 
 
-@njit(cache=True)
-def _level_bin_keys(planar, no_return, dropped, norms, azimuth, pitch_bins, yaw_deg, bin_deg, n_yaw):
-    """Per pixel of a level camera: its world yaw/pitch bin (-1 if dropped), its range (+inf for
-    no return) and its order key; ``azimuth`` in [0, 360], ``yaw_deg`` in [0, 360). The ranges are
-    positive float32 or +inf, whose bit patterns order as their values: (bits << 32) | index orders
-    the pixels by (range, index)."""
-    n = planar.shape[0]
-    bins = np.full(n, -1, np.int32)
-    keys = np.full(n, np.inf, np.float32)
-    packed = np.empty(n, np.uint64)
-    bits = keys.view(np.uint32)
-    for i in range(n):
-        if dropped[i]:
-            continue
-        if not no_return[i]:
-            r = np.float32(planar[i] * norms[i])
-            if not (math.isfinite(r) and r > 0.0):
-                continue
-            keys[i] = r
-        yaw = azimuth[i] + yaw_deg
-        if yaw >= 360.0:
-            yaw -= 360.0
-        bins[i] = pitch_bins[i] * n_yaw + min(int(yaw / bin_deg), n_yaw - 1)
-        packed[i] = (np.uint64(bits[i]) << np.uint64(32)) | np.uint64(i)
-    return bins, keys, packed
-
-
 def _level_columns(azimuth, yaw_deg: float, bin_deg: float, n_yaw: int) -> np.ndarray:
-    """Per pixel the world yaw bin at camera yaw ``yaw_deg``, as ``_level_bin_keys`` computes it."""
+    """Per pixel the world yaw bin at camera yaw ``yaw_deg`` (``azimuth`` in [0, 360])."""
     yaw = azimuth + yaw_deg
     yaw = np.where(yaw >= 360.0, yaw - 360.0, yaw)
     return np.minimum((yaw / bin_deg).astype(np.int64), n_yaw - 1)
@@ -299,8 +272,8 @@ def _same_groups(spec: CameraSpec, bin_deg: float, yaw_deg: float) -> bool:
 
 @njit(cache=True)
 def _level_keys(planar, no_return, dropped, norms):
-    """Per pixel its range as ``_level_bin_keys`` makes it (+inf for no return, NaN if dropped or
-    invalid)."""
+    """Per pixel its range, planar depth x the pixel's planar-to-range factor in float32 (+inf for
+    no return, NaN if dropped or not a positive finite range)."""
     n = planar.shape[0]
     keys = np.full(n, np.nan, np.float32)
     for i in range(n):
@@ -349,6 +322,18 @@ def _group_select_packed(order, starts, largest, keys, median):
                     break
                 skip -= 1
     return np.nonzero(kept)[0]
+
+
+def _level_bin_keys(planar, no_return, dropped, norms, azimuth, pitch_bins, yaw_deg, bin_deg, n_yaw):
+    """Per pixel of a level camera: its world yaw/pitch bin (-1 where its range is NaN), its range
+    (``_level_keys``) and its order key; ``azimuth`` in [0, 360], ``yaw_deg`` in [0, 360). The
+    ranges are positive float32 or +inf, whose bit patterns order as their values: (bits << 32) |
+    index orders the pixels by (range, index)."""
+    keys = _level_keys(planar, no_return, dropped, norms)
+    bins = pitch_bins * n_yaw + _level_columns(azimuth, yaw_deg, bin_deg, n_yaw)
+    bins[np.isnan(keys)] = -1
+    packed = (keys.view(np.uint32).astype(np.uint64) << np.uint64(32)) | np.arange(len(keys), dtype=np.uint64)
+    return bins, keys, packed
 
 
 def binned_depth_rays(planar, no_return, dropped, pose: Pose, spec: CameraSpec, bin_deg: float,
