@@ -44,12 +44,13 @@ class Executor:
     """Runs ``function(*args, **kwargs, **shared)`` for each ``submit(*args, **kwargs)``: inline for one worker, in a
     pool of ``workers`` processes, or as Ray tasks at ``ray_address`` (a cluster, or ``local``).
 
+    ``always_pool`` runs even one worker as a process (work beside the caller's own).
     ``label`` starts its error lines. ``next_result()`` returns the result of the earliest
     submitted task among those finished (inline: runs the earliest one).
     """
 
     def __init__(self, function: Callable, workers: int = 1, ray_address: str | None = None, label: str = "run",
-                 **shared):
+                 always_pool: bool = False, **shared):
         self.function = function
         self.label = label
         self.shared = shared
@@ -62,7 +63,7 @@ class Executor:
         self._ray_started = False
         if ray_address:
             self._start_ray(ray_address)
-        elif self.workers > 1:
+        elif self.workers > 1 or always_pool:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 

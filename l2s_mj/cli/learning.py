@@ -1,4 +1,4 @@
-"""``l2s datagen``, ``l2s train`` and ``l2s eval-model``: the learning room's commands."""
+"""``l2s datagen``, ``l2s train``, ``l2s learn`` and ``l2s eval-model``: the learning room's commands."""
 
 from __future__ import annotations
 
@@ -71,14 +71,33 @@ def register(subparsers) -> None:
     train.add_argument("--init", default=None, metavar="CHECKPOINT",
                        help="fine-tune: start from this checkpoint's weights and target normalisation")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
-    train.add_argument("--bf16", action="store_true",
-                       help="bfloat16 autocast for forward and backward passes (float32 weights)")
+    train.add_argument("--precision", default="auto", help="forward and backward passes: auto (default: bfloat16 "
+                       "autocast on a CPU with AMX or AVX512-BF16, else float32), float32 or bfloat16 "
+                       "(float32 weights, optimiser state and loss either way)")
+    train.add_argument("--bf16", action="store_true", help="the same as --precision bfloat16")
     train.add_argument("--allow-evaluation-scenes", action="store_true",
                        help="train on datasets of the declared evaluation scenes too (refused by default)")
     train.add_argument("--blocks", type=int, help="convolutional blocks N_c (default: NetConfig's, the paper's)")
     train.add_argument("--units", type=int, help="units per block N_u")
     train.add_argument("--features", type=int, help="feature maps added per conv N_f")
     train.set_defaults(func=run_train_command)
+
+    learn = subparsers.add_parser("learn", help="one slice of a training campaign: fresh oracle samples trained on "
+                                  "as they arrive, within a wall-clock budget; leaves a committable state")
+    learn.add_argument("campaign", help="campaign file (TOML, e.g. campaigns/scorenet.toml)")
+    learn.add_argument("--budget", default="2h", help="wall-clock budget of this slice: 2h (default), 90m, 600s")
+    learn.add_argument("--rounds", type=int, default=None, help="stop after this many rounds (a replay: the ledger's)")
+    learn.add_argument("--state", default=None, help="state folder (default: the campaign file's path without .toml)")
+    learn.add_argument("--work", default=None, help="folder for built layouts and the development set "
+                       "(default build/campaigns/NAME; regenerable, not committed)")
+    learn_parallel = learn.add_mutually_exclusive_group()
+    learn_parallel.add_argument("--workers", type=int, default=1,
+                                help="datagen worker processes beside the trainer (default 1)")
+    learn_parallel.add_argument("--ray", default=None, metavar="ADDRESS", help="run datagen episodes as Ray tasks")
+    learn.add_argument("--threads", type=int, default=None, help="torch CPU threads of the trainer")
+    learn.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
+    learn.add_argument("--quiet", action="store_true", help="no progress bar")
+    learn.set_defaults(func=run_learn_command)
 
     evaluate = subparsers.add_parser("eval-model", help="Spearman's rho and loss of a checkpoint per dataset")
     evaluate.add_argument("checkpoint", help="checkpoint (.pt) written by l2s train")
@@ -147,7 +166,9 @@ def run_train_command(args) -> int:
     if args.threads is not None:
         torch.set_num_threads(check_int(args.threads, "--threads", 1, 1024))
     net = NetConfig(**_given(args, blocks="blocks", units="units", features="features"))
-    config = TrainConfig(bfloat16=args.bf16, init_checkpoint=args.init, net=net, device=_check_device(args.device),
+    device = _check_device(args.device)
+    config = TrainConfig(bfloat16=_training_bfloat16("bfloat16" if args.bf16 else args.precision, device),
+                         init_checkpoint=args.init, net=net, device=device,
                          allow_evaluation_scenes=args.allow_evaluation_scenes,
                          **_given(args, lr="lr", batch_size="batch_size", weight_reg="weight_reg",
                                   max_epochs="epochs", patience="patience", seed="seed"))
@@ -156,6 +177,25 @@ def run_train_command(args) -> int:
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,
                       "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
                       "stopped_early": result.stopped_early}))
+    return 0
+
+
+def run_learn_command(args) -> int:
+    from l2s_mj.learning.campaign import parse_budget, run_slice
+
+    budget = parse_budget(args.budget)
+    if args.rounds is not None:
+        check_int(args.rounds, "learn: --rounds", 1, 10**9)
+    check_int(args.workers, "learn: --workers", 1, 1024)
+    if args.threads is not None:
+        check_int(args.threads, "learn: --threads", 1, 1024)
+    result = run_slice(args.campaign, state=args.state, work=args.work, budget=budget, max_rounds=args.rounds,
+                       workers=args.workers, ray_address=args.ray, threads=args.threads,
+                       device=_check_device(args.device), progress=not args.quiet)
+    print(json.dumps({"state": str(result.state), "rounds": result.rounds, "new_rounds": result.new_rounds,
+                      "samples": result.samples, "new_samples": result.new_samples,
+                      "seconds": round(result.seconds, 1), "best": result.best,
+                      "development": result.development and result.development["all"]}))
     return 0
 
 
@@ -174,6 +214,17 @@ def run_eval_command(args) -> int:
     sys.stdout.write(markdown_table(result))
     print(json.dumps(result))
     return 0
+
+
+def _training_bfloat16(precision: str, device: str) -> bool:
+    """Whether training runs under bfloat16 autocast for ``--precision`` on ``device``."""
+    from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
+
+    try:
+        resolved = resolve_inference_dtype(precision, device)
+    except L2SError as error:
+        raise L2SError(f"train: --precision: {error}") from None
+    return resolved == BFLOAT16
 
 
 def _given(args, **fields) -> dict:

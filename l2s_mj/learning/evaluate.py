@@ -1,4 +1,5 @@
-"""Evaluation of a checkpoint on datasets: Spearman's rho and the paper's loss (Table 1).
+"""Evaluation of a checkpoint on datasets: Spearman's rho and the paper's loss (Table 1), and what
+the planner feels: within-step Spearman and top-1 regret (``learning.ranking``).
 
 A dataset the checkpoint was trained on (its manifest hash is in the checkpoint) is reported as two
 rows, its training split and its held-out episodes; any other dataset as one row per scene.
@@ -16,27 +17,32 @@ from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_text, check_writable_file
 from l2s_mj.learning.dataset import ShardedDataset, ShardSubset, episode_key
 from l2s_mj.learning.model import CheckpointMeta, ScoreNet, check_input_layout, load_checkpoint
+from l2s_mj.learning.ranking import step_groups, within_step_metrics
 from l2s_mj.learning.train import layout_from_map_config, weight_penalty
 
 
 @torch.no_grad()
 def predict(model: ScoreNet, meta: CheckpointMeta, subset: ShardSubset, batch_size: int = 512,
-            device="cpu", autocast_dtype: torch.dtype | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(predicted scores, oracle scores) in oracle-score units for every sample of ``subset``."""
+            device="cpu", autocast_dtype: torch.dtype | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(predicted scores, oracle scores, step-group ids) in oracle-score units for every sample of ``subset``."""
     model = model.to(device).folded()
     device_type = torch.device(device).type
-    predictions, targets = [], []
+    predictions, targets, keys = [], [], []
     for batch in subset.batches(batch_size, shuffle=False):
         inputs = torch.from_numpy(batch["inputs"]).to(device)
         with torch.autocast(device_type, dtype=autocast_dtype or torch.bfloat16, enabled=autocast_dtype is not None):
             output = model(inputs)
         predictions.append(meta.denormalise(output.float().cpu().numpy().astype(np.float64)))
         targets.append(batch["targets"].astype(np.float64))
-    return np.concatenate(predictions), np.concatenate(targets)
+        keys.append((batch["scene"], batch["episode"], batch["step"]))
+    scene, episode, step = (np.concatenate(part) for part in zip(*keys))
+    return np.concatenate(predictions), np.concatenate(targets), step_groups(scene, episode, step)
 
 
-def score_metrics(prediction: np.ndarray, target: np.ndarray, meta: CheckpointMeta, penalty: float) -> dict:
-    """Spearman's rho and the paper's loss (normalised MSE + lambda ||theta||^2) of one dataset.
+def score_metrics(prediction: np.ndarray, target: np.ndarray, meta: CheckpointMeta, penalty: float,
+                  groups: np.ndarray | None = None) -> dict:
+    """Spearman's rho and the paper's loss (normalised MSE + lambda ||theta||^2) of one dataset, and
+    with ``groups`` (step-group ids) the within-step Spearman and top-1 regret.
 
     rho is None (undefined) when the oracle scores are all equal, e.g. episodes that never come
     within sensor range of a surface; ``constant_targets`` says so.
@@ -46,8 +52,9 @@ def score_metrics(prediction: np.ndarray, target: np.ndarray, meta: CheckpointMe
     mse = float(np.mean((meta.normalise(prediction) - meta.normalise(target)) ** 2))
     constant = len(target) < 2 or bool(np.all(target == target[0]))
     rho = None if constant else float(spearmanr(prediction, target).statistic)
+    ranking = within_step_metrics(prediction, target, groups) if groups is not None else {}
     return {"spearman": rho, "constant_targets": constant, "mse": mse, "loss": mse + penalty,
-            "samples": int(len(target))}
+            "samples": int(len(target)), **ranking}
 
 
 def evaluate_checkpoint(checkpoint, data_dirs, device="cpu", batch_size: int = 512,
@@ -65,8 +72,9 @@ def evaluate_checkpoint(checkpoint, data_dirs, device="cpu", batch_size: int = 5
         check_input_layout(meta, layout_from_map_config(dataset.map_config))
         held_out = set(validation.get(dataset.content_hash(), []) if isinstance(validation, dict) else validation)
         for name, subset in _row_subsets(dataset, trained_on, held_out):
-            prediction, target = predict(model, meta, subset, batch_size, device, autocast_dtype)
-            rows.append({"dataset": str(root), "name": name, **score_metrics(prediction, target, meta, penalty)})
+            prediction, target, groups = predict(model, meta, subset, batch_size, device, autocast_dtype)
+            rows.append({"dataset": str(root), "name": name,
+                         **score_metrics(prediction, target, meta, penalty, groups)})
     return {"checkpoint": str(checkpoint), "manifest_hash": meta.manifest_hash, "code_version": meta.code_version,
             "inference_dtype": str(autocast_dtype or torch.float32).removeprefix("torch."), "rows": rows}
 
@@ -101,8 +109,14 @@ def markdown_table(result: dict) -> str:
     rule = "| --- |" + " --- |" * len(rows)
     rho = "| Spearman's rho | " + " | ".join(_rho_cell(r) for r in rows) + " |"
     loss = "| Loss value | " + " | ".join(f"{r['loss']:.3f}" for r in rows) + " |"
+    within = "| Within-step rho | " + " | ".join(_optional(r.get("within_step_spearman")) for r in rows) + " |"
+    regret = "| Top-1 regret | " + " | ".join(_optional(r.get("top1_regret")) for r in rows) + " |"
     samples = "| Samples | " + " | ".join(str(r["samples"]) for r in rows) + " |"
-    return "\n".join([header, rule, rho, loss, samples]) + "\n"
+    return "\n".join([header, rule, rho, loss, within, regret, samples]) + "\n"
+
+
+def _optional(value) -> str:
+    return "-" if value is None else f"{value:.3f}"
 
 
 def check_report_paths(json_path=None, markdown_path=None) -> None:

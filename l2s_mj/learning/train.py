@@ -201,7 +201,7 @@ def train_command(data_dirs, out, config: TrainConfig) -> str:
              "--weight-reg", f"{config.weight_reg:g}", "--seed", str(config.seed), "--device", config.device,
              "--threads", str(torch.get_num_threads()), "--blocks", str(config.net.blocks), "--units",
              str(config.net.units), "--features", str(config.net.features)]
-    parts += ["--bf16"] if config.bfloat16 else []
+    parts += ["--precision", "bfloat16" if config.bfloat16 else "float32"]
     parts += ["--init", str(config.init_checkpoint)] if config.init_checkpoint else []
     parts += ["--allow-evaluation-scenes"] if config.allow_evaluation_scenes else []
     return " ".join(parts)

@@ -1,0 +1,758 @@
+"""A training campaign that learns in slices: fresh oracle samples, trained on as they arrive.
+
+A campaign file (TOML, e.g. ``campaigns/scorenet.toml``) fixes everything that decides the
+numbers: the training cities, the datagen settings, the optimisation, the development set and the
+selection rule, all written before the campaign runs. Work is cut into **rounds**. Round ``r``
+generates ``episodes_per_round`` datagen episodes whose cities and seeds are functions of the
+campaign seed and the global episode number ``g = r * episodes_per_round + j`` alone, trains on
+their samples (``passes`` passes, whole steps per batch) and is then recorded in the **ledger**. A
+**slice** (``l2s learn CAMPAIGN --budget 2h``) runs rounds until its wall-clock budget would be
+exceeded by one more, datagen in worker processes running a round ahead of the trainer. Its state
+is small and meant to be committed: the latest checkpoint ``model.pt``, the optimiser state
+``optimiser.pt``, the best development checkpoint ``best.pt``, the current policy ``policy.pt``
+(on-policy rounds), ``metrics.jsonl`` and ``ledger.json`` (cities and their generator seeds,
+episode seeds, sample counts, policy rounds, code version, CPU and time of every slice).
+
+A round uses only its own samples and reseeds every random choice from (seed, round), so a
+campaign resumed from its state on any machine continues exactly where an uninterrupted run would
+be, with samples no round has used before; no dataset is kept between slices. Replaying a
+lineage is running the same file on a new state folder for the ledger's number of rounds
+(``--rounds``), with as many workers (or a Ray cluster) as there are.
+
+On-policy rounds (DAgger): in policy round ``k`` (rounds ``k P .. k P + P - 1``, ``P =
+policy_every``) the first ``on_policy_episodes`` episodes of each round are driven by the
+checkpoint at the end of round ``k P - 1`` (the init checkpoint for ``k = 0``), the rest by the
+oracle; the labels are always the oracle's. The development scenes are new layouts from a seed
+stream of their own, never training cities and never ``EVALUATION_SCENES``; the checkpoint that
+is best on them by the file's ``[selection]`` metric is kept as ``best.pt``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from l2s_mj.errors import L2SError, check_float, check_int
+from l2s_mj.geometry import CameraSpec
+from l2s_mj.io import atomic_write_bytes, atomic_write_text
+from l2s_mj.learning.cities import EVALUATION_SCENES, TRAINING_STYLES, build_city, city_seed
+from l2s_mj.learning.ranking import mirror_inputs, step_groups, within_step_metrics
+
+LEDGER = "ledger.json"
+LEDGER_FORMAT = "l2s-campaign-ledger"
+CAMPAIGN_VERSION = 1  # bumped when a round's semantics (seeds, sampling, training step) change
+MODEL, OPTIMISER, BEST, POLICY, METRICS, README = "model.pt", "optimiser.pt", "best.pt", "policy.pt", \
+    "metrics.jsonl", "README.md"
+OPTIMISER_FORMAT = "l2s-campaign-optimiser"
+LOSSES = ("l2", "pairwise", "l2+pairwise")
+SELECTION_METRICS = ("within_step_spearman", "spearman", "top1_regret")
+PRECISIONS = ("auto", "float32", "bfloat16")
+DEV_SALT = 0x444556  # the development layouts' seed stream, apart from the training layouts'
+DEV_EPISODE_BASE = 900_000  # development episode numbers, apart from any training episode's
+
+
+@dataclass(frozen=True)
+class CitiesSection:
+    """Training cities: new layouts of each style (a new one every ``episodes_per_layout`` of its
+    episodes) interleaved with fixed catalogue / OSM training scenes."""
+
+    styles: tuple = TRAINING_STYLES
+    fixed: tuple = ("washington2", "sanfrancisco", "osm_paris")
+    size: float = 200.0
+    episodes_per_layout: int = 2
+
+
+@dataclass(frozen=True)
+class DatagenSection:
+    steps: int = 100
+    width: int = 320
+    height: int = 240
+    hfov: float = CameraSpec.hfov_deg
+    episodes_per_round: int = 4
+    on_policy_episodes: int = 0
+    policy_every: int = 8
+
+
+@dataclass(frozen=True)
+class TrainSection:
+    lr: float = 1e-4
+    batch_size: int = 128
+    weight_reg: float = 1e-4
+    passes: int = 2
+    loss: str = "l2"
+    pairwise_weight: float = 1.0
+    mirror: bool = True
+    precision: str = "auto"
+
+
+@dataclass(frozen=True)
+class DevelopmentSection:
+    styles: tuple = TRAINING_STYLES
+    layouts_per_style: int = 1
+    steps: int = 60
+    every_rounds: int = 4
+
+
+@dataclass(frozen=True)
+class SelectionSection:
+    metric: str = "within_step_spearman"
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """A campaign file: ``[campaign]`` seed and init checkpoint plus one section per dataclass."""
+
+    seed: int = 0
+    init: str | None = None
+    cities: CitiesSection = field(default_factory=CitiesSection)
+    datagen: DatagenSection = field(default_factory=DatagenSection)
+    train: TrainSection = field(default_factory=TrainSection)
+    development: DevelopmentSection = field(default_factory=DevelopmentSection)
+    selection: SelectionSection = field(default_factory=SelectionSection)
+
+    def __post_init__(self):
+        from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
+        from l2s_mj.scenes.scene import OSM_NAMES, PROCEDURAL_NAMES
+
+        check_int(self.seed, "campaign: seed", 0, MAX_SEED)
+        c, d, t, v = self.cities, self.datagen, self.train, self.development
+        for style in (*c.styles, *v.styles):
+            if style not in TRAINING_STYLES:
+                raise L2SError(f"campaign: style {style!r} is not one of {', '.join(TRAINING_STYLES)}")
+        for name in c.fixed:
+            if name in EVALUATION_SCENES:
+                raise L2SError(f"campaign: cities.fixed {name!r} is an evaluation scene; evaluation scenes "
+                               f"({', '.join(EVALUATION_SCENES)}) never enter training")
+            if name not in (*PROCEDURAL_NAMES, *OSM_NAMES):
+                raise L2SError(f"campaign: cities.fixed {name!r} is not a catalogue scene")
+        if not c.styles and not c.fixed:
+            raise L2SError("campaign: no training city (cities.styles and cities.fixed are empty)")
+        check_float(c.size, "campaign: cities.size", 20.0, 2000.0)
+        check_int(c.episodes_per_layout, "campaign: cities.episodes_per_layout", 1, 10_000)
+        check_int(d.steps, "campaign: datagen.steps", 1, MAX_STEPS)
+        check_int(d.width, "campaign: datagen.width", 1, MAX_IMAGE_SIDE)
+        check_int(d.height, "campaign: datagen.height", 1, MAX_IMAGE_SIDE)
+        check_float(d.hfov, "campaign: datagen.hfov", 0.0, 180.0, open_low=True)
+        check_int(d.episodes_per_round, "campaign: datagen.episodes_per_round", 1, 10_000)
+        check_int(d.on_policy_episodes, "campaign: datagen.on_policy_episodes", 0, d.episodes_per_round)
+        check_int(d.policy_every, "campaign: datagen.policy_every", 1, 1_000_000)
+        if d.on_policy_episodes and not self.init:
+            raise L2SError("campaign: datagen.on_policy_episodes needs campaign.init (the first policy round's policy)")
+        check_float(t.lr, "campaign: train.lr", 0.0, 1.0, open_low=True)
+        check_int(t.batch_size, "campaign: train.batch_size", 2, 65_536)
+        check_float(t.weight_reg, "campaign: train.weight_reg", 0.0)
+        check_int(t.passes, "campaign: train.passes", 1, 1000)
+        check_float(t.pairwise_weight, "campaign: train.pairwise_weight", 0.0)
+        for key, value, known in (("train.loss", t.loss, LOSSES), ("train.precision", t.precision, PRECISIONS),
+                                  ("selection.metric", self.selection.metric, SELECTION_METRICS)):
+            if value not in known:
+                raise L2SError(f"campaign: {key} {value!r} is not one of {', '.join(known)}")
+        if not isinstance(t.mirror, bool):
+            raise L2SError(f"campaign: train.mirror must be true or false, got {t.mirror!r}")
+        check_int(v.layouts_per_style, "campaign: development.layouts_per_style", 0, 100)
+        check_int(v.steps, "campaign: development.steps", 1, MAX_STEPS)
+        check_int(v.every_rounds, "campaign: development.every_rounds", 1, 1_000_000)
+        if not v.styles or not v.layouts_per_style:
+            raise L2SError("campaign: the development set is empty (development.styles / layouts_per_style)")
+
+    @classmethod
+    def from_toml(cls, path) -> "CampaignConfig":
+        """Read a campaign file; unknown sections or keys are one L2SError line."""
+        path = Path(path)
+        try:
+            raw = tomllib.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
+            raise L2SError(f"campaign {path}: unreadable ({error})") from None
+        sections = {f.name: f.default_factory for f in fields(cls) if f.name not in ("seed", "init")}
+        unknown = sorted(set(raw) - {"campaign", *sections})
+        if unknown:
+            raise L2SError(f"campaign {path}: unknown section [{unknown[0]}] (known: campaign, {', '.join(sections)})")
+        top = raw.get("campaign", {})
+        extra = sorted(set(top) - {"seed", "init"})
+        if extra:
+            raise L2SError(f"campaign {path}: unknown key campaign.{extra[0]} (known: seed, init)")
+        values = dict(top)
+        for name, section in sections.items():
+            known = {f.name for f in fields(section)}
+            given = raw.get(name, {})
+            if not isinstance(given, dict):
+                raise L2SError(f"campaign {path}: [{name}] must be a table")
+            bad = sorted(set(given) - known)
+            if bad:
+                raise L2SError(f"campaign {path}: unknown key {name}.{bad[0]} (known: {', '.join(sorted(known))})")
+            values[name] = section().__class__(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
+        return cls(**values)
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+    @property
+    def camera(self) -> CameraSpec:
+        return CameraSpec(self.datagen.width, self.datagen.height, self.datagen.hfov)
+
+
+def episode_plan(config: CampaignConfig, episode: int) -> dict:
+    """City, episode seed and policy slot of global training episode ``episode`` (pure function)."""
+    from l2s_mj.learning.datagen import episode_seed
+
+    layout = episode // config.cities.episodes_per_layout
+    pool = [*config.cities.styles, *config.cities.fixed]
+    kind = pool[layout % len(pool)]
+    if kind in config.cities.styles:
+        seed = city_seed(config.seed, kind, layout // len(pool))
+        city = {"name": f"{kind}_s{seed}", "style": kind, "seed": seed}
+    else:
+        city = {"name": kind}
+    per_round = config.datagen.episodes_per_round
+    return {"episode": int(episode), "city": city, "seed_base": config.seed, "seed": episode_seed(config.seed, episode),
+            "round": episode // per_round, "on_policy": episode % per_round < config.datagen.on_policy_episodes}
+
+
+def development_plan(config: CampaignConfig) -> list[dict]:
+    """The development episodes: one per new layout of a seed stream apart from training's."""
+    from l2s_mj.learning.datagen import episode_seed
+
+    plans = []
+    for style in config.development.styles:
+        for index in range(config.development.layouts_per_style):
+            seed = city_seed(config.seed ^ DEV_SALT, style, index)
+            number = DEV_EPISODE_BASE + len(plans)
+            plans.append({"episode": number, "city": {"name": f"dev_{style}_s{seed}", "style": style, "seed": seed},
+                          "seed_base": config.seed ^ DEV_SALT, "seed": episode_seed(config.seed ^ DEV_SALT, number),
+                          "round": -1, "on_policy": False})
+    return plans
+
+
+def campaign_episode(plan: dict, settings: dict, scenes_dir: str, policy: str | None):
+    """Worker: build the plan's city when new (under a lock), run its datagen episode, return its samples."""
+    import fcntl
+
+    from l2s_mj.learning.datagen import DatagenConfig, generate_episode
+
+    scenes = Path(scenes_dir)
+    scenes.mkdir(parents=True, exist_ok=True)
+    with open(scenes / ".build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        folder = build_city(plan["city"], settings["size"], scenes)
+    on_policy = plan["on_policy"] and policy is not None
+    datagen = DatagenConfig(scene=str(folder) if "style" in plan["city"] else plan["city"]["name"], samples=1,
+                            steps=settings["steps"], seed=plan["seed_base"], camera=CameraSpec(**settings["camera"]),
+                            policy="learned" if on_policy else "oracle", checkpoint=policy if on_policy else None)
+    return generate_episode(datagen, plan["episode"])
+
+
+def parse_budget(text: str) -> float:
+    """Seconds of a budget such as ``2h``, ``90m``, ``600s`` or ``600``."""
+    units = {"h": 3600.0, "m": 60.0, "s": 1.0}
+    value, unit = (text[:-1], units[text[-1]]) if text and text[-1] in units else (text, 1.0)
+    try:
+        seconds = float(value) * unit
+    except ValueError:
+        raise L2SError(f"learn: --budget {text!r}: not a duration (e.g. 2h, 90m, 600s)") from None
+    return check_float(seconds, "learn: --budget (seconds)", 0.0, 30 * 86400.0, open_low=True)
+
+
+def file_sha256(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def machine() -> dict:
+    """The CPU, core count and torch version a slice ran on."""
+    import platform
+
+    import torch
+
+    cpu = platform.machine()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                   if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return {"cpu": cpu, "cores": os.cpu_count(), "gpu": gpu, "torch": torch.__version__}
+
+
+class Ledger:
+    """What a campaign has consumed: its rounds (episodes, cities, seeds, samples) and slices."""
+
+    def __init__(self, data: dict):
+        self.data = data
+
+    @classmethod
+    def new(cls, config: CampaignConfig, init_sha256: str | None) -> "Ledger":
+        return cls({"format": LEDGER_FORMAT, "campaign_version": CAMPAIGN_VERSION, "config": config.to_dict(),
+                    "config_digest": config.digest(), "init_sha256": init_sha256, "rounds": [], "slices": [],
+                    "files": {}, "best": None, "policy_round": 0})
+
+    @classmethod
+    def load(cls, state: Path, config: CampaignConfig) -> "Ledger":
+        """The ledger of ``state``, checked against the campaign file and the state's files."""
+        path = state / LEDGER
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError) as error:
+            raise L2SError(f"learn: ledger {path}: unreadable ({type(error).__name__}); restore it from git") from None
+        if not isinstance(data, dict) or data.get("format") != LEDGER_FORMAT:
+            raise L2SError(f"learn: ledger {path}: not a campaign ledger")
+        if data.get("campaign_version") != CAMPAIGN_VERSION:
+            raise L2SError(f"learn: ledger {path}: written by campaign code version {data.get('campaign_version')}, "
+                           f"this code is version {CAMPAIGN_VERSION}; continue it with that code or start a new state")
+        if data.get("config_digest") != config.digest():
+            raise L2SError(f"learn: ledger {path}: made with another campaign file (its settings are in the ledger's "
+                           "'config'); use the same file or a new --state")
+        for name, digest in data.get("files", {}).items():
+            if not (state / name).is_file() or file_sha256(state / name) != digest:
+                raise L2SError(f"learn: {state / name} does not match the ledger (missing or changed since the "
+                               "ledger was written); restore the state folder from git")
+        return cls(data)
+
+    @property
+    def rounds(self) -> int:
+        return len(self.data["rounds"])
+
+    def samples(self) -> int:
+        return sum(episode["samples"] for row in self.data["rounds"] for episode in row["episodes"])
+
+    def seeds(self) -> list[int]:
+        return [episode["seed"] for row in self.data["rounds"] for episode in row["episodes"]]
+
+
+@dataclass
+class Trainer:
+    """The model, its optimiser and normalisation, trained one round at a time."""
+
+    config: CampaignConfig
+    model: object
+    optimiser: object
+    meta: object
+    device: str
+    autocast: bool
+
+    def train_round(self, round_index: int, samples: list) -> dict:
+        """``passes`` passes over one round's samples, whole steps per batch; returns the mean losses."""
+        import torch
+
+        from l2s_mj.learning.ranking import pairwise_loss
+        from l2s_mj.learning.train import weight_penalty
+
+        train = self.config.train
+        inputs, targets, groups = _stack(samples)
+        rng = np.random.default_rng([self.config.seed, round_index, 0x5452])
+        torch.manual_seed(int(rng.integers(2**62)))
+        self.model.train()
+        totals = {"loss": 0.0, "mse": 0.0, "pairwise": 0.0}
+        batches = 0
+        normalised = self.meta.normalise(targets).astype(np.float32)
+        for _ in range(train.passes):
+            for batch in _group_batches(groups, train.batch_size, rng):
+                x = inputs[batch]
+                if train.mirror:
+                    x = mirror_inputs(x, rng.random(len(batch)) < 0.5)
+                x = torch.from_numpy(x.astype(np.float32)).to(self.device)
+                y = torch.from_numpy(normalised[batch]).to(self.device)
+                g = torch.from_numpy(groups[batch]).to(self.device)
+                with torch.autocast(torch.device(self.device).type, dtype=torch.bfloat16, enabled=self.autocast):
+                    prediction = self.model(x)
+                prediction = prediction.float()
+                mse = torch.mean((prediction - y) ** 2)
+                ranking = pairwise_loss(prediction, y, g) if train.loss != "l2" else prediction.sum() * 0.0
+                loss = (mse if train.loss != "pairwise" else 0.0) + train.pairwise_weight * ranking \
+                    + train.weight_reg * weight_penalty(self.model)
+                self.optimiser.zero_grad(set_to_none=True)
+                loss.backward()
+                self.optimiser.step()
+                totals["loss"] += float(loss.detach())
+                totals["mse"] += float(mse.detach())
+                totals["pairwise"] += float(ranking.detach())
+                batches += 1
+        return {key: value / max(batches, 1) for key, value in totals.items()} | {"batches": batches}
+
+    def predict(self, inputs: np.ndarray) -> np.ndarray:
+        """Scores in oracle units (eval mode, BatchNorm folded)."""
+        return predict_scores(self.model, self.meta, inputs, self.device, self.autocast)
+
+
+def predict_scores(model, meta, inputs: np.ndarray, device: str = "cpu", autocast: bool = False) -> np.ndarray:
+    """A ScoreNet's scores of ``inputs`` [N, C, D, H, W] in oracle units (eval mode, BatchNorm folded)."""
+    import torch
+
+    folded = model.folded()
+    out = []
+    with torch.no_grad():
+        for start in range(0, len(inputs), 512):
+            x = torch.from_numpy(inputs[start:start + 512].astype(np.float32)).to(device)
+            with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=autocast):
+                out.append(folded(x).float().cpu().numpy().astype(np.float64))
+    return meta.denormalise(np.concatenate(out)) if out else np.zeros(0)
+
+
+def _stack(samples: list):
+    """Inputs, targets and step-group ids of a list of ``EpisodeSamples``."""
+    inputs = np.concatenate([s.inputs for s in samples])
+    targets = np.concatenate([s.targets for s in samples]).astype(np.float64)
+    scene = np.concatenate([np.full(len(s), s.scene) for s in samples])
+    episode = np.concatenate([np.full(len(s), s.episode, dtype=np.int64) for s in samples])
+    step = np.concatenate([s.step for s in samples])
+    return inputs, targets, step_groups(scene, episode, step)
+
+
+def _group_batches(groups: np.ndarray, batch_size: int, rng) -> list[np.ndarray]:
+    """Sample indices in batches of whole step groups (shuffled groups, about ``batch_size`` each)."""
+    order = np.argsort(groups, kind="stable")
+    members = np.split(order, np.flatnonzero(np.diff(groups[order])) + 1)
+    batches, current, size = [], [], 0
+    for index in rng.permutation(len(members)):
+        current.append(members[index])
+        size += len(members[index])
+        if size >= batch_size:
+            batches.append(np.concatenate(current))
+            current, size = [], 0
+    if size >= 2:
+        batches.append(np.concatenate(current))
+    return batches
+
+
+def development_metrics(predict, development: list) -> dict:
+    """Global and within-step metrics of ``predict`` (inputs -> oracle-unit scores) on the development
+    episodes, pooled and per city."""
+    from scipy.stats import spearmanr
+
+    rows = {}
+    by_city: dict[str, list] = {}
+    for samples in development:
+        by_city.setdefault(samples.scene, []).append(samples)
+    for name, items in [("all", development), *sorted(by_city.items())]:
+        inputs, targets, groups = _stack(items)
+        prediction = predict(inputs)
+        constant = np.ptp(targets) == 0
+        rows[name] = {"samples": int(len(targets)),
+                      "spearman": None if constant else float(spearmanr(prediction, targets).statistic),
+                      **within_step_metrics(prediction, targets, groups)}
+    return rows
+
+
+def selection_value(metrics: dict, metric: str) -> float:
+    """The campaign file's selection metric on the pooled development set, larger is better."""
+    value = metrics["all"][metric]
+    if value is None:
+        return -math.inf
+    return -value if metric == "top1_regret" else value
+
+
+@dataclass
+class SliceResult:
+    state: Path
+    rounds: int
+    new_rounds: int
+    samples: int
+    new_samples: int
+    seconds: float
+    development: dict | None
+    best: dict | None
+
+
+def default_folders(config_path: Path, state=None, work=None) -> tuple[Path, Path]:
+    """The state folder (the campaign file's path without .toml) and work folder (build/campaigns/NAME)."""
+    state = Path(state) if state else Path(config_path).with_suffix("")
+    return state, Path(work) if work else Path("build") / "campaigns" / state.name
+
+
+def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_rounds: int | None = None,
+              workers: int = 1, ray_address: str | None = None, threads: int | None = None, device: str = "cpu",
+              progress: bool = True) -> SliceResult:
+    """One slice of the campaign in ``config_path``: resume its state, run rounds within ``budget``
+    seconds (at most ``max_rounds``), leave the state ready to commit."""
+    import torch
+
+    config_path = Path(config_path)
+    config = CampaignConfig.from_toml(config_path)
+    state, work = default_folders(config_path, state, work)
+    if threads:
+        torch.set_num_threads(threads)
+    started = time.perf_counter()
+    ledger, trainer = _open_state(config, config_path, state, device)
+    start_rounds, start_samples = ledger.rounds, ledger.samples()
+    initial_policy = str(_resolve_init(config.init, config_path)) if config.init else None
+    development = development_set(config, work, workers, ray_address, progress)
+    slice_row = {"slice": len(ledger.data["slices"]), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                 "code_version": _code_version(), **machine(), "threads": torch.get_num_threads(),
+                 "workers": workers, "ray": bool(ray_address), "device": device,
+                 "first_round": start_rounds}
+    metrics = None
+    from tqdm import tqdm
+
+    from l2s_mj.executor import Executor
+
+    runner = Executor(campaign_episode, workers, ray_address, label="learn", always_pool=True,
+                      settings=_episode_settings(config), scenes_dir=str(work / "scenes"))
+    bar = tqdm(total=max_rounds, desc="learn", unit="round", disable=not progress, dynamic_ncols=True)
+    submitted: dict[int, list] = {}
+    results: dict[int, object] = {}
+    round_seconds: list[float] = []
+    try:
+        while max_rounds is None or ledger.rounds - start_rounds < max_rounds:
+            elapsed = time.perf_counter() - started
+            expected = float(np.median(round_seconds)) if round_seconds else 0.0
+            if elapsed + expected > budget:
+                break
+            r = ledger.rounds
+            round_started = time.perf_counter()
+            for ahead in (r, r + 1):
+                if ahead not in submitted and _policy_ready(config, ledger, ahead):
+                    submitted[ahead] = _submit_round(config, runner, ahead, state, initial_policy)
+            samples = _collect(runner, submitted.pop(r), results)
+            if r == 0 and not config.init:
+                _set_normalisation(trainer.meta, samples)
+            losses = trainer.train_round(r, samples)
+            row = {"round": r, "slice": slice_row["slice"], "policy_round": r // config.datagen.policy_every,
+                   "episodes": [{"episode": s.episode, "city": _city_of(config, s.episode), "seed": plan["seed"],
+                                 "on_policy": plan["on_policy"], "samples": len(s)}
+                                for s, plan in ((s, episode_plan(config, s.episode)) for s in samples)],
+                   "losses": losses}
+            ledger.data["rounds"].append(row)
+            round_seconds.append(time.perf_counter() - round_started)
+            if (r + 1) % config.datagen.policy_every == 0 and config.datagen.on_policy_episodes:
+                _save_checkpoint(state / POLICY, trainer)
+                ledger.data["policy_round"] = (r + 1) // config.datagen.policy_every
+            line = {"round": r, "samples": sum(len(s) for s in samples), **losses}
+            if (r + 1) % config.development.every_rounds == 0:
+                metrics = development_metrics(trainer.predict, development)
+                line["development"] = metrics
+                value = selection_value(metrics, config.selection.metric)
+                best = ledger.data["best"]
+                if best is None or value > best["value"]:
+                    _save_checkpoint(state / BEST, trainer)
+                    ledger.data["best"] = {"round": r, "metric": config.selection.metric, "value": value,
+                                           "development": metrics["all"]}
+                if progress:
+                    pooled = metrics["all"]
+                    tqdm.write(f"learn: round {r} ({ledger.samples()} samples): development rho "
+                               f"{_shown(pooled['spearman'])}, within-step rho {_shown(pooled['within_step_spearman'])}, "
+                               f"top-1 regret {_shown(pooled['top1_regret'])}"
+                               f"{' (best)' if ledger.data['best']['round'] == r else ''}", file=sys.stderr)
+            _append_metrics(state / METRICS, line)
+            slice_row |= {"rounds": ledger.rounds - start_rounds, "seconds": round(time.perf_counter() - started, 1),
+                          "samples": ledger.samples() - start_samples}
+            _save_state(state, ledger, trainer, slice_row)
+            bar.update(1)
+            bar.set_postfix(samples=ledger.samples(), loss=f"{losses['loss']:.4f}")
+    finally:
+        bar.close()
+        runner.close()
+    if ledger.rounds == start_rounds:
+        raise L2SError(f"learn: the budget of {budget:.0f} s ended before one round finished; give a larger --budget")
+    atomic_write_text(state / README, campaign_readme(config_path, state, ledger))
+    _save_state(state, ledger, trainer, slice_row, readme=True)
+    return SliceResult(state, ledger.rounds, ledger.rounds - start_rounds, ledger.samples(),
+                       ledger.samples() - start_samples, time.perf_counter() - started, metrics, ledger.data["best"])
+
+
+def _set_normalisation(meta, samples: list) -> None:
+    """A campaign from scratch normalises targets by its first round's mean and deviation."""
+    targets = np.concatenate([s.targets for s in samples]).astype(np.float64)
+    meta.target_mean = float(targets.mean())
+    meta.target_std = float(targets.std()) if targets.std() > 1e-12 else 1.0
+
+
+def _shown(value) -> str:
+    return "undefined" if value is None else f"{value:.4f}"
+
+
+def _city_of(config: CampaignConfig, episode: int) -> dict:
+    return episode_plan(config, episode)["city"]
+
+
+def _policy_ready(config: CampaignConfig, ledger: Ledger, round_index: int) -> bool:
+    """Round ``round_index`` may be generated now: no on-policy episodes, or its policy is saved."""
+    if not config.datagen.on_policy_episodes:
+        return True
+    return round_index // config.datagen.policy_every <= ledger.data["policy_round"]
+
+
+def _submit_round(config: CampaignConfig, runner, round_index: int, state: Path, initial_policy: str | None) -> list[int]:
+    per_round = config.datagen.episodes_per_round
+    policy = None
+    if config.datagen.on_policy_episodes:
+        policy = str(state / POLICY) if (state / POLICY).is_file() else initial_policy
+    episodes = list(range(round_index * per_round, (round_index + 1) * per_round))
+    for episode in episodes:
+        runner.submit(episode_plan(config, episode), policy=policy)
+    return episodes
+
+
+def _collect(runner, episodes: list[int], results: dict) -> list:
+    """The samples of ``episodes`` in episode order (results of later rounds are kept for them)."""
+    while any(e not in results for e in episodes):
+        samples = runner.next_result()
+        results[_episode_number(samples)] = samples
+    return [results.pop(e) for e in episodes]
+
+
+def _episode_number(samples) -> int:
+    return int(samples.episode)
+
+
+def _episode_settings(config: CampaignConfig) -> dict:
+    """What every campaign episode shares: layout size, steps and camera."""
+    return {"size": config.cities.size, "steps": config.datagen.steps, "camera": asdict(config.camera)}
+
+
+def development_set(config: CampaignConfig, work: Path, workers: int = 1, ray_address=None, progress=True) -> list:
+    """The development episodes' samples: read from the work folder, or generated there (once a machine)."""
+    from l2s_mj.executor import Executor
+    from l2s_mj.learning.dataset import EpisodeSamples
+
+    plans = development_plan(config)
+    cache = work / f"development-{config.digest()[:16]}.npz"
+    if cache.is_file():
+        with np.load(cache) as data:
+            return [EpisodeSamples(str(data[f"scene{i}"]), int(data[f"episode{i}"]), data[f"inputs{i}"],
+                                   data[f"targets{i}"], data[f"step{i}"], data[f"pose{i}"], data[f"obs_surf{i}"])
+                    for i in range(len(plans))]
+    if progress:
+        print(f"learn: generating the development set ({len(plans)} episodes of {config.development.steps} steps)",
+              file=sys.stderr)
+    dev_settings = {**_episode_settings(config), "steps": config.development.steps}
+    with Executor(campaign_episode, workers, ray_address, label="learn: development", always_pool=True,
+                  settings=dev_settings, scenes_dir=str(work / "scenes")) as runner:
+        for plan in plans:
+            runner.submit(plan, policy=None)
+        found = {}
+        while runner.busy():
+            samples = runner.next_result()
+            found[int(samples.episode)] = samples
+    development = [found[plan["episode"]] for plan in plans]
+    arrays = {f"{name}{i}": getattr(samples, name) for i, samples in enumerate(development)
+              for name in ("scene", "episode", "inputs", "targets", "step", "pose", "obs_surf")}
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    atomic_write_bytes(cache, buffer.getvalue())
+    return development
+
+
+def _save_checkpoint(path: Path, trainer: Trainer) -> None:
+    from l2s_mj.learning.model import save_checkpoint
+
+    save_checkpoint(path, trainer.model, trainer.meta)
+
+
+def _append_metrics(path: Path, line: dict) -> None:
+    previous = path.read_text() if path.is_file() else ""
+    atomic_write_text(path, previous + json.dumps(line, sort_keys=True) + "\n")
+
+
+def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict, readme: bool = False) -> None:
+    """Write model, optimiser and ledger (with the digests of every state file), atomically each."""
+    import torch
+
+    _save_checkpoint(state / MODEL, trainer)
+    buffer = io.BytesIO()
+    torch.save({"format": OPTIMISER_FORMAT, "optimiser": trainer.optimiser.state_dict()}, buffer)
+    atomic_write_bytes(state / OPTIMISER, buffer.getvalue())
+    slices = ledger.data["slices"]
+    if slices and slices[-1]["slice"] == slice_row["slice"]:
+        slices[-1] = dict(slice_row)
+    else:
+        slices.append(dict(slice_row))
+    names = [MODEL, OPTIMISER, *(name for name in (BEST, POLICY, METRICS) if (state / name).is_file())]
+    ledger.data["files"] = {name: file_sha256(state / name) for name in names}
+    atomic_write_text(state / LEDGER, json.dumps(ledger.data, indent=1, sort_keys=True) + "\n")
+
+
+def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: str):
+    """The ledger and trainer of ``state``: resumed when it holds a ledger, else started from the init."""
+    import torch
+
+    from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, check_input_layout, load_checkpoint, load_tagged
+    from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
+
+    autocast = resolve_inference_dtype(config.train.precision, device) == BFLOAT16
+    layout = _input_layout()
+    if (state / LEDGER).is_file():
+        ledger = Ledger.load(state, config)
+        model, meta = load_checkpoint(state / MODEL, device=device)
+        optimiser = torch.optim.Adam(model.parameters(), lr=config.train.lr)
+        payload = load_tagged(state / OPTIMISER, OPTIMISER_FORMAT, f"learn: {state / OPTIMISER}",
+                              "a campaign optimiser state")
+        optimiser.load_state_dict(payload["optimiser"])
+        return ledger, Trainer(config, model, optimiser, meta, device, autocast)
+    if state.exists() and any(state.iterdir()):
+        raise L2SError(f"learn: state folder {state} holds files but no {LEDGER}; give an empty or new --state")
+    state.mkdir(parents=True, exist_ok=True)
+    if config.init:
+        init = _resolve_init(config.init, config_path)
+        model, meta = load_checkpoint(init, device=device)
+        check_input_layout(meta, layout)
+        meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_sha256(init)}}
+        init_sha = file_sha256(init)
+    else:
+        torch.manual_seed(config.seed)
+        model = ScoreNet(NetConfig()).to(device)
+        meta = CheckpointMeta(net=NetConfig(), input_layout=layout, code_version=_code_version())
+        init_sha = None
+    meta.extra["campaign"] = {"config_digest": config.digest()}
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.train.lr)
+    return Ledger.new(config, init_sha), Trainer(config, model, optimiser, meta, device, autocast)
+
+
+def _input_layout() -> dict:
+    """The input layout of the samples datagen makes on the catalogue's voxel size."""
+    from l2s_mj.learning.datagen import map_configuration
+    from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic
+    from l2s_mj.scenes.build import VOXEL_SIZE
+
+    return map_configuration(VOXEL_SIZE, DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic(None))["input_layout"]
+
+
+def _resolve_init(init: str, config_path: Path) -> Path:
+    """The init checkpoint: a path relative to the campaign file, the working folder, or a shipped name."""
+    from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
+
+    for candidate in (config_path.parent / init, Path(init), Path(DEFAULT_CHECKPOINT).parent / init):
+        if candidate.is_file():
+            return candidate
+    raise L2SError(f"campaign {config_path}: init checkpoint {init!r} not found")
+
+
+def _code_version() -> str:
+    from l2s_mj.learning.train import code_version
+
+    return code_version()
+
+
+def campaign_readme(config_path: Path, state: Path, ledger: Ledger) -> str:
+    """The state folder's README: what was consumed, how to continue and replay, where it ran."""
+    data = ledger.data
+    cities = sorted({e["city"]["name"] for row in data["rounds"] for e in row["episodes"]})
+    lines = [f"# Campaign state of {config_path.name}", "",
+             f"- Rounds: {ledger.rounds}, fresh samples consumed: {ledger.samples()}, "
+             f"episodes: {sum(len(r['episodes']) for r in data['rounds'])}, cities: {len(cities)}",
+             f"- Best development checkpoint (`{BEST}`): "
+             + (f"round {data['best']['round']}, {data['best']['metric']} {data['best']['value']:.4f}"
+                if data["best"] else "none yet"),
+             f"- Campaign code version {CAMPAIGN_VERSION}; settings digest {data['config_digest'][:16]}", "",
+             "## Slices", "", "| slice | started (UTC) | rounds | samples | seconds | CPU | threads | workers | code |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for row in data["slices"]:
+        lines.append(f"| {row['slice']} | {row['started_utc']} | {row.get('rounds', 0)} | {row.get('samples', 0)} | "
+                     f"{row.get('seconds', 0)} | {row['cpu']} ({row['cores']} cores) | {row['threads']} | "
+                     f"{row['workers']} | {row['code_version']} |")
+    lines += ["", "## Continue, replay", "", "```bash",
+              f"l2s learn {config_path} --budget 2h          # the next slice, from this state",
+              f"l2s learn {config_path} --state NEW --rounds {ledger.rounds} --workers N   # replay the lineage",
+              "```", ""]
+    return "\n".join(lines)
