@@ -16,7 +16,7 @@ from l2s_mj.utilities.raycast import (
     cast,
     chunk_count,
     chunk_rays,
-    occupancy_entropy,
+    entropy_along,
     per_pose_sum,
     ray_count,
 )
@@ -35,8 +35,10 @@ def _ray_sums(args, steps):
             if not ended_on_occupied:
                 continue
             total = 0.0
+            last, p, h = np.nan, 0.0, 0.0
             for i in range(count):
-                total += occupancy_entropy(logodds[voxels[i]])[1]
+                last, p, h = entropy_along(logodds[voxels[i]], last, p, h)
+                total += h
             sums[ray, 0] = total
             sums[ray, 1] = count
     return sums

@@ -17,7 +17,7 @@ from l2s_mj.utilities.raycast import (
     cast,
     chunk_count,
     chunk_rays,
-    occupancy_entropy,
+    entropy_along,
     per_pose_sum,
     ray_count,
 )
@@ -34,8 +34,9 @@ def _ray_gains(args, steps):
             count, _ = cast(args, ray, voxels)
             visibility = 1.0
             gain = 0.0
+            last, p, h = np.nan, 0.0, 0.0
             for i in range(count):
-                p, h = occupancy_entropy(logodds[voxels[i]])
+                last, p, h = entropy_along(logodds[voxels[i]], last, p, h)
                 gain += visibility * h
                 visibility *= 1.0 - p
             gains[ray] = gain

@@ -165,6 +165,18 @@ def occupancy_entropy(logodds):
 
 
 @njit(cache=True, inline="always")
+def entropy_along(logodds, last, p, h):
+    """``(logodds, *occupancy_entropy(logodds))``, reusing ``(p, h)`` when ``logodds`` equals
+    ``last`` (the previous voxel's value, NaN before the first). Along a ray, runs of voxels share
+    one log-odds value (free space at the lower clamp, unknown space at 0), so most voxels skip
+    the exp and log1p; the values are the same."""
+    if logodds == last:
+        return last, p, h
+    p, h = occupancy_entropy(logodds)
+    return logodds, p, h
+
+
+@njit(cache=True, inline="always")
 def ray_world(origins, rotations, directions, ray):
     """Origin and world direction of flat ray index ``ray`` (pose-major)."""
     per_pose = directions.shape[0]

@@ -18,7 +18,7 @@ from l2s_mj.utilities.raycast import (
     chunk_count,
     chunk_rays,
     classify,
-    occupancy_entropy,
+    entropy_along,
     per_pose_sum,
     ray_count,
 )
@@ -37,8 +37,9 @@ def _ray_gains(args, steps):
                 continue
             visibility = 1.0
             run = 0.0
+            last, p, h = np.nan, 0.0, 0.0
             for i in range(count - 1):
-                p, h = occupancy_entropy(logodds[voxels[i]])
+                last, p, h = entropy_along(logodds[voxels[i]], last, p, h)
                 if classify(args, voxels[i]) == UNKNOWN:
                     run += visibility * h
                 else:
