@@ -26,8 +26,8 @@ step written out once per axis (x, y and z branches of the same shape) in the ca
 (``trace_ray`` here, ``mapping.kernels``' integration and ``mapping.traversal``), are the
 repetitions that ``duplicates`` lists on purpose: a per-axis helper would pass and return the
 whole traversal state at every voxel of the innermost loop. Counting
-distinct voxels (``count_distinct``) runs in parallel over poses instead, each pose with its own
-bit set.
+distinct voxels (``count_distinct``) runs in parallel over groups of poses instead, each group
+with its own bit set.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -47,7 +48,6 @@ FREE_BELOW = 0.2
 OCCUPIED_ABOVE = 0.8
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 RAYS_PER_CHUNK = 128
-POSES_PER_BIT_SET_GROUP = 64
 LN2 = math.log(2.0)
 TARGET_RAYS_ACROSS = 80
 
@@ -238,31 +238,38 @@ def trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape,
 
 @njit(cache=True, parallel=True)
 def _count_class(origins, rotations, directions, max_range, grid_origin, resolution, shape, logodds,
-                 free_below, occupied_above, wanted_class, marks, steps):
+                 free_below, occupied_above, wanted_class, groups, steps):
     """Per pose, count the distinct traversed voxels of ``wanted_class``.
 
-    Pose k owns the bit set ``marks[k]`` over the whole grid (flat index = bit index); each
-    pose's rays run on one thread (test-and-set, no races); poses run in parallel.
+    The poses fall into ``groups`` (run in parallel); a group owns one bit set over the whole grid
+    (flat index = bit index) and runs its poses one after another, clearing the bits a pose set
+    before the next, so only the pages around the group's rays are ever touched.
     """
     poses = origins.shape[0]
     per_pose = directions.shape[0]
     counts = np.zeros(poses, np.int64)
-    for k in prange(poses):
+    grid_bytes = (shape[0] * shape[1] * shape[2] + 7) // 8
+    for group in prange(groups):
+        bits = np.zeros(grid_bytes, np.uint8)
         voxels = np.empty(steps, np.int64)
-        bits = marks[k]
-        total = 0
-        for ray in range(k * per_pose, (k + 1) * per_pose):
-            ox, oy, oz, dx, dy, dz = ray_world(origins, rotations, directions, ray)
-            count, _ = trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, logodds,
-                                 occupied_above, voxels)
-            for i in range(count):
-                flat = voxels[i]
-                byte = flat >> 3
-                bit = np.uint8(1 << (flat & 7))
-                if (bits[byte] & bit) == 0 and voxel_class(logodds[flat], free_below, occupied_above) == wanted_class:
-                    bits[byte] |= bit
-                    total += 1
-        counts[k] = total
+        counted = np.empty(per_pose * steps, np.int64)
+        for k in range(group, poses, groups):
+            total = 0
+            for ray in range(k * per_pose, (k + 1) * per_pose):
+                ox, oy, oz, dx, dy, dz = ray_world(origins, rotations, directions, ray)
+                count, _ = trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, logodds,
+                                     occupied_above, voxels)
+                for i in range(count):
+                    flat = voxels[i]
+                    byte = flat >> 3
+                    bit = np.uint8(1 << (flat & 7))
+                    if (bits[byte] & bit) == 0 and voxel_class(logodds[flat], free_below, occupied_above) == wanted_class:
+                        bits[byte] |= bit
+                        counted[total] = byte
+                        total += 1
+            counts[k] = total
+            for i in range(total):
+                bits[counted[i]] = 0
     return counts
 
 
@@ -270,19 +277,13 @@ def count_distinct(arrays: MapArrays, rays: CandidateRays, max_range: float, fre
                    occupied_above: float, wanted_class: int) -> np.ndarray:
     """Per pose, the number of distinct traversed voxels of ``wanted_class`` (int64 [K]).
 
-    The per-pose bit sets come from ``np.zeros`` (calloc): only the pages around each pose's
-    rays are ever touched, so a grid's worth of bits per pose costs little memory or time;
-    poses go in groups of ``POSES_PER_BIT_SET_GROUP`` to bound the address space reserved.
+    One bit set over the grid per numba thread (``np.zeros``, calloc: only the pages around the
+    rays are touched), reused pose after pose.
     """
-    counts = []
-    for start in range(0, rays.poses, POSES_PER_BIT_SET_GROUP):
-        group = slice(start, start + POSES_PER_BIT_SET_GROUP)
-        origins, rotations = rays.origins[group], rays.rotations[group]
-        marks = np.zeros((len(origins), (arrays.size + 7) // 8), dtype=np.uint8)
-        counts.append(_count_class(origins, rotations, rays.directions, float(max_range), arrays.origin,
-                                   arrays.resolution, arrays.shape, arrays.logodds, logit(free_below),
-                                   logit(occupied_above), int(wanted_class), marks, max_steps(arrays, max_range)))
-    return np.concatenate(counts)
+    groups = max(1, min(rays.poses, numba.get_num_threads()))
+    return _count_class(rays.origins, rays.rotations, rays.directions, float(max_range), arrays.origin,
+                        arrays.resolution, arrays.shape, arrays.logodds, logit(free_below), logit(occupied_above),
+                        int(wanted_class), groups, max_steps(arrays, max_range))
 
 
 def kernel_args(arrays: MapArrays, rays: CandidateRays, max_range: float, free_below: float,
