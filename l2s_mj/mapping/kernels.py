@@ -192,13 +192,32 @@ def mark_rays(origin, dirs, ranges, no_return, max_range, grid_origin, resolutio
     return valid, visits, lo_x, lo_y, lo_z, hi_x, hi_y, hi_z
 
 
+def mark_words(size: int) -> np.ndarray:
+    """A zeroed scratch mark array for ``size`` voxels, padded to whole 8-byte words so that the
+    scans can also read it as uint64 (``mark.view(np.uint64)``)."""
+    return np.zeros(-(-size // 8) * 8, np.uint8)
+
+
+@njit(cache=True, inline="always")
+def _next_marked(mark, words, v, end):
+    """The first marked voxel in [v, end), or ``end``: whole zero words are skipped 8 at a time."""
+    while v < end:
+        if (v & 7) == 0 and v + 8 <= end and words[v >> 3] == 0:
+            v += 8
+        elif mark[v] != 0:
+            return v
+        else:
+            v += 1
+    return end
+
+
 @njit(cache=True)
-def apply_marks(mark, box, shape, logodds, counts, states, log_hit, log_miss, log_min, log_max,
+def apply_marks(mark, words, box, shape, logodds, counts, states, log_hit, log_miss, log_min, log_max,
                 log_free, log_occupied, max_count, cell_flags, out_flat, out_hit, out_cells):
     """Update every marked voxel of the box once (hit or miss, count + 1), clear marks, list them.
 
     Also lists (once each, flagged in ``cell_flags``) the level-1 cells holding updated voxels.
-    Returns (voxels, cells).
+    Returns (voxels, cells). ``words`` is ``mark`` as uint64 (``mark_words``).
     """
     ny, nz = shape[1], shape[2]
     cy_size, cz_size = cell_flags.shape[1], cell_flags.shape[2]
@@ -207,11 +226,11 @@ def apply_marks(mark, box, shape, logodds, counts, states, log_hit, log_miss, lo
     for ix in range(box[0], box[3] + 1):
         for iy in range(box[1], box[4] + 1):
             row = (ix * ny + iy) * nz
-            for iz in range(box[2], box[5] + 1):
-                v = row + iz
+            end = row + box[5] + 1
+            v = _next_marked(mark, words, row + box[2], end)
+            while v < end:
+                iz = v - row
                 m = mark[v]
-                if m == 0:
-                    continue
                 mark[v] = 0
                 value = logodds[v] + (log_hit if m == 2 else log_miss)
                 if value < log_min:
@@ -234,30 +253,31 @@ def apply_marks(mark, box, shape, logodds, counts, states, log_hit, log_miss, lo
                 out_flat[k] = v
                 out_hit[k] = m == 2
                 k += 1
+                v = _next_marked(mark, words, v + 1, end)
     return k, n_cells
 
 
 @njit(cache=True)
-def collect_marks(mark, box, shape, out_flat, out_hit):
+def collect_marks(mark, words, box, shape, out_flat, out_hit):
     """List and clear the marked voxels of the box (grid order)."""
     ny, nz = shape[1], shape[2]
     k = 0
     for ix in range(box[0], box[3] + 1):
         for iy in range(box[1], box[4] + 1):
             row = (ix * ny + iy) * nz
-            for iz in range(box[2], box[5] + 1):
-                v = row + iz
-                m = mark[v]
-                if m != 0:
-                    mark[v] = 0
-                    out_flat[k] = v
-                    out_hit[k] = m == 2
-                    k += 1
+            end = row + box[5] + 1
+            v = _next_marked(mark, words, row + box[2], end)
+            while v < end:
+                out_hit[k] = mark[v] == 2
+                mark[v] = 0
+                out_flat[k] = v
+                k += 1
+                v = _next_marked(mark, words, v + 1, end)
     return k
 
 
 @njit(cache=True)
-def collect_surface_marks(mark, box, shape, surface, out):
+def collect_surface_marks(mark, words, box, shape, surface, out):
     """Clear the marks of the box; list the marked surface voxels in ``out`` (ascending flat
     index); returns how many."""
     ny, nz = shape[1], shape[2]
@@ -265,13 +285,14 @@ def collect_surface_marks(mark, box, shape, surface, out):
     for ix in range(box[0], box[3] + 1):
         for iy in range(box[1], box[4] + 1):
             row = (ix * ny + iy) * nz
-            for iz in range(box[2], box[5] + 1):
-                v = row + iz
-                if mark[v] != 0:
-                    mark[v] = 0
-                    if surface[v]:
-                        out[k] = v
-                        k += 1
+            end = row + box[5] + 1
+            v = _next_marked(mark, words, row + box[2], end)
+            while v < end:
+                mark[v] = 0
+                if surface[v]:
+                    out[k] = v
+                    k += 1
+                v = _next_marked(mark, words, v + 1, end)
     return k
 
 

@@ -27,7 +27,7 @@ class SurfaceCounter:
     def __init__(self, grid: Grid, surface_flat, sensor_model: SensorModel | None = None):
         self.grid = grid
         self.max_range = (sensor_model if sensor_model is not None else SensorModel()).max_range
-        self._mark = np.zeros(grid.size, np.uint8)
+        self._mark = kernels.mark_words(grid.size)
         self._surface = np.zeros(grid.size, np.bool_)
         self._surface[_checked_indices(grid, surface_flat)] = True
 
@@ -35,7 +35,8 @@ class SurfaceCounter:
         """The surface voxels ``rays`` observe (``VoxelMap.observed_voxels`` among the surface)."""
         _, _, box = mark_voxels(self.grid, self.max_range, self._mark, rays)
         out = np.empty(box_volume(box), np.int64)
-        return int(kernels.collect_surface_marks(self._mark, box, self.grid.shape_array, self._surface, out))
+        return int(kernels.collect_surface_marks(self._mark, self._mark.view(np.uint64), box, self.grid.shape_array,
+                                                 self._surface, out))
 
 
 def surface_mask(voxel_map: VoxelMap, surface_flat) -> np.ndarray:

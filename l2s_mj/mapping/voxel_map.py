@@ -56,7 +56,7 @@ def _check_rays(rays) -> Rays:
 
 
 def mark_voxels(grid: Grid, max_range: float, mark: np.ndarray, rays: Rays, extent: float = 0.0, behind=None):
-    """Mark in ``mark`` (uint8 [grid.size], zero outside the marks) the voxels ``rays`` traverse (1)
+    """Mark in ``mark`` (uint8, ``kernels.mark_words(grid.size)``, zero outside the marks) the voxels ``rays`` traverse (1)
     and end in (2); with ``behind`` buffers, list the voxels within ``extent`` m behind each hit.
     Returns (valid rays, voxel visits, the marks' bounding box [6])."""
     rays = _check_rays(rays)
@@ -127,7 +127,7 @@ class VoxelMap:
         self.obs_count = np.zeros(shape, np.uint16)
         self._states = np.zeros(shape, np.int8)
         self.occlusion_distance = np.full(shape, np.inf, np.float32)
-        self._mark = np.zeros(grid.size, np.uint8)
+        self._mark = kernels.mark_words(grid.size)
         self._behind_scratch = {}
         self._footprints = {}
         self._surface_mask = None
@@ -135,6 +135,7 @@ class VoxelMap:
         self._observed_table = 1.0 - self._u_table  # 1 - u(n), ObsSurf's terms
         self._levels = []
         self._level_flags = []
+        self._stale_cells = []  # level-1 cells (flat index arrays, flagged) whose levels await a refresh
         for level in range(1, n_levels + 1):
             level_shape = tuple(-(-n // (1 << level)) for n in shape)
             self._levels.append((np.full(level_shape, 0.5, np.float32), np.ones(level_shape, np.float32)))
@@ -163,13 +164,13 @@ class VoxelMap:
         out_cells = np.empty(capacity, np.int64)
         model = self.sensor_model
         k, n_cells = kernels.apply_marks(
-            self._mark, box, self.grid.shape_array, self.logodds.reshape(-1),
+            self._mark, self._mark.view(np.uint64), box, self.grid.shape_array, self.logodds.reshape(-1),
             self.obs_count.reshape(-1), self._states.reshape(-1), model.log_hit, model.log_miss,
             model.log_min, model.log_max, model.log_free_below, model.log_occupied_above,
             MAX_COUNT, self._level_flags[0], out_flat, out_hit, out_cells,
         )
         kernels.record_occlusion(*behind, self._states.reshape(-1), self.occlusion_distance.reshape(-1))
-        self._refresh_levels(out_cells[:n_cells])
+        self._stale_cells.append(out_cells[:n_cells].copy())
         return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
 
     def _behind_buffers(self, n: int, record: bool):
@@ -187,7 +188,7 @@ class VoxelMap:
         capacity = box_volume(box)
         out_flat = np.empty(capacity, np.int64)
         out_hit = np.empty(capacity, np.bool_)
-        k = kernels.collect_marks(self._mark, box, self.grid.shape_array, out_flat, out_hit)
+        k = kernels.collect_marks(self._mark, self._mark.view(np.uint64), box, self.grid.shape_array, out_flat, out_hit)
         return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
 
     def observation_gain(self, rays: Rays, surface_mask_flat: np.ndarray) -> float:
@@ -207,7 +208,7 @@ class VoxelMap:
             return kept[2]
         _, _, _, box = self._mark_rays(rays)
         out = np.empty(box_volume(box), np.int64)
-        k = kernels.collect_surface_marks(self._mark, box, self.grid.shape_array, surface_mask_flat, out)
+        k = kernels.collect_surface_marks(self._mark, self._mark.view(np.uint64), box, self.grid.shape_array, surface_mask_flat, out)
         footprint = out[:k].copy()
         if len(self._footprints) >= FOOTPRINTS_KEPT:
             del self._footprints[next(iter(self._footprints))]
@@ -248,6 +249,7 @@ class VoxelMap:
         """Coarse level ``level`` (cells of 2^level voxels): (occupancy, uncertainty), read-only float32."""
         if not 1 <= level <= self.n_levels:
             raise L2SError(f"voxel map: level must be 1..{self.n_levels}, got {level}")
+        self._refresh_stale()
         views = []
         for array in self._levels[level - 1]:
             view = array.view()
@@ -292,9 +294,25 @@ class VoxelMap:
         return int(np.prod(hi - lo + 1))
 
     def _refresh_region(self, lo, hi) -> None:
-        """Recompute the coarse levels over the voxel index box [lo, hi] (inclusive, inside the grid)."""
+        """Mark the coarse levels over the voxel index box [lo, hi] (inclusive, inside the grid) stale."""
         cells = np.meshgrid(*[np.arange(a >> 1, (b >> 1) + 1) for a, b in zip(lo, hi)], indexing="ij")
-        self._refresh_levels(np.ravel_multi_index(tuple(cells), self._levels[0][0].shape).reshape(-1))
+        cells = np.ravel_multi_index(tuple(cells), self._levels[0][0].shape).reshape(-1)
+        flags = self._level_flags[0].reshape(-1)
+        cells = cells[flags[cells] == 0]
+        flags[cells] = 1
+        self._stale_cells.append(cells)
+
+    def _refresh_stale(self) -> None:
+        """Recompute the level-1 cells changed since the last refresh, and their ancestors.
+
+        Integration only lists (and flags) the cells it changes; the levels are recomputed when
+        read (``level``), from the voxels as they are then, so a map whose levels nobody reads
+        never pays for them and the values are those an eager refresh after every change gives.
+        """
+        if self._stale_cells:
+            cells = np.concatenate(self._stale_cells)
+            self._stale_cells = []
+            self._refresh_levels(cells)
 
     @contextmanager
     def trial(self, rays: Rays):
@@ -335,6 +353,7 @@ class VoxelMap:
         self._states[:] = UNKNOWN
         self._states[self.logodds < model.log_free_below] = FREE
         self._states[self.logodds > model.log_occupied_above] = OCCUPIED
+        self._stale_cells = []
         self._refresh_levels(np.arange(self._levels[0][0].size, dtype=np.int64))
 
     def _refresh_levels(self, cells: np.ndarray) -> None:
