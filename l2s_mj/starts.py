@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -49,6 +50,8 @@ CRITERION_CAMERA = CameraSpec(320, 240, 90.0)
 COLLISION_BOX_M = 1.0
 MAX_SAMPLES = 200_000
 DRAW_BATCH = 1024
+CHECKED_MANIFESTS_KEPT = 8  # (manifest text, scene files) pairs a process remembers as checked
+_CHECKED_MANIFESTS: OrderedDict = OrderedDict()
 
 
 def check_start_policy(policy: str) -> str:
@@ -278,18 +281,27 @@ def manifest_path(scene) -> Path:
     return Path(scene.dir) / MANIFEST_FILE
 
 
-def read_manifest(path) -> StartManifest:
-    path = Path(path)
+def _manifest_text(path: Path) -> str:
     try:
-        text = path.read_text()
+        return path.read_text()
     except OSError as error:
         raise L2SError(f"start manifest {path}: cannot read ({error.strerror})") from None
-    return StartManifest.from_json(text, str(path))
+
+
+def read_manifest(path) -> StartManifest:
+    path = Path(path)
+    return StartManifest.from_json(_manifest_text(path), str(path))
 
 
 def scene_manifest(scene) -> StartManifest:
     """The scene's start manifest, checked against the scene; made and saved on first use (under the
-    scene folder's lock, so no build replaces the folder meanwhile)."""
+    scene folder's lock, so no build replaces the folder meanwhile).
+
+    The check hashes the scene's voxels (``scene_contents_digest``); a process keeps the pairs
+    (manifest text, ``scene.files_stamp``) it has checked, so the next episode on the same scene
+    files and the same manifest content skips it, and a changed manifest or rebuilt scene is
+    checked again.
+    """
     from l2s_mj.scenes.folders import folder_lock
 
     path = manifest_path(scene)
@@ -301,8 +313,15 @@ def scene_manifest(scene) -> StartManifest:
         except OSError as error:
             raise L2SError(f"scene {scene.name!r}: has no start manifest and cannot save one in {path.parent} "
                            f"({error.strerror}); make one with `l2s starts make --scene {scene.name}`") from None
-    manifest = read_manifest(path)
-    manifest.check_scene(scene, str(path))
+    text = _manifest_text(path)
+    manifest = StartManifest.from_json(text, str(path))
+    key = (text, scene.files_stamp)
+    if not scene.files_stamp or key not in _CHECKED_MANIFESTS:
+        manifest.check_scene(scene, str(path))
+        if scene.files_stamp:
+            _CHECKED_MANIFESTS[key] = True
+            while len(_CHECKED_MANIFESTS) > CHECKED_MANIFESTS_KEPT:
+                _CHECKED_MANIFESTS.popitem(last=False)
     return manifest
 
 

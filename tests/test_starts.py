@@ -146,3 +146,30 @@ def test_a_rebuilt_scene_keeps_its_start_manifest(tmp_path):
     assert manifest_path(read_scene(folder)).read_bytes() == before
     np.testing.assert_array_equal(scene_manifest(read_scene(folder)).poses, made.poses)
     assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == []
+
+
+def test_the_manifest_check_is_kept_until_the_manifest_or_the_scene_files_change(tmp_path, monkeypatch):
+    import l2s_mj.starts as starts
+    from l2s_mj.scenes import build_scene, read_scene
+
+    folder = build_scene("default", tmp_path / "small", size=40.0, cache_dir=tmp_path / "hulls")
+    made = starts.scene_manifest(read_scene(folder))
+    digests = []
+    real_digest = starts.scene_contents_digest
+    monkeypatch.setattr(starts, "scene_contents_digest", lambda scene: digests.append(1) or real_digest(scene))
+    np.testing.assert_array_equal(starts.scene_manifest(read_scene(folder)).poses, made.poses)
+    assert digests == [], "the same manifest on the same scene files is not hashed again"
+    path = starts.manifest_path(read_scene(folder))
+    data = json.loads(path.read_text())
+    data["scene_digest"] = "0" * 16
+    path.write_text(json.dumps(data))
+    with pytest.raises(L2SError, match="made for another version of scene"):
+        starts.scene_manifest(read_scene(folder))
+    assert digests == [1], "a changed manifest is checked again"
+    path.write_text(made.to_json())
+    starts.scene_manifest(read_scene(folder))
+    assert len(digests) == 1, "the original manifest text is still known to be checked"
+    npz = folder / "surface_voxels.npz"
+    npz.write_bytes(npz.read_bytes())
+    starts.scene_manifest(read_scene(folder))
+    assert len(digests) == 2, "rewritten scene files are checked again"

@@ -32,7 +32,13 @@ _MODELS: OrderedDict = OrderedDict()
 
 @dataclass
 class Scene:
-    """A built scene folder: MJCF path, the ground-truth voxel grid and scene.json."""
+    """A built scene folder: MJCF path, the ground-truth voxel grid and scene.json.
+
+    ``files_stamp``: (path, mtime_ns, size) of the files the grid and bounds were read from, taken
+    before reading them (empty for a scene made in memory): it changes when the folder is rebuilt.
+    A copy whose grid is changed in memory should leave it empty (``dataclasses.replace(...,
+    files_stamp=())``): checks keyed by it take it for the files' contents.
+    """
 
     name: str
     dir: Path
@@ -45,6 +51,7 @@ class Scene:
     surface_voxels: np.ndarray
     occupied: np.ndarray
     meta: dict
+    files_stamp: tuple = ()
 
     @property
     def surface_flat(self) -> np.ndarray:
@@ -86,6 +93,7 @@ def read_scene(directory) -> Scene:
     for path in (meta_path, npz_path, xml_path):
         if not path.is_file():
             raise L2SError(f"scene folder {directory}: missing {path.name} (build it with `l2s scenes build`)")
+    stamp = tuple((str(path.resolve()), path.stat().st_mtime_ns, path.stat().st_size) for path in (meta_path, npz_path))
     meta = json.loads(meta_path.read_text())
     with np.load(npz_path) as data:
         shape = data["grid_shape"].astype(np.int64)
@@ -94,7 +102,8 @@ def read_scene(directory) -> Scene:
         origin = data["grid_origin"].astype(np.float64)
         voxel_size = float(data["voxel_size"])
     return Scene(meta["name"], directory, xml_path, voxel_size, origin, shape,
-                 np.asarray(meta["bounds_min"], float), np.asarray(meta["bounds_max"], float), surface, occupied, meta)
+                 np.asarray(meta["bounds_min"], float), np.asarray(meta["bounds_max"], float), surface, occupied, meta,
+                 stamp)
 
 
 def scene_model(scene: Scene):
