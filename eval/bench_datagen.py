@@ -3,7 +3,7 @@
     python eval/bench_datagen.py [--scene washington2] [--width 640 --height 480] [--episodes 2]
                                  [--steps 100] [--baseline COMMIT] [--repeats 2] [--out JSON]
 
-The old path is the ``l2s_mj`` package of ``--baseline`` (main without the datagen speed-ups),
+The old path is the ``l2s_mj`` package of ``--baseline`` (default: main before issue 28),
 unpacked with ``git archive`` into a temporary folder; the new one is this tree's. Each path first
 runs a 2-step warm-up (numba compiles into its own cache), then the runs alternate old, new, new,
 old, old, new ... (so that neither path always runs first) on one worker (``run_datagen(..., workers=1)``) in the environment of that path's pool workers
@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE = "d56318e"  # main as merged into the issue-16 branch: the code without its datagen speed-ups
+BASELINE = "40f6e1c"  # main before issue 28's speed-ups (issue 16's baseline was d56318e)
 CHILD = """
 import json, os, sys, time
 try:

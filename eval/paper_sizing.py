@@ -1,71 +1,148 @@
-"""How many core-hours `l2s bench --config paper` needs: CPU seconds of one episode per job kind.
+"""How many core-hours `l2s bench --config paper` needs, old code vs new in one run: CPU seconds of
+one episode per job kind.
 
-    python eval/paper_sizing.py [--scene washington2] [--steps 200] [--out eval/results/paper_sizing.json]
+    python eval/paper_sizing.py [--scene washington2] [--steps 100] [--repeats 1] [--baseline COMMIT]
+                                [--out eval/results/paper_sizing.json]
 
-Runs one episode of each utility of the paper config (its camera and length, manifest start 0 of
-``--scene``) and one noise case per noise level (frontier, with its ground-truth replay), each in
-a fresh process, and measures CPU seconds (user + system over all threads of that process, so
-the figure is per core and holds on a busy machine). Scales them to the config's job list and
-prints JSON: CPU seconds per episode kind, episodes per core-hour, and the config's total
-core-hours. Steps scale about linearly, so ``--steps`` below 200 gives a cheaper estimate that the
-output scales up (the candidate set grows over an episode, so this is a lower bound).
+The old path is the ``l2s_mj`` package of ``--baseline`` unpacked with ``git archive`` into a
+temporary folder (as ``eval/bench_datagen.py`` does); the new one is this tree's. For each kind of
+job of the paper config (its camera, manifest start 0 of ``--scene``: one episode of each utility,
+and frontier with each noise level, its ground-truth replay included) the two paths run in
+alternating order (old, new, then new, old for the next repeat, ...), each run a fresh process in
+the environment of that path's pool workers (``WORKER_ENV``: one thread per library). A run first
+runs a 2-step episode untimed (imports, numba's cache or compilation, the renderer), then CPU seconds (user +
+system over all its threads, so the figure is per core and holds on a busy machine) of a 0-step
+episode (the per-episode set-up and first measurement) and of a ``--steps`` episode; the config's
+``steps``-step episode is estimated as set-up + per-step cost x steps (the candidate set grows
+over an episode, so a short ``--steps`` gives a lower bound). The medians over ``--repeats`` scale
+to the config's job list: core-hours and episodes per core-hour of each path, and their ratio.
+``same_efficiency`` tells per kind whether both paths' timed episodes explored the same
+(sum_t ObsSurf equal). Timings depend on the machine's load; the JSON records it.
 """
 
 from __future__ import annotations
 
 import argparse
-import resource
+import json
+import os
+import statistics
+import subprocess
 import sys
-from concurrent.futures import ProcessPoolExecutor
+import tempfile
 from pathlib import Path
 
-from l2s_mj.sensor.noises import NOISE_FREE
+from bench_datagen import cpu_name, unpack_baseline
+
+ROOT = Path(__file__).resolve().parents[1]
+BASELINE = "40f6e1c"  # main before issue 28's speed-ups
+CHILD = """
+import json, os, resource, sys
+from l2s_mj.executor import WORKER_ENV
+os.environ.update(WORKER_ENV)
+from l2s_mj.episode import EpisodeConfig, replay_efficiency, run_episode
+from l2s_mj.geometry import CameraSpec
+a = json.loads(sys.argv[1])
 
 
-def cpu_seconds(job: tuple) -> float:
-    """CPU seconds of one episode (and its replay for a noise case), in this fresh process."""
-    scene, utility, noise, steps, width, height = job
-    from l2s_mj.episode import EpisodeConfig, replay_efficiency, run_episode
-    from l2s_mj.geometry import CameraSpec
-
+def episode(steps):
     before = resource.getrusage(resource.RUSAGE_SELF)
-    trace = run_episode(EpisodeConfig(scene=scene, utility=utility, steps=steps, noise=noise,
-                                      camera=CameraSpec(width, height), rerun_mesh=False))
-    if noise != NOISE_FREE:
+    trace = run_episode(EpisodeConfig(scene=a["scene"], utility=a["utility"], steps=steps, noise=a["noise"],
+                                      camera=CameraSpec(a["width"], a["height"]), rerun_mesh=False))
+    if a["noise"] != "none":
         replay_efficiency(trace)
     after = resource.getrusage(resource.RUSAGE_SELF)
-    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), trace.efficiency
+
+
+episode(2)
+setup, _ = episode(0)
+seconds, efficiency = episode(a["steps"])
+print(json.dumps({"setup_cpu_seconds": setup, "cpu_seconds": seconds, "efficiency": efficiency}))
+"""
+
+
+def run_kind(tree: Path, settings: dict) -> dict:
+    """One fresh process in ``tree`` (its working directory and path): CPU seconds of the set-up and
+    of the timed episode, and its efficiency."""
+    env = dict(os.environ, PYTHONPATH=str(tree), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    done = subprocess.run([sys.executable, "-c", CHILD, json.dumps(settings)], env=env, cwd=tree,
+                          capture_output=True, text=True)
+    if done.returncode:
+        raise SystemExit(f"paper_sizing: {settings['utility']} {settings['noise']} in {tree} failed: "
+                         f"{done.stderr.strip().splitlines()[-1:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def core_hours(seconds: dict, config, jobs) -> float:
+    """The config's total CPU hours from per-kind episode seconds (noise cases scale the frontier
+    noise/clean ratio to each utility)."""
+    from l2s_mj.sensor.noises import NOISE_FREE
+
+    clean_mean = sum(seconds[f"{u}.{NOISE_FREE}"] for u in config.utilities) / len(config.utilities)
+    total = sum(seconds[f"{j.utility}.{NOISE_FREE}"] if j.noise == NOISE_FREE else seconds[f"frontier.{j.noise}"]
+                * seconds.get(f"{j.utility}.{NOISE_FREE}", clean_mean) / seconds[f"frontier.{NOISE_FREE}"]
+                for j in jobs)
+    return total / 3600.0
 
 
 def main(argv=None) -> int:
+    sys.path.insert(0, str(ROOT))
     from l2s_mj.benchmark import load_config
     from l2s_mj.benchmark.jobs import plan_jobs
     from l2s_mj.io import atomic_write_json
+    from l2s_mj.scenes import load_scene
+    from l2s_mj.sensor.noises import NOISE_FREE
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default="washington2")
-    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=1, help="runs per path and kind (alternating order)")
+    parser.add_argument("--baseline", default=BASELINE, help=f"commit of the old path (default {BASELINE})")
     parser.add_argument("--out", type=Path, default=Path("eval/results/paper_sizing.json"))
     args = parser.parse_args(argv)
+    if args.steps < 1 or args.repeats < 1:
+        raise SystemExit("paper_sizing: --steps and --repeats must be at least 1")
     config = load_config("paper")
-    kinds = [(utility, NOISE_FREE) for utility in config.utilities] + [("frontier", noise) for noise in config.noise_levels]
-    seconds = {}
-    for utility, noise in kinds:
-        with ProcessPoolExecutor(max_workers=1) as pool:
-            measured = pool.submit(cpu_seconds, (args.scene, utility, noise, args.steps, config.width,
-                                                 config.height)).result()
-        seconds[f"{utility}.{noise}"] = measured * config.steps / args.steps
-        print(f"{utility} {noise}: {seconds[f'{utility}.{noise}']:.1f} CPU s per {config.steps}-step episode",
-              file=sys.stderr, flush=True)
     jobs = plan_jobs(config)
-    clean_mean = sum(seconds[f"{u}.{NOISE_FREE}"] for u in config.utilities) / len(config.utilities)
-    total = sum(seconds[f"{j.utility}.{NOISE_FREE}"] if j.noise == NOISE_FREE else seconds[f"frontier.{j.noise}"]
-                * seconds.get(f"{j.utility}.{NOISE_FREE}", clean_mean) / seconds[f"frontier.{NOISE_FREE}"] for j in jobs)
+    kinds = [(utility, NOISE_FREE) for utility in config.utilities] + [("frontier", noise) for noise in config.noise_levels]
+    scene_dir = str(Path(load_scene(args.scene).dir).resolve())
+    load_before = os.getloadavg()
+    runs = {"old": {}, "new": {}}
+    with tempfile.TemporaryDirectory(prefix="paper-sizing-") as temp:
+        trees = {"old": unpack_baseline(args.baseline, Path(temp) / "old"), "new": ROOT}
+        for index, (utility, noise) in enumerate(kinds):
+            key = f"{utility}.{noise}"
+            settings = {"scene": scene_dir, "utility": utility, "noise": noise, "steps": args.steps,
+                        "width": config.width, "height": config.height}
+            for repeat in range(args.repeats):
+                order = ("old", "new") if (index + repeat) % 2 == 0 else ("new", "old")
+                for name in order:
+                    runs[name].setdefault(key, []).append(run_kind(trees[name], settings))
+            print(f"{key}: " + ", ".join(f"{name} {statistics.median(r['cpu_seconds'] for r in runs[name][key]):.1f}"
+                                          for name in runs) + f" CPU s per {args.steps}-step episode",
+                  file=sys.stderr, flush=True)
+
+    def per_episode(rows: list) -> float:
+        """The config's episode, from the median set-up and the median per-step cost."""
+        setup = statistics.median(r["setup_cpu_seconds"] for r in rows)
+        per_step = statistics.median((r["cpu_seconds"] - r["setup_cpu_seconds"]) / args.steps for r in rows)
+        return setup + per_step * config.steps
+
+    seconds = {name: {key: per_episode(rows) for key, rows in by_kind.items()} for name, by_kind in runs.items()}
+    hours = {name: core_hours(seconds[name], config, jobs) for name in runs}
     report = {
+        "command": "python " + " ".join([Path(__file__).relative_to(ROOT).as_posix(), *(argv or sys.argv[1:])]),
         "config": "paper", "scene_measured": args.scene, "steps_measured": args.steps, "steps": config.steps,
-        "camera": [config.width, config.height], "cpu_seconds_per_episode": seconds,
-        "episodes": len(jobs), "core_hours": total / 3600.0,
-        "episodes_per_core_hour": len(jobs) / (total / 3600.0),
+        "repeats": args.repeats, "baseline": args.baseline, "camera": [config.width, config.height],
+        "cpu_seconds_per_episode": {name: {k: round(v, 3) for k, v in s.items()} for name, s in seconds.items()},
+        "runs": runs,
+        "same_efficiency": {key: len({r["efficiency"] for r in runs["old"][key] + runs["new"][key]}) == 1
+                            for key in runs["new"]},
+        "episodes": len(jobs), "core_hours": hours,
+        "episodes_per_core_hour": {name: len(jobs) / h for name, h in hours.items()},
+        "speedup": hours["old"] / hours["new"],
+        "cpu": cpu_name(), "cores": os.cpu_count(),
+        "load_average_before_after": [list(load_before), list(os.getloadavg())],
         "note": "noise cases scale the frontier noise/clean cost ratio to each utility; Table 1's held-out "
                 "datagen is not included",
     }
