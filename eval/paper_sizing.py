@@ -122,19 +122,24 @@ def main(argv=None) -> int:
                                           for name in runs) + f" CPU s per {args.steps}-step episode",
                   file=sys.stderr, flush=True)
 
+    def per_step(rows: list) -> float:
+        """The median CPU seconds of a step beyond the set-up (episode and replay)."""
+        return statistics.median((r["cpu_seconds"] - r["setup_cpu_seconds"]) / args.steps for r in rows)
+
     def per_episode(rows: list) -> float:
         """The config's episode, from the median set-up and the median per-step cost."""
-        setup = statistics.median(r["setup_cpu_seconds"] for r in rows)
-        per_step = statistics.median((r["cpu_seconds"] - r["setup_cpu_seconds"]) / args.steps for r in rows)
-        return setup + per_step * config.steps
+        return statistics.median(r["setup_cpu_seconds"] for r in rows) + per_step(rows) * config.steps
 
     seconds = {name: {key: per_episode(rows) for key, rows in by_kind.items()} for name, by_kind in runs.items()}
+    steps = {name: {key: round(per_step(rows), 5) for key, rows in by_kind.items()} for name, by_kind in runs.items()}
     hours = {name: core_hours(seconds[name], config, jobs) for name in runs}
     report = {
         "command": "python " + " ".join([Path(__file__).relative_to(ROOT).as_posix(), *(argv or sys.argv[1:])]),
         "config": "paper", "scene_measured": args.scene, "steps_measured": args.steps, "steps": config.steps,
         "repeats": args.repeats, "baseline": args.baseline, "camera": [config.width, config.height],
         "cpu_seconds_per_episode": {name: {k: round(v, 3) for k, v in s.items()} for name, s in seconds.items()},
+        "cpu_seconds_per_step": steps,
+        "per_step_ratio": {key: steps["old"][key] / steps["new"][key] for key in steps["new"] if steps["new"][key] > 0},
         "runs": runs,
         "same_efficiency": {key: len({r["efficiency"] for r in runs["old"][key] + runs["new"][key]}) == 1
                             for key in runs["new"]},
