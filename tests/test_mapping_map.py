@@ -335,3 +335,30 @@ def test_same_scans_give_identical_maps():
     for name in ("logodds", "obs_count", "occlusion_distance"):
         assert np.array_equal(getattr(maps[0], name), getattr(maps[1], name))
     assert np.array_equal(maps[0].level(3)[0], maps[1].level(3)[0])
+
+
+def test_levels_read_late_equal_levels_read_after_every_change():
+    """Levels recompute when read, from the voxels as they are then: a map read after every image,
+    clearing and trial equals one read only at the end, and both equal a full refresh."""
+    grid = Grid((0.0, 0.0, 0.0), (21, 13, 10), 0.5)
+    spec = CameraSpec(32, 24, 90.0)
+    rng = np.random.default_rng(8)
+    scans = [rays_from_depth(rng.uniform(0.5, 6, (24, 32)), Pose(*rng.uniform([1, 1, 1], [9, 5, 4]),
+                                                                  yaw=rng.uniform(0, 360)), spec) for _ in range(5)]
+    eager, late = VoxelMap(grid), VoxelMap(grid)
+    for voxel_map, read in ((eager, True), (late, False)):
+        for index, rays in enumerate(scans):
+            voxel_map.integrate(rays)
+            if index == 2:
+                voxel_map.clear_box([2, 2, 2], 1.5)
+                with voxel_map.trial(scans[0]):
+                    if read:
+                        voxel_map.level(2)
+            if read:
+                voxel_map.level(1)
+    full = VoxelMap(grid)
+    full.logodds[:], full.obs_count[:] = late.logodds, late.obs_count
+    full.refresh()
+    for level in (1, 2, 3):
+        for a, b, c in zip(eager.level(level), late.level(level), full.level(level)):
+            assert np.array_equal(a, b) and np.array_equal(b, c)
