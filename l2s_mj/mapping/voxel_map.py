@@ -56,8 +56,9 @@ def _check_rays(rays) -> Rays:
 
 
 def mark_voxels(grid: Grid, max_range: float, mark: np.ndarray, rays: Rays, extent: float = 0.0, behind=None):
-    """Mark in ``mark`` (uint8, ``kernels.mark_words(grid.size)``, zero outside the marks) the voxels ``rays`` traverse (1)
-    and end in (2); with ``behind`` buffers, list the voxels within ``extent`` m behind each hit.
+    """Mark in ``mark`` (uint8, ``kernels.mark_words(grid.size)``, zero outside the marks) the voxels
+    ``rays`` traverse (1) and end in (2); with ``behind`` buffers, list the voxels within ``extent``
+    m behind each hit.
     Returns (valid rays, voxel visits, the marks' bounding box [6])."""
     rays = _check_rays(rays)
     origin = rays.origin
@@ -208,7 +209,8 @@ class VoxelMap:
             return kept[2]
         _, _, _, box = self._mark_rays(rays)
         out = np.empty(box_volume(box), np.int64)
-        k = kernels.collect_surface_marks(self._mark, self._mark.view(np.uint64), box, self.grid.shape_array, surface_mask_flat, out)
+        k = kernels.collect_surface_marks(self._mark, self._mark.view(np.uint64), box, self.grid.shape_array,
+                                          surface_mask_flat, out)
         footprint = out[:k].copy()
         if len(self._footprints) >= FOOTPRINTS_KEPT:
             del self._footprints[next(iter(self._footprints))]

@@ -263,7 +263,8 @@ def _count_class(origins, rotations, directions, max_range, grid_origin, resolut
                     flat = voxels[i]
                     byte = flat >> 3
                     bit = np.uint8(1 << (flat & 7))
-                    if (bits[byte] & bit) == 0 and voxel_class(logodds[flat], free_below, occupied_above) == wanted_class:
+                    if (bits[byte] & bit) == 0 and voxel_class(logodds[flat], free_below,
+                                                               occupied_above) == wanted_class:
                         bits[byte] |= bit
                         counted[total] = byte
                         total += 1
