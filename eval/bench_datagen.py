@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "40f6e1c"  # main before issue 28's speed-ups (issue 16's baseline was d56318e)
 CHILD = """
