@@ -115,8 +115,15 @@ def sweep_config(scenes, utilities, lam: float, args) -> BenchConfig:
 
 def run_sweep(scenes, utilities, lambdas, args) -> dict:
     """Every teleport episode once and every cost_aware episode per lambda (each in its own folder)."""
-    with output_dir(Path(args.out), "travel-lambda-sweep", recognise=lambda path: (path / TELEPORT_FOLDER).is_dir()):
+    folders = [TELEPORT_FOLDER, *(lambda_folder(lam) for lam in lambdas)]
+    with output_dir(Path(args.out), "travel-lambda-sweep", folders=folders) as claim:
+        for name in folders:
+            claim.own_folder(name)
         return _run_sweep(scenes, utilities, lambdas, args)
+
+
+def lambda_folder(lam: float) -> str:
+    return f"lambda_{lam:g}"
 
 
 def _run_sweep(scenes, utilities, lambdas, args) -> dict:
@@ -124,7 +131,7 @@ def _run_sweep(scenes, utilities, lambdas, args) -> dict:
     tasks, results = [], {}
     for lam in (None, *lambdas):  # None: the teleport runs (their key does not hold lambda)
         config = sweep_config(scenes, utilities, 0.0 if lam is None else lam, args)
-        folder = out / (TELEPORT_FOLDER if lam is None else f"lambda_{lam:g}")
+        folder = out / (TELEPORT_FOLDER if lam is None else lambda_folder(lam))
         variant = DEFAULT_VARIANT if lam is None else COST_AWARE
         for scene in scenes:
             for start in range(args.episodes):

@@ -32,6 +32,7 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import camera_rotation
+from l2s_mj.io import publish_file
 from l2s_mj.scenes.actors import ACTOR_COLOURS
 
 DEPTH_LOG_WIDTH = 160
@@ -269,11 +270,13 @@ class Recording:
         try:
             self.stream.flush()
             self.stream.disconnect()
-            os.replace(self._tmp, self.path)
-        except OSError as error:
+            publish_file(self._tmp, self.path)
+        except BaseException as error:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self._tmp)
-            raise L2SError(f"rerun log {self.path}: cannot write ({error.strerror})") from None
+            if isinstance(error, OSError):
+                raise L2SError(f"rerun log {self.path}: cannot write ({error.strerror})") from None
+            raise
 
 
 class RunRecorder:

@@ -212,9 +212,12 @@ def test_forced_explore_keeps_the_users_files_and_reruns_replace_only_its_own(ho
 
 
 def test_datagen_never_deletes_a_shard_it_did_not_write(home, capsys):
-    data = home / "data"
-    assert main([*DATAGEN, "--out", str(data), "--force"]) == 0
-    assert (data / "shards" / "mine.h5").read_bytes() == b"someone's shard"
+    before = snapshot(home / "data")
+    code, stderr = run_cli([*DATAGEN, "--out", str(home / "data"), "--force"], capsys)
+    assert code == 2 and "shards/ was not made by l2s datagen" in stderr
+    assert snapshot(home / "data") == before
+    data = home / "fresh"
+    assert main([*DATAGEN, "--out", str(data)]) == 0
     manifest = json.loads((data / "manifest.json").read_text())
     assert [shard["file"] for shard in manifest["shards"]] == ["default-000000.h5"]
     (data / "shards" / "default-000001.h5").write_bytes(b"a look-alike of the user's")
@@ -222,7 +225,6 @@ def test_datagen_never_deletes_a_shard_it_did_not_write(home, capsys):
     assert code == 2 and "default-000001.h5 exists but was not written by this dataset" in stderr
     assert len(stderr.strip().splitlines()) == 1
     assert (data / "shards" / "default-000001.h5").read_bytes() == b"a look-alike of the user's"
-    assert (data / "shards" / "mine.h5").read_bytes() == b"someone's shard"
 
 
 @pytest.mark.parametrize("command", ["bench", "datagen", "explore"])

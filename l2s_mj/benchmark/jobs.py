@@ -17,6 +17,7 @@ from l2s_mj.starts import MANIFEST
 from l2s_mj.utilities.learned import FLOAT32, resolve_inference_dtype
 from l2s_mj.utilities.registry import LEARNED, UTILITIES
 
+EPISODES_DIR = "episodes"
 EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "starts")
 
 
@@ -34,7 +35,7 @@ class EpisodeJob:
         return label if self.variant == DEFAULT_VARIANT else f"{label}@{self.variant.replace('/', '-')}"
 
     def folder(self, out_dir: Path) -> Path:
-        return Path(out_dir) / "episodes" / Path(self.scene).name / self.label / str(self.start_index)
+        return Path(out_dir) / EPISODES_DIR / Path(self.scene).name / self.label / str(self.start_index)
 
     def key(self, config: BenchConfig) -> str:
         """Hash of everything that changes this episode's result; a finished job with it is reused."""

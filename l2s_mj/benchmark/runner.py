@@ -19,7 +19,8 @@ from l2s_mj.benchmark.config import (
     settings_digest,
     split_variant,
 )
-from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs, utility_provenance
+from l2s_mj.benchmark.heldout import HELDOUT_DIR
+from l2s_mj.benchmark.jobs import EPISODES_DIR, EpisodeJob, plan_jobs, utility_provenance
 from l2s_mj.errors import L2SError
 from l2s_mj.executor import Executor
 from l2s_mj.io import atomic_write_text, clean_stale_temps, output_dir
@@ -30,6 +31,7 @@ RESULTS_FILE = "results.json"
 SETTINGS_FILE = "settings.json"
 OUTPUT_FILES = (RESULTS_FILE, SETTINGS_FILE, "report.md", "*.png")  # written at the top of a results folder
 EPISODE_FILES = ("trace.json", "run.rrd", RESULT_FILE)
+OUTPUT_FOLDERS = (EPISODES_DIR, HELDOUT_DIR)  # the episodes' folders and the held-out datasets: wholly the bench's
 
 
 def finished_result(job: EpisodeJob, config: BenchConfig, out_dir: Path) -> dict | None:
@@ -101,11 +103,6 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
     return result
 
 
-def _is_bench_output(folder: Path) -> bool:
-    """A results folder written before output folders were marked."""
-    return (folder / RESULTS_FILE).is_file() or (folder / SETTINGS_FILE).is_file()
-
-
 def _stored_settings(out_dir: Path) -> tuple[str | None, dict | None]:
     """(config name, number-changing settings) of the results already in ``out_dir`` (None: none)."""
     for name in (SETTINGS_FILE, RESULTS_FILE):
@@ -168,8 +165,10 @@ def run_benchmark(
     """
     out_dir = Path(out_dir)
     config = resolved(config)
-    with output_dir(out_dir, "bench", force=force, recognise=_is_bench_output, temp_names=OUTPUT_FILES):
+    with output_dir(out_dir, "bench", force=force, files=OUTPUT_FILES, folders=OUTPUT_FOLDERS) as claim:
         _claim_settings(config, out_dir)
+        for name in OUTPUT_FOLDERS:
+            claim.own_folder(name)
         return _run(config, out_dir, workers, ray_address, show_progress)
 
 

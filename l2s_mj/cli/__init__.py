@@ -3,7 +3,8 @@
 Each module in ``COMMAND_MODULES`` defines ``register(subparsers)``, adding its parsers with
 ``set_defaults(func=...)``; ``func(args)`` returns an exit code. Heavy imports stay inside the
 command functions so that ``l2s --help`` is fast. Bad input raises ``L2SError``: one line on
-stderr, exit code 2; a malformed command line gets one line too. SIGTERM unwinds like Ctrl-C, so
+stderr, exit code 2; so does a full, read-only or forbidden file system; a malformed command line
+gets one line too. SIGTERM unwinds like Ctrl-C, so
 that temporary files are removed on the way out.
 """
 
@@ -64,6 +65,14 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except L2SError as error:
         print(f"l2s {args.command}: error: {' '.join(str(error).split())}", file=sys.stderr)
+        return 2
+    except OSError as error:
+        from l2s_mj.io import disk_error_line
+
+        line = disk_error_line(error)
+        if line is None:
+            raise
+        print(f"l2s {args.command}: error: {line}", file=sys.stderr)
         return 2
     except Terminated:
         print(f"l2s {args.command}: terminated", file=sys.stderr)

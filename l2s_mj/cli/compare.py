@@ -37,6 +37,7 @@ def register(subparsers) -> None:
     compare.add_argument("--no-mesh", action="store_true", help="leave the scene mesh out of the recording")
     compare.add_argument("--out", default=None,
                          help="the .rrd to write (default runs/compare-SCENE-A-B-sSEED-iSTART.rrd)")
+    compare.add_argument("--force", action="store_true", help="replace an existing --out that l2s compare did not write")
     compare.set_defaults(func=compare_command)
 
 
@@ -49,10 +50,13 @@ def compare_command(args) -> int:
     from l2s_mj.episode import EpisodeConfig, run_episode
     from l2s_mj.episode_log import RUN_COLOURS, Recording, compare_blueprint
     from l2s_mj.geometry import CameraSpec
+    from l2s_mj.io import output_file
     from l2s_mj.scenes import load_scene
     from l2s_mj.utilities.registry import utility_class
 
-    utilities = [name.strip() for name in args.utilities.split(",") if name.strip()]
+    utilities = [name.strip() for name in args.utilities.split(",")]
+    if "" in utilities:
+        raise L2SError(f"--utilities: an empty name in {args.utilities!r}; separate names by single commas")
     if len(utilities) < 2:
         raise L2SError(f"--utilities: name at least two utilities separated by commas, got {args.utilities!r}")
     prefixes = [entity_prefix(name) for name in utilities]
@@ -65,6 +69,7 @@ def compare_command(args) -> int:
         Path("runs") / f"compare-{scene}-{'-'.join(p.rstrip('/') for p in prefixes)}-s{args.seed}-i{args.start_index}.rrd")
     if out.suffix != ".rrd":
         raise L2SError(f"--out {out}: the recording must end in .rrd")
+    output_file(out, "compare: --out", "compare", args.force)
     configs = [EpisodeConfig(scene=args.scene, utility=name, steps=args.steps, seed=args.seed, noise=args.noise,
                              camera=CameraSpec(args.width, args.height, args.hfov), checkpoint=args.checkpoint,
                              inference_dtype=args.inference_dtype, start_index=args.start_index,

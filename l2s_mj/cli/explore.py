@@ -28,7 +28,8 @@ def register(subparsers) -> None:
     explore.add_argument("--out", default=None, help="output folder (default runs/SCENE-UTILITY-sSEED); "
                          "a non-empty folder must be an earlier l2s explore output")
     explore.add_argument("--force", action="store_true",
-                         help="write into a non-empty --out of other files (they are kept)")
+                         help="write into a non-empty --out of other files (they are kept; one named like an "
+                              "output file refuses the folder)")
     explore.add_argument("--no-lazy", action="store_true", help="score every candidate every step")
     explore.add_argument("--width", type=int, default=defaults["width"],
                          help=f"depth image width (default {defaults['width']})")
@@ -62,17 +63,6 @@ def register(subparsers) -> None:
 OUTPUT_FILES = ("trace.json", "run.rrd")
 
 
-def _is_explore_output(folder: Path) -> bool:
-    """An explore output written before output folders were marked: a trace and its rerun log only."""
-    names = {p.name for p in folder.iterdir()}
-    if not names <= {*OUTPUT_FILES, ".l2s.lock"} or "trace.json" not in names:
-        return False
-    try:
-        return "scene_fingerprint" in json.loads((folder / "trace.json").read_text())
-    except (OSError, ValueError):
-        return False
-
-
 def explore_command(args) -> int:
     from l2s_mj.episode import EpisodeConfig, run_episode
     from l2s_mj.geometry import CameraSpec
@@ -91,7 +81,7 @@ def explore_command(args) -> int:
     utility_class(config.utility)
     load_scene(config.scene)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scene).name}-{args.utility}-s{args.seed}"
-    with output_dir(out, "explore", force=args.force, recognise=_is_explore_output, temp_names=OUTPUT_FILES):
+    with output_dir(out, "explore", force=args.force, files=OUTPUT_FILES):
         config.rerun_path = str(out / "run.rrd")
         trace = run_episode(config, progress=True)
         atomic_write_text(out / "trace.json", trace.to_json())

@@ -7,7 +7,7 @@ import sys
 
 from l2s_mj.cli.planner_options import add_planner_arguments, changed_planner_options
 from l2s_mj.errors import L2SError, check_float, check_int
-from l2s_mj.io import check_writable_file
+from l2s_mj.io import output_file
 
 
 def register(subparsers) -> None:
@@ -68,6 +68,8 @@ def register(subparsers) -> None:
     train.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
     train.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     train.add_argument("--fresh", action="store_true", help="ignore a resumable state beside --out")
+    train.add_argument("--force", action="store_true",
+                       help="replace an existing --out (and the files beside it) that an earlier l2s train did not write")
     train.add_argument("--init", default=None, metavar="CHECKPOINT",
                        help="fine-tune: start from this checkpoint's weights and target normalisation")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -85,6 +87,8 @@ def register(subparsers) -> None:
     evaluate.add_argument("--data", nargs="+", required=True, help="dataset folder(s), one row per scene")
     evaluate.add_argument("--json", default=None, help="write the results JSON here")
     evaluate.add_argument("--markdown", default=None, help="write the Table-1 style markdown table here")
+    evaluate.add_argument("--force", action="store_true",
+                          help="replace an existing --json/--markdown file that an earlier l2s eval-model did not write")
     evaluate.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
     evaluate.add_argument("--inference-dtype", default="auto", help="precision of the forward pass: auto (default: "
                           "bfloat16 on a CPU with AMX or AVX512-BF16, else float32), float32 or bfloat16")
@@ -134,7 +138,7 @@ def run_train_command(args) -> int:
 
     from l2s_mj.episode import MAX_SEED
     from l2s_mj.learning.model import NetConfig
-    from l2s_mj.learning.train import TrainConfig, train
+    from l2s_mj.learning.train import TrainConfig, train, train_output_paths
 
     for name, low, high in (("blocks", 1, 4), ("units", 1, 16), ("features", 1, 256), ("epochs", 1, 100_000),
                             ("patience", 1, 100_000), ("batch_size", 1, 65_536), ("seed", 0, MAX_SEED)):
@@ -151,7 +155,8 @@ def run_train_command(args) -> int:
                          allow_evaluation_scenes=args.allow_evaluation_scenes,
                          **_given(args, lr="lr", batch_size="batch_size", weight_reg="weight_reg",
                                   max_epochs="epochs", patience="patience", seed="seed"))
-    check_writable_file(args.out, "train: --out")
+    for path in (args.out, *train_output_paths(args.out).values()):
+        output_file(path, "train: --out" if path == args.out else f"train: --out's companion", "train", args.force)
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,
                       "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
@@ -166,7 +171,7 @@ def run_eval_command(args) -> int:
     from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
 
     device = _check_device(args.device)
-    check_report_paths(args.json, args.markdown)
+    check_report_paths(args.json, args.markdown, force=args.force)
     dtype = resolve_inference_dtype(args.inference_dtype, device)
     result = evaluate_checkpoint(args.checkpoint, args.data, device=device,
                                  autocast_dtype=torch.bfloat16 if dtype == BFLOAT16 else None)

@@ -28,16 +28,18 @@ def register(subparsers) -> None:
 
 def make_command(args) -> int:
     from l2s_mj.errors import L2SError
-    from l2s_mj.io import atomic_write_text
+    from l2s_mj.io import atomic_write_text, output_file
     from l2s_mj.scenes import load_scene
-    from l2s_mj.starts import make_manifest, manifest_path
+    from l2s_mj.starts import MANIFEST_FILE, make_manifest, manifest_path
 
     scene = load_scene(args.scene)
     out = args.out if args.out is not None else manifest_path(scene)
+    if out.is_dir():
+        raise L2SError(f"start manifest --out {out}: is a folder; name the manifest file, e.g. {out / MANIFEST_FILE}")
     if out.exists() and not args.force:
         raise L2SError(f"start manifest {out}: exists; pass --force to replace it")
-    if out.is_dir():
-        raise L2SError(f"start manifest {out}: is a folder")
+    if args.out is not None:
+        output_file(out, "start manifest --out", "starts make", force=True)
     manifest = make_manifest(scene, count=args.count, seed=args.seed, min_surface=args.min_surface)
     try:
         atomic_write_text(out, manifest.to_json())

@@ -211,7 +211,10 @@ def run_cities(config: CitiesConfig, out, workers: int | None = None, ray_addres
 
     out = Path(out)
     cities = config.cities()
-    with output_dir(out, "datagen-cities", recognise=lambda folder: (folder / CITIES_FILE).is_file()):
+    with output_dir(out, "datagen-cities", files=(CITIES_FILE,), folders=(SCENES_DIR, DATA_DIR),
+                    forceable=False) as claim:
+        for name in (DATA_DIR, *(() if scenes_dir else (SCENES_DIR,))):
+            claim.own_folder(name)
         recorded = out / CITIES_FILE
         settings = json.loads(json.dumps(config.to_dict()))
         if recorded.is_file():

@@ -28,7 +28,7 @@ from l2s_mj.executor import Executor
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import output_dir
 from l2s_mj.learning.cities import scene_identity
-from l2s_mj.learning.dataset import MANIFEST, DatasetManifest, EpisodeSamples, shard_name, write_shard
+from l2s_mj.learning.dataset import MANIFEST, SHARD_DIR, DatasetManifest, EpisodeSamples, shard_name, write_shard
 
 ORACLE = "oracle"
 LEARNED = "learned"
@@ -309,7 +309,8 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
     map_config = map_configuration(scene.voxel_size, config.ray_bin_deg, config.ray_bin_statistic,
                                    config.forward_shift)
     generator = config.generator_settings(scene.name)
-    with output_dir(out, "datagen", force=force, recognise=lambda folder: (folder / MANIFEST).is_file()):
+    with output_dir(out, "datagen", force=force, files=(MANIFEST,), folders=(SHARD_DIR,)) as claim:
+        claim.own_folder(SHARD_DIR)
         manifest = DatasetManifest.open_or_create(out, map_config, generator, scene=scene_identity(scene))
         return _generate(config, out, manifest, scene.name, workers, ray_address, progress)
 

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from l2s_mj.errors import L2SError
-from l2s_mj.io import atomic_write_text, check_writable_file
+from l2s_mj.io import atomic_write_text, output_file
 from l2s_mj.learning.dataset import ShardedDataset, ShardSubset, episode_key
 from l2s_mj.learning.model import CheckpointMeta, ScoreNet, check_input_layout, load_checkpoint
 from l2s_mj.learning.train import layout_from_map_config, weight_penalty
@@ -105,12 +105,15 @@ def markdown_table(result: dict) -> str:
     return "\n".join([header, rule, rho, loss, samples]) + "\n"
 
 
-def check_report_paths(json_path=None, markdown_path=None) -> None:
-    """Refuse report paths that cannot be written, before any work is done."""
+def check_report_paths(json_path=None, markdown_path=None, force: bool = False) -> None:
+    """Refuse report paths that cannot be written, or that hold files an earlier eval-model did not
+    write (unless ``force``), before any work is done."""
+    if json_path and markdown_path and Path(json_path).resolve() == Path(markdown_path).resolve():
+        raise L2SError(f"eval-model: --json and --markdown name the same file {json_path}")
     if json_path:
-        check_writable_file(json_path, "eval-model: --json")
+        output_file(json_path, "eval-model: --json", "eval-model", force)
     if markdown_path:
-        check_writable_file(markdown_path, "eval-model: --markdown")
+        output_file(markdown_path, "eval-model: --markdown", "eval-model", force)
 
 
 def write_report(result: dict, json_path=None, markdown_path=None) -> None:

@@ -102,7 +102,7 @@ def layout_from_map_config(map_config: dict) -> dict:
 def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = True, progress: bool = True) -> TrainResult:
     """Train a ScoreNet on ``data_dirs``; write the best checkpoint to ``out`` (resuming when possible)."""
     out = Path(out)
-    paths = _output_paths(out)
+    paths = train_output_paths(out)
     dataset = ShardedDataset(data_dirs)
     if not config.allow_evaluation_scenes:
         check_training_datasets(dataset.manifests)
@@ -270,8 +270,9 @@ def _initialise_from(model: ScoreNet, meta: CheckpointMeta, config: TrainConfig)
                                      "best_epoch": start_meta.extra.get("best_epoch")}
 
 
-def _output_paths(out: Path) -> dict[str, Path]:
-    stem = out.with_suffix("")
+def train_output_paths(out) -> dict[str, Path]:
+    """The files ``l2s train`` writes beside its checkpoint ``out``."""
+    stem = Path(out).with_suffix("")
     return {
         "state": stem.with_name(stem.name + ".last.pt"),
         "metrics": stem.with_name(stem.name + ".metrics.jsonl"),
