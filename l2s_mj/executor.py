@@ -12,6 +12,8 @@ the pool's workers or cancels the Ray tasks, so none goes on writing into an out
 from __future__ import annotations
 
 import os
+import socket
+import sys
 from collections.abc import Callable, Iterable, Iterator
 
 from l2s_mj.errors import L2SError
@@ -22,6 +24,30 @@ from l2s_mj.io import die_with_parent
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1", "LP_NUM_THREADS": "0"}
 LOCAL_RAY = "local"
 LOCAL_RAY_CPUS = os.cpu_count() or 1
+RAY_CONNECT_TIMEOUT_S = 10.0  # a cluster address is probed for this long before Ray is asked to join it
+
+
+def local_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def probe_ray_address(address: str, label: str) -> None:
+    """Refuse (L2SError, within ``RAY_CONNECT_TIMEOUT_S``) a ``HOST:PORT`` or ``ray://HOST:PORT``
+    where nothing listens; Ray itself would retry for minutes."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        return  # "auto" and other forms Ray resolves itself
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
+    except OSError as error:
+        reason = "timed out" if isinstance(error, TimeoutError) else (error.strerror or type(error).__name__)
+        raise L2SError(f"{label}: nothing answers at the Ray address {address!r} ({reason} within "
+                       f"{RAY_CONNECT_TIMEOUT_S:g} s); start the cluster (`ray start --head`), check the address, "
+                       "or use --ray local") from None
 
 
 def _worker_setup(parent_pid: int) -> None:
@@ -54,6 +80,10 @@ class Executor:
         self.label = label
         self.shared = shared
         self.workers = max(1, int(workers))
+        if not ray_address and self.workers > local_cores():
+            print(f"{label}: --workers {self.workers} is more than the {local_cores()} cores here; running "
+                  f"{local_cores()} worker processes", file=sys.stderr)
+            self.workers = local_cores()
         self.pending: dict = {}  # pool future or Ray reference -> submission number
         self._inline: list[tuple[tuple, dict]] = []
         self._submitted = 0
@@ -74,6 +104,8 @@ class Executor:
 
         self._ray = ray
         if not ray.is_initialized():
+            if address != LOCAL_RAY:
+                probe_ray_address(address, self.label)
             runtime_env = {"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **WORKER_ENV}}
             where = {"num_cpus": LOCAL_RAY_CPUS, "include_dashboard": False} if address == LOCAL_RAY else \
                 {"address": address}

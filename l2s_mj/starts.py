@@ -43,12 +43,18 @@ START_POLICIES = (MANIFEST, INFORMATIVE, UNIFORM)
 DEFAULT_START_POLICY = MANIFEST
 MANIFEST_VERSION = 1
 MANIFEST_STARTS = 50
+MAX_MANIFEST_STARTS = 10_000
 MANIFEST_SEED = 0
 MIN_FIRST_VIEW_SURFACE = 50
 CRITERION_CAMERA = CameraSpec(320, 240, 90.0)
 COLLISION_BOX_M = 1.0
 MAX_SAMPLES = 200_000
 DRAW_BATCH = 1024
+# A draw renders one first view per collision-free pose; after PROJECTION_DRAWS of them it stops when
+# its rate of informative ones projects past MAX_FIRST_VIEWS renders (the catalogue needs at most ~500
+# for 50 starts), instead of rendering for hours in a scene that has next to none.
+MAX_FIRST_VIEWS = 2000
+PROJECTION_DRAWS = 200
 
 
 def check_start_policy(policy: str) -> str:
@@ -143,27 +149,49 @@ class Draw:
     uninformative: int
 
 
+def check_min_surface(scene, min_surface: int) -> int:
+    """``min_surface`` when one first view could observe that many surface voxels (at most one per
+    ray of ``CRITERION_CAMERA``, and no more than the scene has); else an L2SError, before any draw."""
+    most = min(len(scene.surface_voxels), CRITERION_CAMERA.width * CRITERION_CAMERA.height)
+    if int(min_surface) != min_surface or not 1 <= min_surface <= most:
+        raise L2SError(f"start manifest: min surface must be an integer between 1 and {most} (scene {scene.name!r} "
+                       f"has {len(scene.surface_voxels)} surface voxels, a first view at most "
+                       f"{CRITERION_CAMERA.width * CRITERION_CAMERA.height} rays), got {min_surface}")
+    return int(min_surface)
+
+
 def informative_starts(scene, count: int, seed: int, min_surface: int = MIN_FIRST_VIEW_SURFACE,
-                       max_samples: int = MAX_SAMPLES) -> Draw:
+                       max_samples: int = MAX_SAMPLES, progress: bool = False) -> Draw:
     """The first ``count`` collision-free draws of ``seed`` whose first view sees >= ``min_surface``
-    surface voxels; fewer than ``count`` -> L2SError."""
+    surface voxels; fewer than ``count``, or a rate that projects past ``MAX_FIRST_VIEWS`` renders,
+    -> L2SError. ``progress``: a progress bar on stderr."""
+    from tqdm import tqdm
+
     view = FirstView(scene)
     poses, seen, rejected, tried = [], [], 0, 0
+    bar = tqdm(total=count, desc=f"start poses of {scene.name}", unit="start", disable=not progress, leave=False)
     try:
         for pose in collision_free_draws(scene, seed, max_samples=max_samples):
             tried += 1
             surface = view.surface_voxels(pose)
             if surface < min_surface:
                 rejected += 1
-                continue
-            poses.append(pose)
-            seen.append(surface)
-            if len(poses) == count:
-                return Draw(np.stack(poses), np.asarray(seen, dtype=np.int64), tried, rejected)
+            else:
+                poses.append(pose)
+                seen.append(surface)
+                bar.update()
+                if len(poses) == count:
+                    return Draw(np.stack(poses), np.asarray(seen, dtype=np.int64), tried, rejected)
+            bar.set_postfix(draws=tried)
+            if tried >= PROJECTION_DRAWS and count * tried / max(len(poses), 0.5) > MAX_FIRST_VIEWS:
+                break
     finally:
+        bar.close()
         view.close()
     raise L2SError(f"scene {scene.name!r}: found {len(poses)} of {count} informative start poses (first view "
-                   f">= {min_surface} surface voxels) among {tried} collision-free draws of seed {seed}")
+                   f">= {min_surface} surface voxels) among {tried} collision-free draws of seed {seed}; the scene "
+                   f"has too little surface in view of its free space: lower --min-surface (`l2s starts make`), "
+                   f"use --starts uniform, or crop the scene to where its surface is (`l2s scenes import --crop`)")
 
 
 def scene_fingerprint(scene) -> str:
@@ -253,23 +281,31 @@ class StartManifest:
         return manifest
 
     def check_scene(self, scene, source: str) -> None:
-        """The manifest was made on this version of ``scene`` (else L2SError naming both digests)."""
+        """The manifest was made on this version of ``scene`` (else L2SError naming both digests), and
+        each start lies in the scene's bounds with the rig's collision box in free space (else
+        L2SError naming the first start that does not)."""
         digest = scene_contents_digest(scene)
+        remake = f"remake it with `l2s starts make --scene {scene.dir} --force`"
         if digest != self.scene_digest:
             raise L2SError(f"start manifest {source}: made for another version of scene {self.scene!r} "
-                           f"(digest {self.scene_digest}, the scene now {digest}); remake it with "
-                           f"`l2s starts make --scene {scene.name} --force`")
+                           f"(digest {self.scene_digest}, the scene now {digest}); {remake}")
+        inside = within_bounds(self.poses, scene.bounds_min, scene.bounds_max)
+        bad = ~inside | GroundTruthOccupancy(scene).collides(self.poses[:, :3], COLLISION_BOX_M)
+        if bad.any():
+            index = int(np.argmax(bad))
+            where = "outside the scene's bounds" if not inside[index] else "in collision with the scene (inside a solid)"
+            raise L2SError(f"start manifest {source}: start {index} at ({', '.join(f'{v:.1f}' for v in self.poses[index, :3])}) "
+                           f"is {where}; {int(bad.sum())} of {len(self.poses)} starts are; {remake}")
 
 
 def make_manifest(scene, count: int = MANIFEST_STARTS, seed: int = MANIFEST_SEED,
-                  min_surface: int = MIN_FIRST_VIEW_SURFACE) -> StartManifest:
-    if int(count) != count or count < 1:
-        raise L2SError(f"start manifest: count must be a positive integer, got {count}")
+                  min_surface: int = MIN_FIRST_VIEW_SURFACE, progress: bool = False) -> StartManifest:
+    if int(count) != count or not 1 <= count <= MAX_MANIFEST_STARTS:
+        raise L2SError(f"start manifest: count must be an integer between 1 and {MAX_MANIFEST_STARTS}, got {count}")
     if int(seed) != seed or seed < 0:
         raise L2SError(f"start manifest: seed must be a non-negative integer, got {seed}")
-    if int(min_surface) != min_surface or min_surface < 1:
-        raise L2SError(f"start manifest: min surface must be a positive integer, got {min_surface}")
-    draw = informative_starts(scene, int(count), int(seed), int(min_surface))
+    check_min_surface(scene, min_surface)
+    draw = informative_starts(scene, int(count), int(seed), int(min_surface), progress=progress)
     return StartManifest(scene.name, scene_contents_digest(scene), int(seed), int(min_surface), draw.poses,
                          draw.first_view, draw.collision_free, draw.uninformative)
 
@@ -297,7 +333,7 @@ def scene_manifest(scene) -> StartManifest:
         try:
             with folder_lock(Path(scene.dir), wait=True):
                 if not path.exists():
-                    atomic_write_text(path, make_manifest(scene).to_json())
+                    atomic_write_text(path, make_manifest(scene, progress=True).to_json())
         except OSError as error:
             raise L2SError(f"scene {scene.name!r}: has no start manifest and cannot save one in {path.parent} "
                            f"({error.strerror}); make one with `l2s starts make --scene {scene.name}`") from None

@@ -85,6 +85,10 @@ def load_config(name_or_path: str, **overrides) -> BenchConfig:
     path = _resolve(name_or_path)
     try:
         raw = tomllib.loads(path.read_text())
+    except UnicodeDecodeError:
+        raise L2SError(f"config {path}: not a text file (a bench config is TOML, see eval/configs/quick.toml)") from None
+    except OSError as error:
+        raise L2SError(f"config {path}: cannot read ({error.strerror})") from None
     except tomllib.TOMLDecodeError as error:
         raise L2SError(f"config {path}: not valid TOML ({error})") from None
     raw.update({key: value for key, value in overrides.items() if value is not None})

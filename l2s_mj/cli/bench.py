@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import json
 
-MAX_WORKERS = 1024
-
-
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark config and write results/<name>/")
     parser.add_argument("--config", default="quick", help="config name in eval/configs/ or a TOML path")
@@ -36,8 +33,8 @@ def run(args) -> int:
     config = load_config(args.config, episodes=args.episodes, steps=args.steps, checkpoint=args.checkpoint,
                          inference_dtype=args.inference_dtype)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
-    if not 1 <= workers <= MAX_WORKERS:
-        raise L2SError(f"--workers must be between 1 and {MAX_WORKERS}, got {workers}")
+    if workers < 1:
+        raise L2SError(f"--workers must be >= 1, got {workers}")
     out = args.out or f"results/{config.name}"
     results = run_benchmark(config, out, workers=workers, ray_address=args.ray, show_progress=not args.quiet,
                             force=args.force)

@@ -188,14 +188,9 @@ def _given(args, **fields) -> dict:
 
 def _check_device(device: str) -> str:
     """The torch device named by ``--device`` (auto: cuda when present, else cpu)."""
-    import torch
+    from l2s_mj.utilities.learned import check_device
 
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
     try:
-        resolved = torch.device(device)
-    except RuntimeError:
-        raise L2SError(f"--device {device!r}: not a torch device") from None
-    if resolved.type == "cuda" and not torch.cuda.is_available():
-        raise L2SError(f"--device {device!r}: CUDA is not available here")
-    return device
+        return str(check_device(device))
+    except L2SError as error:
+        raise L2SError(f"--{error}") from None

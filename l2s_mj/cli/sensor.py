@@ -26,11 +26,16 @@ def register(subparsers) -> None:
     check.set_defaults(func=run_check)
 
 
+def _metres(value) -> str:
+    """A depth error for the summary (n/a: no pixel within range to measure it on)."""
+    return "n/a" if value is None else f"{value:.2e} m"
+
+
 def _summary(report: dict) -> str:
     depth, stereo = report["depth_vs_raycast"], report["stereo"]
     lines = [f"scene {report['scene']}: backend {report['backend']}, GL renderer {report['gl_renderer']!r}",
-             f"rendered vs ray-cast (< {depth['max_range_m']:.0f} m): max {depth['max_abs_error_m']:.2e} m, "
-             f"median {depth['median_abs_error_m']:.2e} m  [{'ok' if depth['ok'] else 'MISSED'}]"]
+             f"rendered vs ray-cast (< {depth['max_range_m']:.0f} m): max {_metres(depth['max_abs_error_m'])}, "
+             f"median {_metres(depth['median_abs_error_m'])}  [{'ok' if depth['ok'] else 'MISSED'}]"]
     for name, entry in report["fps"].items():
         lines.append(f"fps {name}: ours {entry['ours_fps']:.1f}, bare renderer {entry['bare_renderer_fps']:.1f}, "
                      f"ratio {entry['ratio']:.2f}  [{'ok' if entry['ok'] else 'MISSED'}]")

@@ -40,7 +40,7 @@ def make_command(args) -> int:
         raise L2SError(f"start manifest {out}: exists; pass --force to replace it")
     if args.out is not None:
         output_file(out, "start manifest --out", "starts make", force=True)
-    manifest = make_manifest(scene, count=args.count, seed=args.seed, min_surface=args.min_surface)
+    manifest = make_manifest(scene, count=args.count, seed=args.seed, min_surface=args.min_surface, progress=True)
     try:
         atomic_write_text(out, manifest.to_json())
     except OSError as error:

@@ -145,8 +145,16 @@ class CitiesConfig:
         path = Path(path)
         try:
             raw = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as error:
-            raise L2SError(f"cities config {path}: unreadable ({error})") from None
+        except UnicodeDecodeError:
+            raise L2SError(f"cities config {path}: not a text file (a cities config is TOML, see "
+                           "eval/configs/cities_small.toml)") from None
+        except OSError as error:
+            raise L2SError(f"cities config {path}: cannot read ({error.strerror})") from None
+        except tomllib.TOMLDecodeError as error:
+            raise L2SError(f"cities config {path}: not valid TOML ({error})") from None
+        if not isinstance(raw.get("cities"), dict):
+            raise L2SError(f"cities config {path}: no [cities] table (is it a bench config? datagen-cities reads "
+                           "files like eval/configs/cities_small.toml)")
         known = {f.name for f in fields(cls) if f.init}
         values = {**raw.get("cities", {}), **raw.get("datagen", {})}
         unknown = sorted(set(values) - known)

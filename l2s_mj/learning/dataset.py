@@ -132,7 +132,7 @@ def shard_damage(path: Path, entry: dict) -> str | None:
     if size != int(entry["bytes"]):
         return f"{size} bytes where the manifest lists {entry['bytes']} (truncated or replaced)"
     if "sha256" in entry and file_digest(path) != entry["sha256"]:
-        return "its SHA-256 differs from the manifest's (changed after it was written)"
+        return "changed after it was written (its SHA-256 is not the manifest's)"
     return None
 
 
@@ -186,14 +186,26 @@ class DatasetManifest:
             raise L2SError(f"dataset {root}: no such folder")
         if not path.is_file():
             raise L2SError(f"dataset {root}: empty (no {MANIFEST})")
+        way_out = (f"without it the shards cannot be checked: move the folder away and generate it again with "
+                   f"`l2s datagen --scene SCENE --samples N --out {root}`")
         try:
             data = json.loads(path.read_text())
-        except (OSError, ValueError) as error:
-            raise L2SError(f"dataset {root}: unreadable {MANIFEST} ({error})") from None
-        if data.get("format") != DATASET_FORMAT or data.get("version") != DATASET_VERSION:
-            raise L2SError(f"dataset {root}: {MANIFEST} is not an l2s dataset manifest (version {DATASET_VERSION})")
-        return cls(root, data["map_config"], {s["file"]: s for s in data["shards"]}, data.get("input_shape"),
-                   data.get("generator"), data.get("writing", ()), data.get("scene"))
+        except OSError as error:
+            raise L2SError(f"dataset {root}: cannot read {MANIFEST} ({error.strerror})") from None
+        except ValueError as error:
+            detail = error.msg if isinstance(error, json.JSONDecodeError) else "not text"
+            raise L2SError(f"dataset {root}: {MANIFEST} is truncated or not JSON ({detail}); {way_out}") from None
+        if not isinstance(data, dict) or data.get("format") != DATASET_FORMAT:
+            raise L2SError(f"dataset {root}: {MANIFEST} is not an l2s dataset manifest (a user's file?); choose "
+                           "the folder l2s datagen wrote")
+        if data.get("version") != DATASET_VERSION:
+            raise L2SError(f"dataset {root}: {MANIFEST} is of dataset version {data.get('version')}, this l2s reads "
+                           f"version {DATASET_VERSION}; generate it again with `l2s datagen ... --out NEW_FOLDER`")
+        try:
+            return cls(root, data["map_config"], {s["file"]: s for s in data["shards"]}, data.get("input_shape"),
+                       data.get("generator"), data.get("writing", ()), data.get("scene"))
+        except (KeyError, TypeError) as error:
+            raise L2SError(f"dataset {root}: {MANIFEST} lacks {error} (damaged); {way_out}") from None
 
     @classmethod
     def open_or_create(cls, root, map_config: dict, generator: dict | None = None,

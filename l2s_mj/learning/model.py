@@ -15,6 +15,7 @@ the default ``NetConfig``).
 from __future__ import annotations
 
 import io
+import pickle
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -239,6 +240,11 @@ def load_tagged(path: Path, expected_format: str, label: str, what: str, hint: s
     another format -> one L2SError line starting with ``label`` (``hint`` ends it)."""
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        if "Weights only load failed" in str(error):
+            raise L2SError(f"{label}: refused, it holds Python objects besides tensors (loading it could run "
+                           f"code; not loaded){hint}") from None
+        raise L2SError(f"{label}: truncated or not a torch file ({type(error).__name__}){hint}") from None
     except Exception as error:
         raise L2SError(f"{label}: unreadable or truncated ({type(error).__name__}){hint}") from None
     if not isinstance(payload, dict) or payload.get("format") != expected_format:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from l2s_mj.errors import L2SError
+from l2s_mj.errors import L2SError, check_bool, check_float, check_int
 from l2s_mj.geometry import CameraSpec, Pose
 from l2s_mj.io import atomic_dir
 from l2s_mj.scenes import mjcf, voxels
@@ -67,6 +67,26 @@ class BuildOptions:
     camera: CameraSpec = field(default_factory=CameraSpec)
     hull_time_limit: float | None = None
     workers: int = 2
+
+    def __post_init__(self):
+        check_float(self.voxel_size, "--voxel-size", 0.0, open_low=True)
+        check_int(self.voxel_budget, "--voxel-budget", 1)
+        check_float(self.top_margin, "--top-margin", 0.0)
+        if self.max_height is not None:
+            check_float(self.max_height, "--max-height", 0.0, open_low=True)
+        check_bool(self.include_ground, "--include-ground")
+        if self.hull_time_limit is not None:
+            check_float(self.hull_time_limit, "--hull-time-limit", 0.0, open_low=True)
+        check_int(self.workers, "build workers", 1)
+
+    def check_area(self, name: str, side_m: float) -> None:
+        """Refuse (before anything is generated) a square area of ``side_m`` whose ground layer alone
+        holds more voxels than the budget."""
+        columns = (side_m / self.voxel_size) ** 2
+        if columns > self.voxel_budget:
+            raise L2SError(f"scene {name}: a {side_m:g} m square needs at least {_count(columns)} voxels at "
+                           f"{self.voxel_size:g} m, more than the voxel budget {self.voxel_budget:,}; lower --size "
+                           "(or raise --voxel-size or --voxel-budget)")
 
 
 def npz_bytes(arrays: dict) -> bytes:
@@ -127,6 +147,10 @@ class GridLayout:
     truncated: bool
 
 
+def _count(value: float) -> str:
+    return f"{value:,.0f}" if value < 1e12 else f"{value:.2e}"
+
+
 def grid_layout(recipe: SceneRecipe, options: BuildOptions, ground_low: float, ground_high: float) -> GridLayout:
     r = options.voxel_size
     if not np.isfinite(r) or r <= 0:
@@ -144,13 +168,15 @@ def grid_layout(recipe: SceneRecipe, options: BuildOptions, ground_low: float, g
     high_xy = np.ceil((np.asarray(recipe.area_max, float) + XY_MARGIN) / r) * r
     z0 = np.floor(ground_low / r) * r - GROUND_LAYERS * r
     origin = np.array([low_xy[0], low_xy[1], z0])
-    shape = np.array([round((high_xy[0] - low_xy[0]) / r), round((high_xy[1] - low_xy[1]) / r),
-                      int(np.ceil((top - z0) / r))], dtype=np.int64)
-    total = int(np.prod(shape))
-    if total > options.voxel_budget:
+    sides = np.array([np.round((high_xy[0] - low_xy[0]) / r), np.round((high_xy[1] - low_xy[1]) / r),
+                      np.ceil((top - z0) / r)])
+    total = float(np.prod(sides))
+    if not np.isfinite(total) or total > options.voxel_budget:
         raise L2SError(
-            f"scene {recipe.name}: grid {shape[0]} x {shape[1]} x {shape[2]} = {total:,} voxels exceeds the voxel "
-            f"budget {options.voxel_budget:,} (use a smaller area, --max-height or a larger --voxel-budget)")
+            f"scene {recipe.name}: grid {' x '.join(map(_count, sides))} = {_count(total)} voxels exceeds "
+            f"the voxel budget {options.voxel_budget:,} (use a smaller area, --crop, --max-height or a larger "
+            "--voxel-budget)")
+    shape = sides.astype(np.int64)
     grid_top = z0 + shape[2] * r
     bounds_min = np.array([recipe.area_min[0], recipe.area_min[1], ground_low + RIG_CLEARANCE + 0.5])
     bounds_max = np.array([recipe.area_max[0], recipe.area_max[1], grid_top - RIG_CLEARANCE])

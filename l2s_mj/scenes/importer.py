@@ -48,10 +48,19 @@ def _mesh_files(path: Path) -> list[Path]:
     return [path]
 
 
+TEXT_FORMATS = (".obj", ".off", ".gltf", ".dae")
+
+
 def load_mesh_parts(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """(name, vertices, faces) per mesh in a file, scene-graph transforms applied, nothing repaired."""
     import trimesh
 
+    if path.suffix.lower() in TEXT_FORMATS:
+        with open(path, "rb") as handle:
+            head = handle.read(1 << 16)
+        if b"\0" in head:
+            raise L2SError(f"{path}: binary data in a {path.suffix.lower()} file, which is a text format "
+                           "(damaged, or another format under this suffix)")
     try:
         loaded = trimesh.load(str(path), process=False)
     except Exception as error:  # trimesh raises many types for unreadable files

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from l2s_mj.errors import L2SError
+from l2s_mj.errors import L2SError, check_int
 
 SCENES_ROOT = Path(__file__).resolve().parents[2] / "scenes_mjcf"
 # The catalogue. Each procedural name is its generator function: cities in ``procedural``,
@@ -26,6 +26,8 @@ OSM_SCENES = {
 }
 OSM_NAMES = tuple(OSM_SCENES)
 SCENE_NAMES = PROCEDURAL_NAMES + OSM_NAMES
+MIN_SIZE_M, MAX_SIZE_M = 20.0, 5000.0  # side of a procedural scene's square area
+MAX_GENERATOR_SEED = 2**32 - 1
 MODELS_KEPT = 2  # scene models a process shares (the latest scene files it loaded)
 _MODELS: OrderedDict = OrderedDict()
 
@@ -79,22 +81,95 @@ class Scene:
         return np.argwhere(grid).astype(np.int32), self.grid_origin.copy(), shape
 
 
+META_KEYS = ("name", "bounds_min", "bounds_max", "parts", "options", "counts")
+
+
+def rebuild_hint(directory: Path, meta: dict | None = None) -> str:
+    """The command that rebuilds the scene folder ``directory`` (from its scene.json where it is readable)."""
+    options = (meta or {}).get("options") if isinstance((meta or {}).get("options"), dict) else {}
+    name = (meta or {}).get("name") if isinstance((meta or {}).get("name"), str) else directory.name
+    out = "" if directory.resolve() == (SCENES_ROOT / name).resolve() else f" --out {directory}"
+    if options.get("generator") == "import":
+        return f"`l2s scenes import {options.get('source_path', 'MESH')} --name {name}{out} --force`"
+    if name in SCENE_NAMES:
+        return f"`l2s scenes build {name}{out} --force`"
+    return f"`l2s scenes build NAME --out {directory} --force` or `l2s scenes import MESH --name {name}{out} --force`"
+
+
+def _broken(directory: Path, what: str, meta: dict | None = None) -> L2SError:
+    return L2SError(f"scene folder {directory}: {what}; rebuild it with {rebuild_hint(directory, meta)}")
+
+
+def _read_meta(directory: Path) -> dict:
+    try:
+        meta = json.loads((directory / "scene.json").read_text())
+    except UnicodeDecodeError:
+        raise _broken(directory, "scene.json is not text (damaged)") from None
+    except json.JSONDecodeError as error:
+        raise _broken(directory, f"scene.json is truncated or not JSON ({error.msg} at line {error.lineno})") from None
+    if not isinstance(meta, dict) or any(key not in meta for key in META_KEYS):
+        missing = [key for key in META_KEYS if not isinstance(meta, dict) or key not in meta]
+        raise _broken(directory, f"scene.json is not an l2s scene description (no {', '.join(missing)})")
+    return meta
+
+
+def _check_xml(directory: Path, xml_path: Path, meta: dict) -> None:
+    """scene.xml parses as MJCF and every mesh and texture file it names exists (MuJoCo would say
+    so only when an episode loads it)."""
+    import xml.etree.ElementTree as ElementTree
+
+    if xml_path.stat().st_size == 0:
+        raise _broken(directory, "scene.xml is empty", meta)
+    try:
+        root = ElementTree.parse(xml_path).getroot()
+    except (ElementTree.ParseError, UnicodeDecodeError, ValueError) as error:
+        raise _broken(directory, f"scene.xml is truncated or not XML ({error})", meta) from None
+    if root.tag != "mujoco":
+        raise _broken(directory, f"scene.xml is not MJCF (root element <{root.tag}>, not <mujoco>)", meta)
+    compiler = root.find("compiler")
+    folders = {"mesh": (compiler.get("meshdir", "") if compiler is not None else ""),
+               "texture": (compiler.get("texturedir", "") if compiler is not None else "")}
+    for kind, folder in folders.items():
+        for element in root.iter(kind):
+            file = element.get("file")
+            if file and not (directory / folder / file).is_file():
+                raise _broken(directory, f"scene.xml names the {kind} {Path(folder) / file}, which is missing", meta)
+
+
 def read_scene(directory) -> Scene:
-    """Load a built scene folder."""
+    """Load a built scene folder, checked at the door: a missing, truncated or foreign scene.json,
+    surface_voxels.npz or scene.xml, or a missing mesh or texture, is one L2SError naming the file
+    and the command that rebuilds the folder."""
+    import zipfile
+
     directory = Path(directory)
     meta_path, npz_path, xml_path = directory / "scene.json", directory / "surface_voxels.npz", directory / "scene.xml"
     for path in (meta_path, npz_path, xml_path):
         if not path.is_file():
-            raise L2SError(f"scene folder {directory}: missing {path.name} (build it with `l2s scenes build`)")
-    meta = json.loads(meta_path.read_text())
-    with np.load(npz_path) as data:
-        shape = data["grid_shape"].astype(np.int64)
-        occupied = np.unpackbits(data["occupied_bits"], count=int(np.prod(shape))).astype(bool).reshape(tuple(shape))
-        surface = data["surface_voxels"].astype(np.int32)
-        origin = data["grid_origin"].astype(np.float64)
-        voxel_size = float(data["voxel_size"])
-    return Scene(meta["name"], directory, xml_path, voxel_size, origin, shape,
-                 np.asarray(meta["bounds_min"], float), np.asarray(meta["bounds_max"], float), surface, occupied, meta)
+            raise _broken(directory, f"missing {path.name}")
+    try:
+        meta = _read_meta(directory)
+        _check_xml(directory, xml_path, meta)
+        try:
+            with np.load(npz_path) as data:
+                shape = data["grid_shape"].astype(np.int64)
+                occupied = np.unpackbits(data["occupied_bits"], count=int(np.prod(shape))).astype(bool)
+                occupied = occupied.reshape(tuple(shape))
+                surface = data["surface_voxels"].astype(np.int32)
+                origin = data["grid_origin"].astype(np.float64)
+                voxel_size = float(data["voxel_size"])
+        except (zipfile.BadZipFile, EOFError, KeyError, ValueError, TypeError) as error:
+            raise _broken(directory, f"surface_voxels.npz is truncated or not an l2s voxel grid "
+                                     f"({type(error).__name__})", meta) from None
+        if surface.ndim != 2 or surface.shape[1:] != (3,) or origin.shape != (3,) or shape.shape != (3,) \
+                or not (np.isfinite(voxel_size) and voxel_size > 0):
+            raise _broken(directory, "surface_voxels.npz holds arrays of the wrong shape", meta)
+        return Scene(meta["name"], directory, xml_path, voxel_size, origin, shape,
+                     np.asarray(meta["bounds_min"], float), np.asarray(meta["bounds_max"], float), surface, occupied,
+                     meta)
+    except OSError as error:
+        raise L2SError(f"scene folder {directory}: cannot read {Path(error.filename or '').name or 'a file'} "
+                       f"({error.strerror})") from None
 
 
 def scene_model(scene: Scene):
@@ -108,7 +183,11 @@ def scene_model(scene: Scene):
     key = (str(scene.xml_path.resolve()), stat.st_mtime_ns, stat.st_size)
     model = _MODELS.get(key)
     if model is None:
-        model = mujoco.MjModel.from_xml_path(str(scene.xml_path))
+        try:
+            model = mujoco.MjModel.from_xml_path(str(scene.xml_path))
+        except ValueError as error:
+            detail = " ".join(str(error).split())[:200]
+            raise _broken(Path(scene.dir), f"scene.xml does not load in MuJoCo ({detail})", scene.meta) from None
         _MODELS[key] = model
         while len(_MODELS) > MODELS_KEPT:
             _MODELS.popitem(last=False)
@@ -120,9 +199,11 @@ def build_scene(name: str, out_dir=None, seed: int | None = None, size: float | 
                 cache_dir=None, force: bool = False, progress=None) -> Path:
     """Build a catalogue scene (procedural or OSM) into ``out_dir`` (default scenes_mjcf/NAME), which
     must be absent or this scene's own earlier output unless ``force``."""
-    from l2s_mj.scenes.build import build_recipe
+    from l2s_mj.scenes.build import BuildOptions, build_recipe
 
     out_dir = Path(out_dir) if out_dir is not None else SCENES_ROOT / name
+    if size is not None and np.isfinite(size):
+        (options or BuildOptions()).check_area(name, float(size))
     recipe = scene_recipe(name, seed=seed, size=size)
     cache = cache_dir if cache_dir is not None else SCENES_ROOT / ".cache" / "hulls"
     return build_recipe(recipe, out_dir, options, cache, force=force, progress=progress)
@@ -135,8 +216,10 @@ def scene_recipe(name: str, seed: int | None = None, size: float | None = None):
         from l2s_mj.scenes.terrain import TERRAIN_GENERATORS
 
         kwargs = {k: v for k, v in (("seed", seed), ("size", size)) if v is not None}
-        if size is not None and not (np.isfinite(size) and size >= 20.0):
-            raise L2SError(f"scene {name}: size must be at least 20 m, got {size}")
+        if size is not None and not (np.isfinite(size) and MIN_SIZE_M <= size <= MAX_SIZE_M):
+            raise L2SError(f"scene {name}: --size must be between {MIN_SIZE_M:g} and {MAX_SIZE_M:g} m, got {size}")
+        if seed is not None:
+            check_int(seed, f"scene {name}: --seed", 0, MAX_GENERATOR_SEED)
         return (GENERATORS | TERRAIN_GENERATORS)[name](**kwargs)
     if name in OSM_NAMES:
         from l2s_mj.scenes.osm import osm_recipe

@@ -33,6 +33,28 @@ INFERENCE_DTYPE_CHOICES = (AUTO, FLOAT32, BFLOAT16)
 BFLOAT16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
 
 
+def check_device(device: str):
+    """The ``torch.device`` named by ``device`` ("auto": cuda when present, else cpu); an unknown name
+    or a GPU this machine does not have is an L2SError."""
+    import torch
+
+    if device == AUTO:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        resolved = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise L2SError(f"device {device!r}: not a torch device (e.g. cpu, cuda, cuda:0)") from None
+    if resolved.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise L2SError(f"device {device!r}: CUDA is not available on this machine; use --device cpu")
+        if resolved.index is not None and resolved.index >= count:
+            raise L2SError(f"device {device!r}: this machine has {count} CUDA device(s) (cuda:0 to cuda:{count - 1})")
+    elif resolved.type != "cpu":
+        raise L2SError(f"device {device!r}: only cpu and cuda devices are supported")
+    return resolved
+
+
 @functools.lru_cache(maxsize=1)
 def cpu_supports_bfloat16() -> bool:
     """Whether this CPU has native bfloat16 arithmetic (an AMX or AVX512-BF16 flag in /proc/cpuinfo)."""
@@ -76,9 +98,9 @@ class LearnedUtility(Utility):
             raise L2SError(
                 f"utility learned: checkpoint {path} not found (train one with `l2s train` or pass checkpoint=...)")
         try:
-            self.device = torch.device(device)
-        except (RuntimeError, TypeError):
-            raise L2SError(f"utility learned: unknown torch device {device!r}") from None
+            self.device = check_device(device)
+        except L2SError as error:
+            raise L2SError(f"utility learned: {error}") from None
         try:
             self.inference_dtype = resolve_inference_dtype(inference_dtype, self.device)
         except L2SError as error:
