@@ -13,7 +13,6 @@ tmpfs file systems (root only; skipped otherwise). Prints one JSON object: the c
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import pickle
@@ -111,10 +110,9 @@ def colliding_manifest(folder: Path) -> None:
     from l2s_mj.scenes import read_scene
 
     scene = read_scene(scene_copy(folder))
-    part = scene.meta["parts"][0]
-    low, high = np.asarray(part["bounds_min"]), np.asarray(part["bounds_max"])
+    solid = np.argwhere(scene.occupied[:, :, 8:])[0] + [0, 0, 8]
     manifest = json.loads((scene.dir / "starts.json").read_text())
-    manifest["poses"][0][:3] = ((low + high) / 2).tolist()
+    manifest["poses"][0][:3] = scene.voxel_centres(solid).tolist()
     write(scene.dir / "starts.json", json.dumps(manifest))
 
 
@@ -130,6 +128,13 @@ def obj_boxes(path: Path, centres, size: float = 5.0) -> None:
             lines.append(f"f {a + offset} {b + offset} {c + offset}")
         offset += 8
     write(path, "\n".join(lines) + "\n")
+
+
+def sparse_scene(folder: Path) -> None:
+    """A 10 km square with a 20 m box every 1 km, imported at 4 m voxels (the grid budget's)."""
+    obj_boxes(folder / "sparse.obj", [(x, y) for x in range(0, 10_001, 1000) for y in range(0, 10_001, 1000)], 20.0)
+    run([sys.executable, "-m", "l2s_mj", "scenes", "import", "sparse.obj", "--name", "sparse", "--out", "s",
+         "--quiet", "--voxel-size", "4"], folder, 120)
 
 
 def triangle_soup(path: Path, triangles: int) -> None:
@@ -266,9 +271,7 @@ def cases() -> list[Case]:
                                       "--quiet"], user_bench_folder, expect=0, stderr_has="--workers"),
         Case("first explore of a sparse 10 km imported scene", ["explore", "--scene", "s", "--utility", "frontier",
                                                                 "--no-mesh", *TINY, "--out", "run"],
-             lambda f: (obj_boxes(f / "sparse.obj", [(0, 0), (9000, 9000)]),
-                        run([sys.executable, "-m", "l2s_mj", "scenes", "import", "sparse.obj", "--name", "sparse",
-                             "--out", "s", "--quiet"], f, 120)), expect=None),
+             sparse_scene, expect=None),
         # accepted without a word
         Case("starts show with a start inside a building", ["starts", "show", "--scene", "scene"], colliding_manifest,
              stderr_has="start 0"),
@@ -297,11 +300,18 @@ def cases() -> list[Case]:
         # disk full, read-only
         Case("datagen resuming on a full disk", [*datagen, "--scene", "default", "--out", "disk/data", "--episodes",
                                                  "3", "--samples", "100"],
-             lambda f: full_disk(f, with_dataset=True), ["disk/data"], root_only=True),
+             lambda f: full_disk(f, with_dataset=True), ["disk/data/shards"], root_only=True),
         Case("explore onto a full disk", [*explore, "--scene", "default", "--out", "disk/run"],
              full_disk, absent=["disk/run"], root_only=True),
         Case("explore onto a disk with no space at all", [*explore, "--scene", "default", "--out", "disk/new/run"],
              lambda f: full_disk(f, spare=0), absent=["disk/new"], root_only=True),
+        Case("datagen resuming with 64 KiB left", [*datagen, "--scene", "default", "--out", "disk/data", "--episodes",
+                                                   "3", "--samples", "100"],
+             lambda f: full_disk(f, with_dataset=True, spare=64 << 10), ["disk/data/shards"], root_only=True),
+        Case("explore with 64 KiB left", [*explore, "--scene", "default", "--out", "disk/run"],
+             lambda f: full_disk(f, spare=64 << 10), absent=["disk/run"], root_only=True),
+        Case("train onto a full disk", ["train", "--data", "data", "--out", "disk/m.pt", "--epochs", "1"],
+             lambda f: (dataset(f), full_disk(f, spare=16 << 10)), absent=["disk/m.pt"], root_only=True),
         Case("explore onto a read-only file system", [*explore, "--scene", "default", "--out", "ro/run"],
              read_only, absent=["ro/run"], root_only=True),
         Case("eval-model --json onto a full disk", ["eval-model", str(ROOT / "l2s_mj/data/checkpoints/learned.pt"), "--data",
@@ -322,10 +332,14 @@ def full_disk(folder: Path, with_dataset: bool = False, spare: int = 0) -> None:
     MOUNTS.append(disk)
     if with_dataset:
         shutil.copytree(DATASET, disk / "data")
-    with open(disk / "filler", "wb") as handle, contextlib.suppress(OSError):
+    fd = os.open(disk / "filler", os.O_WRONLY | os.O_CREAT)
+    try:
         while True:
-            handle.write(b"\0" * 4096)
-            handle.flush()
+            os.write(fd, b"\0" * 4096)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
     if spare:
         os.truncate(disk / "filler", max(0, os.path.getsize(disk / "filler") - spare))
 

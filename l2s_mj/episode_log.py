@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -245,6 +246,9 @@ def compare_blueprint(scene, prefixes: list[str]):
     )
 
 
+FLUSH_TIMEOUT_S = 20.0  # rerun waits forever for a file writer that died (a full disk); this long at most
+
+
 class Recording:
     """One ``.rrd`` file with a default blueprint; written to a temp file, moved into place on ``close()``."""
 
@@ -268,7 +272,13 @@ class Recording:
     def close(self) -> None:
         """Flush and move the recording into place."""
         try:
-            self.stream.flush()
+            try:
+                self.stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
+            except Exception as error:  # rerun's own error types; its file writer dies on a full disk
+                free = shutil.disk_usage(self._tmp.parent).free
+                raise L2SError(f"rerun log {self.path}: could not be written (rerun's {type(error).__name__} within "
+                               f"{FLUSH_TIMEOUT_S:g} s; {free:,} bytes free on its disk); free space or choose another "
+                               "--out, then run again") from None
             self.stream.disconnect()
             publish_file(self._tmp, self.path)
         except BaseException as error:

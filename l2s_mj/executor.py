@@ -35,9 +35,11 @@ def local_cores() -> int:
         return os.cpu_count() or 1
 
 
-def probe_ray_address(address: str, label: str) -> None:
+def probe_ray_address(address: str | None, label: str) -> None:
     """Refuse (L2SError, within ``RAY_CONNECT_TIMEOUT_S``) a ``HOST:PORT`` or ``ray://HOST:PORT``
-    where nothing listens; Ray itself would retry for minutes."""
+    where nothing listens; Ray itself would retry for minutes. Commands call it before any work."""
+    if not address or address == LOCAL_RAY:
+        return
     host, _, port = address.removeprefix("ray://").rpartition(":")
     if not host or not port.isdigit():
         return  # "auto" and other forms Ray resolves itself
@@ -104,8 +106,7 @@ class Executor:
 
         self._ray = ray
         if not ray.is_initialized():
-            if address != LOCAL_RAY:
-                probe_ray_address(address, self.label)
+            probe_ray_address(address, self.label)
             runtime_env = {"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **WORKER_ENV}}
             where = {"num_cpus": LOCAL_RAY_CPUS, "include_dashboard": False} if address == LOCAL_RAY else \
                 {"address": address}

@@ -152,11 +152,13 @@ class Draw:
 def check_min_surface(scene, min_surface: int) -> int:
     """``min_surface`` when one first view could observe that many surface voxels (at most one per
     ray of ``CRITERION_CAMERA``, and no more than the scene has); else an L2SError, before any draw."""
-    most = min(len(scene.surface_voxels), CRITERION_CAMERA.width * CRITERION_CAMERA.height)
+    rays = CRITERION_CAMERA.width * CRITERION_CAMERA.height
+    most = min(len(scene.surface_voxels), rays)
     if int(min_surface) != min_surface or not 1 <= min_surface <= most:
-        raise L2SError(f"start manifest: min surface must be an integer between 1 and {most} (scene {scene.name!r} "
-                       f"has {len(scene.surface_voxels)} surface voxels, a first view at most "
-                       f"{CRITERION_CAMERA.width * CRITERION_CAMERA.height} rays), got {min_surface}")
+        raise L2SError(f"start manifest of scene {scene.name!r}: a start's first view must observe {min_surface} "
+                       f"surface voxels, but the scene has {len(scene.surface_voxels):,} (at {scene.voxel_size:g} m) "
+                       f"and a view at most {rays:,} rays; make one with a --min-surface between 1 and {most} "
+                       "(`l2s starts make`), or use --starts uniform")
     return int(min_surface)
 
 

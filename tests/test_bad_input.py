@@ -75,6 +75,8 @@ def home(tmp_path, monkeypatch):
                   "number_dtype": {"inference_dtype": 16}}
     for name, values in {"tiny": {}, **bad_values}.items():
         (configs / f"{name}.toml").write_text(toml_text(dict(TINY_BENCH, **values)))
+    (configs / "binary.toml").write_bytes(bytes(range(256)) * 8)
+    (root / "user.rrd").mkdir()
     monkeypatch.chdir(root / "work")
     return root
 
@@ -145,7 +147,7 @@ CASES = [
      "datagen: --inference-dtype: inference dtype 'int8': unknown"),
     ("eval-model unknown inference dtype", ["eval-model", str(DEFAULT_CHECKPOINT), "--data", "{home}/data",
                                             "--inference-dtype", "half"], "inference dtype 'half': unknown"),
-    ("bench zero workers", ["bench", "--config", "{home}/configs/tiny.toml", "--workers", "0"], "--workers must be between"),
+    ("bench zero workers", ["bench", "--config", "{home}/configs/tiny.toml", "--workers", "0"], "--workers must be >= 1"),
     ("eval-model unwritable --json", ["eval-model", str(DEFAULT_CHECKPOINT), "--data", "{home}/data",
                                       "--json", "/proc/x/rows.json"], "--json /proc/x/rows.json"),
     ("eval-model --json is a folder", ["eval-model", str(DEFAULT_CHECKPOINT), "--data", "{home}/data",
@@ -162,6 +164,31 @@ CASES = [
     ("sensor check short pose", ["sensor", "check", "--pose", "1", "2"], "--pose takes X Y Z"),
     ("sensor check NaN pose", ["sensor", "check", "--pose", "1", "2", "nan"], "--pose value must be a finite number"),
     ("sensor check huge resolution", ["sensor", "check", "--resolution", "99999x10"], "--resolution width"),
+    ("explore learned on a missing GPU", [*EXPLORE, "--utility", "learned", "--device", "cuda:7", "--out", "{home}/new"],
+     "device 'cuda:7'"),
+    ("train on a missing GPU", ["train", "--data", "{home}/data", "--out", "{home}/new.pt", "--device", "cuda:7"],
+     "--device 'cuda:7'"),
+    ("scenes build negative seed", ["scenes", "build", "default", "--seed", "-1", "--out", "{home}/new"],
+     "--seed must be between 0"),
+    ("scenes build huge size", ["scenes", "build", "default", "--size", "1e9", "--out", "{home}/new"],
+     "more than the voxel budget"),
+    ("scenes build negative hull time limit", ["scenes", "build", "default", "--hull-time-limit", "-1", "--out",
+                                                "{home}/new"], "--hull-time-limit must be > 0"),
+    ("scenes build zero voxel size", ["scenes", "build", "default", "--voxel-size", "0", "--out", "{home}/new"],
+     "--voxel-size must be > 0"),
+    ("compare empty utility name", ["compare", "--scene", "default", "--utilities", "frontier,,random"],
+     "an empty name in 'frontier,,random'"),
+    ("compare --out a folder", ["compare", "--scene", "default", "--utilities", "frontier,random", "--out",
+                                "{home}/user.rrd"], "is a folder"),
+    ("starts make impossible min surface", ["starts", "make", "--scene", "default", "--min-surface", "100000000",
+                                            "--out", "{home}/new.json"], "min surface must be an integer between 1"),
+    ("starts make --out a folder", ["starts", "make", "--scene", "default", "--out", "{home}/user", "--force"],
+     "name the manifest file"),
+    ("bench --ray where nothing listens", ["bench", "--config", "{home}/configs/tiny.toml", "--out", "{home}/new",
+                                          "--ray", "127.0.0.1:9"], "nothing answers at the Ray address"),
+    ("datagen-cities given a bench config", ["datagen-cities", "--config", "{home}/configs/tiny.toml", "--out",
+                                             "{home}/new"], "no [cities] table"),
+    ("bench binary config", ["bench", "--config", "{home}/configs/binary.toml"], "not a text file"),
 ]
 
 

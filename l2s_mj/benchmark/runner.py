@@ -22,7 +22,7 @@ from l2s_mj.benchmark.config import (
 from l2s_mj.benchmark.heldout import HELDOUT_DIR
 from l2s_mj.benchmark.jobs import EPISODES_DIR, EpisodeJob, plan_jobs, utility_provenance
 from l2s_mj.errors import L2SError
-from l2s_mj.executor import Executor
+from l2s_mj.executor import Executor, probe_ray_address
 from l2s_mj.io import atomic_write_text, clean_stale_temps, output_dir
 from l2s_mj.sensor.noises import NOISE_FREE
 
@@ -165,6 +165,7 @@ def run_benchmark(
     """
     out_dir = Path(out_dir)
     config = resolved(config)
+    probe_ray_address(ray_address, "bench")
     with output_dir(out_dir, "bench", force=force, files=OUTPUT_FILES, folders=OUTPUT_FOLDERS) as claim:
         _claim_settings(config, out_dir)
         for name in OUTPUT_FOLDERS:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError, check_float, check_int
-from l2s_mj.executor import Executor
+from l2s_mj.executor import Executor, probe_ray_address
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import output_dir
 from l2s_mj.learning.cities import scene_identity
@@ -305,6 +305,7 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
     from l2s_mj.scenes import load_scene
 
     out = Path(out)
+    probe_ray_address(ray_address, "datagen")
     scene = load_scene(config.scene)
     map_config = map_configuration(scene.voxel_size, config.ray_bin_deg, config.ray_bin_statistic,
                                    config.forward_shift)

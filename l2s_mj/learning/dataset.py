@@ -12,10 +12,12 @@ manifest never recorded are left alone.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
 import re
+import shutil
 import sys
 import tempfile
 import warnings
@@ -63,6 +65,16 @@ def shard_name(scene: str, episode: int) -> str:
 SHARD_TEMP = re.compile(r"^\..+-\d{6}\.h5\..+\.tmp$")  # write_shard's temporary names
 
 
+SHARD_OVERHEAD_BYTES = 1 << 20  # HDF5's headers, B-trees and chunk index, with room to spare
+
+
+def shard_bytes_bound(samples: EpisodeSamples) -> int:
+    """An upper bound of a shard's size: its arrays uncompressed (inputs as float16) plus HDF5's overhead."""
+    count = len(samples)
+    return int(samples.inputs.size * 2 + count * (4 + 64 + 8 + 4) + samples.pose.size * 4 + samples.obs_surf.size * 4
+               + SHARD_OVERHEAD_BYTES)
+
+
 def write_shard(out_dir, samples: EpisodeSamples) -> dict:
     """Write ``samples`` to ``out_dir/shards/`` atomically; returns the shard's manifest entry."""
     import h5py
@@ -71,6 +83,11 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
     shard_dir.mkdir(parents=True, exist_ok=True)
     name = shard_name(samples.scene, samples.episode)
     count = len(samples)
+    needed = shard_bytes_bound(samples)
+    free = shutil.disk_usage(shard_dir).free
+    if free < needed:  # HDF5 on a full disk fails inside its C library (and may crash the process): refuse first
+        raise OSError(errno.ENOSPC, f"No space left on device ({free:,} bytes free, a shard needs up to {needed:,})",
+                      str(shard_dir / name))
     fd, tmp = tempfile.mkstemp(dir=shard_dir, prefix=f".{name}.", suffix=".tmp")
     os.close(fd)
     try:
@@ -97,9 +114,11 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
         os.chmod(tmp, 0o644)
         digest = file_digest(tmp)
         os.replace(tmp, shard_dir / name)
-    except BaseException:
+    except BaseException as error:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(error, RuntimeError) and "errno = 28" in str(error):  # HDF5's word for a full disk
+            raise OSError(errno.ENOSPC, "No space left on device", str(shard_dir / name)) from None
         raise
     return {
         "file": name,

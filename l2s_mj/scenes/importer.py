@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import sys
 import zlib
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import numpy as np
 from l2s_mj.errors import L2SError
 from l2s_mj.scenes.build import BuildOptions, SceneRecipe, build_recipe
 from l2s_mj.scenes.folders import check_target
-from l2s_mj.scenes.mesh import OBJ_DECIMALS, Part, Repair, repair_mesh
+from l2s_mj.scenes.mesh import OBJ_DECIMALS, Part, Repair, face_components, repair_mesh
 from l2s_mj.scenes.textures import FACADE_VARIANTS
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf", ".dae")
@@ -21,6 +22,12 @@ IMPORT_MARGIN = 5.0
 FAR_GAP = 200.0
 FAR_ORIGIN = 10_000.0
 MIN_HEIGHT = 0.05
+# Each separate piece of a part becomes at least one collision hull; many hulls make every episode slow.
+# Measured on the 2-core AMD EPYC (shared) with a 20,000-piece import: MuJoCo compiles its scene.xml in
+# 3.5 s (each process, at each scene load) and a depth frame renders in 0.13 s instead of 0.07 s.
+SLOW_HULLS = 10_000
+LOAD_S_PER_HULL = 1.8e-4
+RENDER_S_PER_HULL = 3e-6
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
@@ -186,6 +193,20 @@ def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None,
                         "crop": list(crop) if crop is not None else None}, repairs)
 
 
+def slow_scene_warning(name: str, parts: list[Part]) -> str | None:
+    """A warning when the parts' separate pieces will make ``SLOW_HULLS`` or more collision hulls:
+    the counts, the estimated costs and the options that help (None below that)."""
+    pieces = sum(int(face_components(p.faces, len(p.vertices)).max()) + 1 for p in parts if len(p.faces))
+    if pieces < SLOW_HULLS:
+        return None
+    triangles = sum(len(p.faces) for p in parts)
+    return (f"l2s scenes: warning: scene {name}: {triangles:,} triangles in {pieces:,} separate pieces make at least "
+            f"{pieces:,} collision hulls, so episodes will be slow: about {pieces * LOAD_S_PER_HULL:.0f} s to load "
+            f"the scene in each process and {pieces * RENDER_S_PER_HULL:.2f} s more per depth frame, several "
+            f"frames a step (2-core AMD EPYC); import a smaller area with --crop XMIN YMIN XMAX YMAX, or join "
+            f"the loose triangles into closed solids before importing")
+
+
 def import_scene(path, name: str, up: str = "z", scale: float = 1.0, crop=None, out_dir=None,
                  options: BuildOptions | None = None, cache_dir=None, force: bool = False, progress=None) -> Path:
     """Import a mesh file or folder into a scene folder (default scenes_mjcf/NAME). An existing
@@ -198,5 +219,8 @@ def import_scene(path, name: str, up: str = "z", scale: float = 1.0, crop=None, 
     out_dir = Path(out_dir) if out_dir is not None else SCENES_ROOT / name
     check_target(out_dir, name, "import", force, replace_same=False)
     recipe = import_recipe(path, name, up, scale, crop, progress)
+    warning = slow_scene_warning(name, recipe.parts)
+    if warning is not None:
+        print(warning, file=sys.stderr, flush=True)
     cache = cache_dir if cache_dir is not None else SCENES_ROOT / ".cache" / "hulls"
     return build_recipe(recipe, out_dir, options, cache, force=force, replace_same=False, progress=progress)
