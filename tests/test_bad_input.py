@@ -181,7 +181,7 @@ CASES = [
     ("compare --out a folder", ["compare", "--scene", "default", "--utilities", "frontier,random", "--out",
                                 "{home}/user.rrd"], "is a folder"),
     ("starts make impossible min surface", ["starts", "make", "--scene", "default", "--min-surface", "100000000",
-                                            "--out", "{home}/new.json"], "min surface must be an integer between 1"),
+                                            "--out", "{home}/new.json"], "a --min-surface between 1 and"),
     ("starts make --out a folder", ["starts", "make", "--scene", "default", "--out", "{home}/user", "--force"],
      "name the manifest file"),
     ("bench --ray where nothing listens", ["bench", "--config", "{home}/configs/tiny.toml", "--out", "{home}/new",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark config and write results/<name>/")
     parser.add_argument("--config", default="quick", help="config name in eval/configs/ or a TOML path")

@@ -156,7 +156,7 @@ def run_train_command(args) -> int:
                          **_given(args, lr="lr", batch_size="batch_size", weight_reg="weight_reg",
                                   max_epochs="epochs", patience="patience", seed="seed"))
     for path in (args.out, *train_output_paths(args.out).values()):
-        output_file(path, "train: --out" if path == args.out else f"train: --out's companion", "train", args.force)
+        output_file(path, "train: --out" if path == args.out else "train: --out's companion", "train", args.force)
     result = train(args.data, args.out, config, resume=not args.fresh, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(result.checkpoint), "epochs": result.epochs,
                       "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
