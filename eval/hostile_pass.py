@@ -2,8 +2,8 @@
 
 Each case runs ``python -m l2s_mj ...`` in a fresh folder with a time limit (``--timeout``, 60 s)
 and records its exit code, whether it printed a traceback, died of a signal (a segfault), hung
-(ran past the limit), changed or removed a file of the user's (the case's protected files, compared
-byte for byte) and the first line of its stderr. A case passes when its exit code is the one it
+(ran past the limit), changed or removed a file of the user's (every file under the case's protected
+paths, compared byte for byte) or left what it must not (a refused folder's ledger, say) and the first line of its stderr. A case passes when its exit code is the one it
 expects (2 for bad input: one error line) and none of those happened. The disk cases mount small
 tmpfs file systems (root only; skipped otherwise). Prints one JSON object: the cases and the totals.
 
@@ -38,7 +38,7 @@ class Case:
     name: str
     argv: list[str]
     setup: callable = None  # setup(folder) -> None: makes the user's files; folder is the working directory
-    protect: list[str] = field(default_factory=list)  # paths (relative) that must stay byte for byte the same
+    protect: list[str] = field(default_factory=list)  # paths (relative) whose files must all stay byte for byte
     absent: list[str] = field(default_factory=list)  # paths that must not exist afterwards
     expect: int = 2
     stderr_has: str | None = None  # a text the error line (or a warning) must hold
@@ -165,7 +165,7 @@ def prepare(cache: Path) -> None:
     TRACE, DATASET = cache / "run" / "trace.json", cache / "data"
     run([sys.executable, "-m", "l2s_mj", "explore", "--scene", "default", "--utility", "frontier", "--no-mesh",
          *TINY, "--out", str(cache / "run")], cache, 300)
-    run([sys.executable, "-m", "l2s_mj", "datagen", "--scene", "default", "--samples", "5", "--episodes", "1",
+    run([sys.executable, "-m", "l2s_mj", "datagen", "--scene", "default", "--samples", "40", "--episodes", "2",
          "--workers", "1", "--quiet", *TINY, "--out", str(DATASET)], cache, 300)
 
 
@@ -259,8 +259,8 @@ def cases() -> list[Case]:
         # bounded waits and work
         Case("bench --ray where nothing listens", ["bench", "--config", "tiny.toml", "--out", "out", "--ray", NOWHERE],
              user_bench_folder),
-        Case("datagen --ray where nothing listens", [*datagen, "--scene", "default", "--out", "data", "--ray",
-                                                     NOWHERE]),
+        Case("datagen --ray where nothing listens", [*datagen[:5], *datagen[7:], "--scene", "default", "--out", "data",
+                                                     "--ray", NOWHERE]),
         Case("starts make --min-surface 100000000", ["starts", "make", "--scene", "default", "--min-surface",
                                                      "100000000", "--out", "new.json"], absent=["new.json"]),
         Case("scenes build default --size 1e9", ["scenes", "build", "default", "--size", "1e9", "--out", "s"],
@@ -308,6 +308,9 @@ def cases() -> list[Case]:
         Case("datagen resuming with 64 KiB left", [*datagen, "--scene", "default", "--out", "disk/data", "--episodes",
                                                    "3", "--samples", "100"],
              lambda f: full_disk(f, with_dataset=True, spare=64 << 10), ["disk/data/shards"], root_only=True),
+        Case("datagen resumes once the full disk has room again", [*datagen, "--scene", "default", "--out",
+                                                                   "disk/data", "--episodes", "3", "--samples", "100"],
+             resume_after_full_disk, ["disk/data/shards"], expect=0, root_only=True),
         Case("explore with 64 KiB left", [*explore, "--scene", "default", "--out", "disk/run"],
              lambda f: full_disk(f, spare=64 << 10), absent=["disk/run"], root_only=True),
         Case("train onto a full disk", ["train", "--data", "data", "--out", "disk/m.pt", "--epochs", "1"],
@@ -342,6 +345,14 @@ def full_disk(folder: Path, with_dataset: bool = False, spare: int = 0) -> None:
         os.close(fd)
     if spare:
         os.truncate(disk / "filler", max(0, os.path.getsize(disk / "filler") - spare))
+
+
+def resume_after_full_disk(folder: Path) -> None:
+    """A datagen that stopped on a full disk, and the disk freed again."""
+    full_disk(folder, with_dataset=True, spare=64 << 10)
+    run([sys.executable, "-m", "l2s_mj", "datagen", "--scene", "default", "--samples", "100", "--episodes", "3",
+         "--workers", "1", "--quiet", *TINY, "--out", "disk/data"], folder, 120)
+    (folder / "disk" / "filler").unlink()
 
 
 def read_only(folder: Path) -> None:
@@ -380,7 +391,8 @@ def run_case(case: Case, timeout: float) -> dict:
             before = {path: tree_bytes(folder / path) for path in case.protect}
             outcome = run([sys.executable, "-m", "l2s_mj", *case.argv], folder, timeout)
             after = {path: tree_bytes(folder / path) for path in case.protect}
-            lost = [path for path in case.protect if after[path] != before[path]]
+            lost = [path for path in case.protect
+                    if any(after[path].get(name, "gone") != data for name, data in before[path].items())]
             lost += [path for path in case.absent if (folder / path).exists()]
         finally:
             while MOUNTS:

@@ -163,6 +163,15 @@ def owns_folder(path, command: str) -> bool:
 def _record(folder: Path, command: str, files: dict | None = None, folders=()) -> None:
     """Add ``files`` (name -> digest, None: being written) and ``folders`` to ``l2s COMMAND``'s
     entry of ``folder``'s ledger (under an flock of the folder: other processes may record too)."""
+    try:
+        _update_ledger(folder, command, files, folders)
+    except OSError as error:
+        if error.filename is None:
+            error.filename = str(folder / OUTPUT_MARK)
+        raise
+
+
+def _update_ledger(folder: Path, command: str, files: dict | None, folders) -> None:
     fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)

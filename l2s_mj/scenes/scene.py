@@ -106,7 +106,7 @@ def _read_meta(directory: Path) -> dict:
     except UnicodeDecodeError:
         raise _broken(directory, "scene.json is not text (damaged)") from None
     except json.JSONDecodeError as error:
-        raise _broken(directory, f"scene.json is truncated or not JSON ({error.msg} at line {error.lineno})") from None
+        raise _broken(directory, f"scene.json is truncated or not JSON ({error.msg}, line {error.lineno})") from None
     if not isinstance(meta, dict) or any(key not in meta for key in META_KEYS):
         missing = [key for key in META_KEYS if not isinstance(meta, dict) or key not in meta]
         raise _broken(directory, f"scene.json is not an l2s scene description (no {', '.join(missing)})")
