@@ -487,7 +487,7 @@ def output_dir(path, command: str, force: bool = False, files=(), folders=(), fo
         raise L2SError(f"output folder {_shown_path(path)}: unusable ({_os_reason(error)})") from None
     claim = OutputDir(path, command, created, fresh)
     key = _real(path)
-    temps = [name for name in files if is_own_output(path, command)]
+    temps = [OUTPUT_MARK, *files] if is_own_output(path, command) else []  # of its earlier runs only
     try:
         claim.lock()
         clean_stale_temps(path, temps)
