@@ -171,7 +171,7 @@ CASES = [
     ("scenes build negative seed", ["scenes", "build", "default", "--seed", "-1", "--out", "{home}/new"],
      "--seed must be between 0"),
     ("scenes build huge size", ["scenes", "build", "default", "--size", "1e9", "--out", "{home}/new"],
-     "more than the voxel budget"),
+     "exceeds the voxel budget"),
     ("scenes build negative hull time limit", ["scenes", "build", "default", "--hull-time-limit", "-1", "--out",
                                                 "{home}/new"], "--hull-time-limit must be > 0"),
     ("scenes build zero voxel size", ["scenes", "build", "default", "--voxel-size", "0", "--out", "{home}/new"],

@@ -78,7 +78,7 @@ def test_bad_dataset_folders(tmp_path):
     with pytest.raises(L2SError, match="shard train_city-000001.h5 is 200 bytes .*truncated"):
         ShardedDataset(tmp_path / "a")
     shard.write_bytes(whole[:-1] + bytes([whole[-1] ^ 1]))
-    with pytest.raises(L2SError, match="SHA-256 differs"):
+    with pytest.raises(L2SError, match="changed after it was written"):
         ShardedDataset(tmp_path / "a")
     shard.unlink()
     with pytest.raises(L2SError, match="train_city-000001.h5 is missing"):

@@ -114,7 +114,7 @@ def test_options_are_checked_before_any_work():
     with pytest.raises(L2SError, match="--seed must be between 0"):
         scene_recipe("default", seed=-1)
     started = time.perf_counter()
-    with pytest.raises(L2SError, match="more than the voxel budget"):
+    with pytest.raises(L2SError, match="exceeds the voxel budget"):
         build_scene("default", "/nonexistent/never", size=1e9)
     assert time.perf_counter() - started < 5
     with pytest.raises(L2SError, match="device 'cuda:7'"):

@@ -85,8 +85,8 @@ class BuildOptions:
         columns = (side_m / self.voxel_size) ** 2
         if columns > self.voxel_budget:
             raise L2SError(f"scene {name}: a {side_m:g} m square needs at least {_count(columns)} voxels at "
-                           f"{self.voxel_size:g} m, more than the voxel budget {self.voxel_budget:,}; lower --size "
-                           "(or raise --voxel-size or --voxel-budget)")
+                           f"{self.voxel_size:g} m, which exceeds the voxel budget {self.voxel_budget:,}; lower "
+                           "--size (or raise --voxel-size or --voxel-budget)")
 
 
 def npz_bytes(arrays: dict) -> bytes:
