@@ -417,10 +417,15 @@ def run_case(case: Case, timeout: float) -> dict:
         problems.append(f"{len(errors)} error lines")
     if case.stderr_has and case.stderr_has not in stderr:
         problems.append(f"stderr lacks {case.stderr_has!r}")
-    return {"case": case.name, "command": "l2s " + " ".join(case.argv), "exit": outcome["code"],
+    return {"case": case.name, "command": repo_relative("l2s " + " ".join(case.argv)), "exit": outcome["code"],
             "seconds": outcome["seconds"], "traceback": traceback, "segfault": crashed and not outcome["hung"],
-            "hang": outcome["hung"], "data_loss": bool(lost), "first_stderr": first[:300],
+            "hang": outcome["hung"], "data_loss": bool(lost), "first_stderr": repo_relative(first[:300]),
             "ok": not problems, "problems": problems}
+
+
+def repo_relative(text: str) -> str:
+    """``text`` with this checkout's absolute path made relative (the record names no machine path)."""
+    return text.replace(str(ROOT) + os.sep, "")
 
 
 def main() -> int:
