@@ -1,24 +1,11 @@
-"""dm_control-suite-style exploration tasks: a registry and ``load(scene, ...)``.
+"""A source checkout's short name for ``l2s_mj_tasks`` (the installed package): ``import tasks`` and
+``tasks.explore`` are those very modules, not copies. Not part of the wheel."""
 
-    env = tasks.load("default", noise="none", steps=200, seed=0)   # dm_control.rl.control.Environment
-"""
+import sys
 
-from __future__ import annotations
+import l2s_mj_tasks
+from l2s_mj_tasks import TASKS, explore, load
 
-from l2s_mj.errors import L2SError
+sys.modules[f"{__name__}.explore"] = explore
 
-TASKS = {
-    "explore": "tasks.explore:make",
-}
-
-
-def load(scene: str, task: str = "explore", **kwargs):
-    """Build task ``task`` on ``scene``; kwargs go to the task's ``make`` (noise, steps, seed, utility,
-    camera, ...; each one left out keeps the task's default)."""
-    import importlib
-
-    if task not in TASKS:
-        raise L2SError(f"task: unknown name {task!r} (known: {', '.join(TASKS)})")
-    module_name, function = TASKS[task].split(":")
-    make = getattr(importlib.import_module(module_name), function)
-    return make(scene, **kwargs)
+__all__ = ["TASKS", "explore", "l2s_mj_tasks", "load"]

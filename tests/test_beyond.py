@@ -17,7 +17,7 @@ from l2s_mj.geometry import CameraSpec, Rays
 from l2s_mj.mapping import Grid, VoxelMap
 from l2s_mj.mapping.kernels import FREE, OCCUPIED
 from l2s_mj.planning import PathFinder, PoseLattice, make_planner, map_rays, planner_class, sample_path
-from tasks.explore import greedy_action
+from l2s_mj_tasks.explore import greedy_action
 
 CAMERA = CameraSpec(80, 60)
 

@@ -179,7 +179,7 @@ def test_tasks_load_runs_a_plugin_like_the_episode_loop(plugin_module):
     import tasks
     from l2s_mj.episode import EpisodeConfig, run_episode
     from l2s_mj.geometry import CameraSpec
-    from tasks.explore import greedy_action
+    from l2s_mj_tasks.explore import greedy_action
 
     camera = CameraSpec(64, 48)
     env = tasks.load("default", utility="bad_plugins:Good", steps=2, seed=2, camera=camera, rerun_mesh=False)

@@ -11,7 +11,7 @@ import tasks
 from l2s_mj.episode import EpisodeConfig, run_episode
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec
-from tasks.explore import greedy_action
+from l2s_mj_tasks.explore import greedy_action
 
 CAMERA = CameraSpec(64, 48)
 STEPS = 3
@@ -73,3 +73,11 @@ def test_greedy_agent_reproduces_the_explore_curve():
 def test_unknown_task_is_an_error():
     with pytest.raises(L2SError, match="unknown"):
         tasks.load("default", task="fly")
+
+
+def test_the_checkouts_tasks_folder_names_the_installed_package():
+    import tasks.explore
+
+    import l2s_mj_tasks
+
+    assert tasks.load is l2s_mj_tasks.load and tasks.explore is l2s_mj_tasks.explore

@@ -1,4 +1,4 @@
-"""Benchmark configs: TOML files, by name from ``eval/configs/`` or by path."""
+"""Benchmark configs: TOML files, by name from the package's ``l2s_mj/benchmark/configs/`` or by path."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from l2s_mj.starts import DEFAULT_START_POLICY, START_POLICIES
 from l2s_mj.utilities.learned import AUTO, resolve_inference_dtype
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"  # package data: the named configs
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,35 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 
-SCENES_ROOT = Path(__file__).resolve().parents[2] / "scenes_mjcf"
+HOME_VARIABLE = "L2S_MJ_HOME"  # the data folder (scenes in its scenes/), for installed use
+CHECKOUT_SCENES = Path(__file__).resolve().parents[2] / "scenes_mjcf"  # a source checkout's scene folder
+PACKAGED_CATALOGUE = Path(__file__).resolve().parents[1] / "data" / "catalogue"  # the wheel's copy of its files
+CATALOGUE_FILES = ("README.md", "recipe.json", "starts.json")  # committed per catalogue scene (scenes_mjcf/NAME/)
+
+
+def data_home() -> Path:
+    """Where built scenes live outside a checkout: ``$L2S_MJ_HOME``, else the per-user data folder
+    (``$XDG_DATA_HOME/l2s-mj``, default ``~/.local/share/l2s-mj``)."""
+    if os.environ.get(HOME_VARIABLE):
+        return Path(os.environ[HOME_VARIABLE]).expanduser()
+    return Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share") / "l2s-mj"
+
+
+def scenes_root() -> Path:
+    """The folder of named scenes: ``$L2S_MJ_HOME/scenes`` when set, else a source checkout's
+    ``scenes_mjcf/``, else the per-user data folder's ``scenes/``."""
+    if not os.environ.get(HOME_VARIABLE) and (CHECKOUT_SCENES / "README.md").is_file():
+        return CHECKOUT_SCENES
+    return data_home() / "scenes"
+
+
+def catalogue_source() -> Path:
+    """The committed files of the catalogue scenes (``CATALOGUE_FILES`` in NAME/): the checkout's
+    ``scenes_mjcf/``, or the copy an installed wheel carries."""
+    return PACKAGED_CATALOGUE if PACKAGED_CATALOGUE.is_dir() else CHECKOUT_SCENES
+
+
+SCENES_ROOT = scenes_root()
 # The catalogue. Each procedural name is its generator function: cities in ``procedural``,
 # natural terrain in ``terrain``.
 CITY_NAMES = ("default", "paris_small", "washington2", "washington1", "paris", "sanfrancisco", "neighborhood")
@@ -212,13 +240,36 @@ def scene_directory(name_or_dir) -> Path:
     """The folder of a scene named as ``resolve_scene`` reads it; a catalogue scene is built (or
     rebuilt, when an older builder made it) there first, one process at a time."""
     kind, directory = resolve_scene(name_or_dir)
-    if kind == "catalogue" and not _is_current(directory):
+    if kind == "catalogue" and not (_is_current(directory) and not _missing_committed(directory)):
         from l2s_mj.scenes.folders import folder_lock
 
         with folder_lock(directory, wait=True):
+            _copy_committed(directory)
             if not _is_current(directory):
                 build_scene(directory.name, directory)
     return directory
+
+
+def _missing_committed(directory: Path) -> list[Path]:
+    """The committed files (``CATALOGUE_FILES``: start manifest, recipe, README) of a catalogue
+    scene that its folder outside the checkout lacks."""
+    source = catalogue_source() / directory.name
+    if source.resolve() == directory.resolve():
+        return []
+    return [source / name for name in CATALOGUE_FILES if (source / name).is_file() and not (directory / name).is_file()]
+
+
+def _copy_committed(directory: Path) -> None:
+    """Give a catalogue scene folder outside the checkout the committed files it lacks (before the
+    build, which keeps the start manifest), so that every copy starts from the same poses."""
+    from l2s_mj.io import atomic_write_bytes
+
+    for source in _missing_committed(directory):
+        try:
+            atomic_write_bytes(directory / source.name, source.read_bytes())
+        except OSError as error:
+            raise L2SError(f"scene {directory.name}: cannot write {source.name} into {directory} "
+                           f"({error.strerror})") from None
 
 
 def _stored_generator(directory: Path) -> str | None:

@@ -1,0 +1,28 @@
+"""dm_control-suite-style exploration tasks: a registry and ``load(scene, ...)``.
+
+    import l2s_mj_tasks as tasks   # in a source checkout also ``import tasks`` (the folder tasks/)
+    env = tasks.load("default", noise="none", steps=200, seed=0)   # dm_control.rl.control.Environment
+
+Installed as ``l2s_mj_tasks`` so that the distribution claims no generic top-level name.
+"""
+
+from __future__ import annotations
+
+from l2s_mj.errors import L2SError
+
+TASKS = {
+    "explore": "l2s_mj_tasks.explore:make",
+}
+
+
+def load(scene: str, task: str = "explore", **kwargs):
+    """Build task ``task`` on ``scene``; kwargs go to the task's ``make`` (noise, steps, seed, utility,
+    camera, ...; each one left out keeps the task's default)."""
+    import importlib
+
+    if task not in TASKS:
+        raise L2SError(f"task: unknown name {task!r} (known: {', '.join(TASKS)})")
+    module_name, function = TASKS[task].split(":")
+    make = getattr(importlib.import_module(module_name), function)
+    return make(scene, **kwargs)
+
