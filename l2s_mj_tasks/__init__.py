@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from l2s_mj.errors import L2SError
 
+GYM_ID = "l2s_mj/Explore-v0"  # the Gymnasium id of the explore task (l2s_mj_tasks.gym)
 TASKS = {
     "explore": "l2s_mj_tasks.explore:make",
 }
@@ -26,3 +27,17 @@ def load(scene: str, task: str = "explore", **kwargs):
     make = getattr(importlib.import_module(module_name), function)
     return make(scene, **kwargs)
 
+
+def _register_gymnasium() -> None:
+    """Register ``GYM_ID`` (``l2s_mj_tasks.gym``) with Gymnasium when it is installed."""
+    import importlib.util
+
+    if importlib.util.find_spec("gymnasium") is None:
+        return
+    from gymnasium.envs.registration import register, registry
+
+    if GYM_ID not in registry:
+        register(id=GYM_ID, entry_point="l2s_mj_tasks.gym:ExploreEnv")
+
+
+_register_gymnasium()
