@@ -11,10 +11,10 @@ afterwards unless --keep.
 
 Sources: the sionna-rt 2.2.0 wheel's OpenStreetMap scenes (installed with the project; the
 ground mesh is left out, the importer lays its own ground plane) and, with --pybullet-data, two
-meshes of the pybullet 3.2.7 wheel (`pip download --no-deps pybullet==3.2.7 -d /tmp/pb`, then
-`unzip /tmp/pb/pybullet-3.2.7-*.whl 'pybullet_data/samurai*' 'pybullet_data/roboschool/models_outdoor/stadium/*' -d /tmp/pb`).
+meshes of the pybullet 3.2.7 wheel (`pip download --no-deps pybullet==3.2.7 -d pb`, then
+`unzip pb/pybullet-3.2.7-*.whl 'pybullet_data/samurai*' 'pybullet_data/roboschool/models_outdoor/stadium/*' -d pb`).
 
-Usage: python eval/bench_import.py [--pybullet-data /tmp/pb/pybullet_data] [--steps 60] [--keep];
+Usage: python eval/bench_import.py [--pybullet-data pb/pybullet_data] [--steps 60] [--keep];
 prints one JSON object (committed as eval/results/bench_import.json).
 """
 

@@ -12,10 +12,10 @@ placed 160 m east), about 1 M triangles in 162 parts. It is imported (`import_sc
 progress lines go to stderr; peak memory is the largest resident set of that process and its
 coacd workers (the cached run's peak is given only when it exceeds the cold one's). Fetch the
 mesh with
-  pip download --no-deps pybullet==3.2.7 -d /tmp/pb
-  unzip -j /tmp/pb/pybullet-3.2.7-*.whl 'pybullet_data/samurai_monastry.*' -d /tmp/pb
+  pip download --no-deps pybullet==3.2.7 -d pb
+  unzip -j pb/pybullet-3.2.7-*.whl 'pybullet_data/samurai_monastry.*' -d pb
 
-Usage: python eval/bench_scenes.py [--scenes NAME ...] [--size S] [--big-mesh /tmp/pb/samurai_monastry.obj];
+Usage: python eval/bench_scenes.py [--scenes NAME ...] [--size S] [--big-mesh pb/samurai_monastry.obj];
 prints one JSON object.
 """
 

@@ -244,6 +244,12 @@ def _create_folder(path: Path) -> list[Path]:
     return list(reversed(missing))
 
 
+def relative_path(path) -> str:
+    """``path`` as written into a file others read (READMEs, regenerating commands): relative to
+    the working directory, so that no machine's absolute path is recorded."""
+    return os.path.relpath(path) if os.path.isabs(path) else str(path)
+
+
 def _shown_path(path: Path) -> str:
     text = str(path)
     return text if len(text) <= 120 else f"{text[:60]}...{text[-40:]}"

@@ -1,6 +1,7 @@
 """Sharded dataset storage, the split by episode, training and evaluation on synthetic samples."""
 
 import json
+import os
 import warnings
 
 import numpy as np
@@ -109,7 +110,9 @@ def test_resumed_training_equals_an_uninterrupted_run(tmp_path):
     assert torch.equal(torch.load(tmp_path / "whole" / "model.last.pt", weights_only=False)["torch_rng"],
                        torch.load(tmp_path / "parts" / "model.last.pt", weights_only=False)["torch_rng"])
     readme = (tmp_path / "parts" / "model.README.md").read_text()
-    assert f"l2s train --data {tmp_path / 'data'} --out {tmp_path / 'parts' / 'model.pt'} --epochs 3" in readme
+    data, out = (os.path.relpath(path) for path in (tmp_path / "data", tmp_path / "parts" / "model.pt"))
+    assert f"l2s train --data {data} --out {out} --epochs 3" in readme  # relative: no machine's path in a README
+    assert f" {tmp_path}" not in readme
     assert "Epochs run: 3" in readme and "no generator recorded" in readme
 
 

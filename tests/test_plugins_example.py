@@ -52,7 +52,7 @@ def test_the_example_resolves_through_its_entry_point(installed_example):
     assert resolved.plugin and resolved.cls.__module__ == "my_utility.utility"
     record = provenance(resolved)
     assert (record["distribution"], record["version"]) == ("l2s-my-utility", "0.1.0")
-    assert record["module_file"].startswith(str(installed_example))
+    assert record["module_file"] == "my_utility/utility.py"  # relative to its distribution: no machine path
     tiny_map = VoxelMap(Grid((0.0, 0.0, 0.0), (20, 20, 8), 0.4))
     poses = np.array([[4.0, 4.0, 1.6, 0.0, 0.0, 0.0], [4.0, 4.0, 1.6, 90.0, 0.0, 0.0]])
     by_name = make_utility("unknown_ahead", camera_spec=CameraSpec(80, 60))

@@ -26,6 +26,7 @@ import numpy as np
 
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.geometry import CameraSpec
+from l2s_mj.io import relative_path
 
 EVALUATION_SCENES = ("osm_munich", "osm_sanfrancisco", "washington1", "paris", "neighborhood")
 TRAINING_STYLES = ("washington2", "washington1", "paris", "sanfrancisco", "neighborhood")  # default and
@@ -182,7 +183,7 @@ def cities_command(run: Path) -> str:
     settings = json.loads((Path(run) / CITIES_FILE).read_text())["config"]
     lines = ["cat > cities.toml <<'EOF'", "[cities]"]
     lines += [f"{key} = {json.dumps(value)}" for key, value in settings.items()]
-    return "\n".join(lines + ["EOF", f"l2s datagen-cities --config cities.toml --out {run}"])
+    return "\n".join(lines + ["EOF", f"l2s datagen-cities --config cities.toml --out {relative_path(run)}"])
 
 
 def build_city(city: dict, size: float, scenes_dir: Path) -> Path:

@@ -26,7 +26,7 @@ import numpy as np
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.executor import Executor
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.io import output_dir
+from l2s_mj.io import output_dir, relative_path
 from l2s_mj.learning.cities import scene_identity
 from l2s_mj.learning.dataset import MANIFEST, DatasetManifest, EpisodeSamples, shard_name, write_shard
 
@@ -170,7 +170,7 @@ def datagen_command(manifest: DatasetManifest) -> str:
     if "checkpoint_sha256" in generator:
         parts += ["--checkpoint", f"CHECKPOINT_WITH_SHA256_{generator['checkpoint_sha256'][:16]}",
                   "--inference-dtype", str(generator.get("inference_dtype", "float32"))]
-    return " ".join(parts + ["--out", str(manifest.root)])
+    return " ".join(parts + ["--out", relative_path(manifest.root)])
 
 
 def episode_seed(base_seed: int, episode: int) -> int:

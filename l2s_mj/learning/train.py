@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from l2s_mj.errors import L2SError
-from l2s_mj.io import atomic_write_bytes, atomic_write_text
+from l2s_mj.io import atomic_write_bytes, atomic_write_text, relative_path
 from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_datasets, cities_command, cities_run
 from l2s_mj.learning.dataset import ShardedDataset, episode_key
 from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, load_tagged, save_checkpoint
@@ -196,13 +196,13 @@ def train(data_dirs, out, config: TrainConfig = TrainConfig(), resume: bool = Tr
 
 def train_command(data_dirs, out, config: TrainConfig) -> str:
     """The ``l2s train`` command of ``config`` (the network flags are the CLI's: blocks, units, features)."""
-    parts = ["l2s train", "--data", *map(str, data_dirs), "--out", str(out), "--epochs", str(config.max_epochs),
+    parts = ["l2s train", "--data", *map(relative_path, data_dirs), "--out", relative_path(out), "--epochs", str(config.max_epochs),
              "--patience", str(config.patience), "--lr", f"{config.lr:g}", "--batch-size", str(config.batch_size),
              "--weight-reg", f"{config.weight_reg:g}", "--seed", str(config.seed), "--device", config.device,
              "--threads", str(torch.get_num_threads()), "--blocks", str(config.net.blocks), "--units",
              str(config.net.units), "--features", str(config.net.features)]
     parts += ["--bf16"] if config.bfloat16 else []
-    parts += ["--init", str(config.init_checkpoint)] if config.init_checkpoint else []
+    parts += ["--init", relative_path(config.init_checkpoint)] if config.init_checkpoint else []
     parts += ["--allow-evaluation-scenes"] if config.allow_evaluation_scenes else []
     return " ".join(parts)
 
@@ -234,10 +234,10 @@ def checkpoint_readme(out: Path, dataset: ShardedDataset, config: TrainConfig, h
              f"- Epochs run: {len(history)}, {sum(row['seconds'] for row in history) / 60:.1f} minutes of training",
              f"- Hardware: {hardware()}", f"- Code: {code_version()}",
              f"- Data: {len(dataset)} samples in {len(dataset.shards)} episodes from {len(dataset.manifests)} "
-             "folder(s), split by episode per folder", "",
+             "folder(s), split by episode per folder (paths relative to the folder training ran in)", "",
              "## Data", "", "| folder | scene | episodes | samples | content hash |", "| --- | --- | --- | --- | --- |"]
     for manifest in dataset.manifests:
-        lines.append(f"| {manifest.root} | {manifest.generator.get('scene', '?')} | {len(manifest.shards)} | "
+        lines.append(f"| {relative_path(manifest.root)} | {manifest.generator.get('scene', '?')} | {len(manifest.shards)} | "
                      f"{manifest.samples} | {manifest.content_hash()[:16]} |")
     lines += ["", "## Regenerate it", "",
               "Datagen is deterministic per seed for any number of workers (the shard hashes in each "
@@ -249,7 +249,8 @@ def checkpoint_readme(out: Path, dataset: ShardedDataset, config: TrainConfig, h
         if run is not None:
             runs += [] if run in runs else [run]
             continue
-        lines.append(datagen_command(manifest) if manifest.generator else f"# {manifest.root}: no generator recorded")
+        lines.append(datagen_command(manifest) if manifest.generator
+                     else f"# {relative_path(manifest.root)}: no generator recorded")
     lines += [cities_command(run) for run in runs]
     lines += [train_command([m.root for m in dataset.manifests], out, config), "```", ""]
     return "\n".join(lines)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError
+from l2s_mj.io import relative_path
 from l2s_mj.scenes.build import BuildOptions, SceneRecipe, build_recipe
 from l2s_mj.scenes.folders import check_target
 from l2s_mj.scenes.mesh import OBJ_DECIMALS, Part, Repair, repair_mesh
@@ -173,7 +174,7 @@ def import_recipe(path, name: str, up: str = "z", scale: float = 1.0, crop=None,
                        f"Imported from `{path.name}` with `l2s scenes import` (up {up}, scale {scale:g}).",
                        "That of the imported file (supplied by the user).",
                        f"Scene imported from {path.name}: {len(parts)} part(s).",
-                       {"generator": "import", "source_path": str(path), "up": up, "scale": scale,
+                       {"generator": "import", "source_path": relative_path(path), "up": up, "scale": scale,
                         "crop": list(crop) if crop is not None else None}, repairs)
 
 

@@ -71,7 +71,8 @@ def _file_sha256(path: str, mtime_ns: int) -> str:
 
 def provenance(resolved: ResolvedUtility) -> dict:
     """Where the utility's code comes from: distribution name and version (None for a module that
-    no installed distribution provides), module, module file and the file's SHA-256."""
+    no installed distribution provides), module, module file (relative to the folder its top-level
+    package lies in, as a distribution lists its files: no machine's path) and the file's SHA-256."""
     path = Path(inspect.getfile(resolved.cls)).resolve()
     if resolved.entry_point is not None:
         distribution, version = entry_point_distribution(resolved.entry_point)
@@ -85,9 +86,15 @@ def provenance(resolved: ResolvedUtility) -> dict:
         "class": f"{resolved.cls.__module__}:{resolved.cls.__qualname__}",
         "distribution": distribution,
         "version": version,
-        "module_file": str(path),
+        "module_file": module_file(resolved.cls.__module__, path),
         "module_sha256": _file_sha256(str(path), path.stat().st_mtime_ns),
     }
+
+
+def module_file(module: str, path: Path) -> str:
+    """``path`` of ``module`` relative to the folder its top-level package lies in (``pkg/mod.py``)."""
+    depth = module.count(".") + (path.stem == "__init__")
+    return path.relative_to(path.parents[depth]).as_posix() if depth < len(path.parents) else path.name
 
 
 class PluginUtility:
