@@ -13,11 +13,21 @@ from collections import defaultdict
 import numpy as np
 
 from l2s_mj.benchmark.config import DEFAULT_VARIANT
-from l2s_mj.benchmark.statistics import bootstrap_ci, mean_cell, paired_difference, ratio_of_sums
+from l2s_mj.benchmark.statistics import (
+    bootstrap_ci,
+    mean_cell,
+    paired_difference,
+    performance_profile,
+    pooled_iqm,
+    probability_of_improvement,
+    ratio_of_sums,
+    stratified_bootstrap_ci,
+)
 from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.utilities.registry import LEARNED, ORACLE, RANDOM
 
 PHASES = ("render", "integrate", "score", "select")
+PROFILE_POINTS = 101  # thresholds of the performance profile, from 0 to the highest score
 NOT_BASELINES = (ORACLE, LEARNED, RANDOM)
 COVERAGE_MILESTONES = (0.5, 0.8)
 
@@ -126,6 +136,77 @@ def paired_table(results: list[dict], efficiency: dict) -> dict:
                 "coverage_auc": paired_difference(auc[utility], auc[best]),
             }
     return table
+
+
+def against_each(results: list[dict], utility: str) -> dict:
+    """``utility`` minus each other utility over the starts both ran (with an oracle episode to
+    normalise by): ``scenes`` {scene: {other: cells}} and ``pooled`` {other: cells} over every
+    scene's starts, each with per-start normalised efficiency and coverage AUC (paired intervals)."""
+    scenes, pooled = {}, defaultdict(lambda: defaultdict(list))
+    for scene, row in sorted(_clean_by_start(results).items()):
+        oracle = row.get(ORACLE, {})
+        if utility not in row:
+            continue
+        scenes[scene] = {}
+        for other in sorted(u for u in row if u != utility):
+            starts = sorted(s for s in row[utility] if s in row[other] and s in oracle and oracle[s]["efficiency"] > 0)
+            if not starts:
+                continue
+            pairs = {}
+            for u in (utility, other):
+                pairs[("per_start_normalised", u)] = [row[u][s]["efficiency"] / oracle[s]["efficiency"] for s in starts]
+                pairs[("coverage_auc", u)] = [coverage(row[u][s]).mean() for s in starts]
+            for (metric, u), values in pairs.items():
+                pooled[other][(metric, u)] += values
+            scenes[scene][other] = {metric: paired_difference(pairs[(metric, utility)], pairs[(metric, other)])
+                                    for metric in ("per_start_normalised", "coverage_auc")}
+    return {"scenes": scenes, "pooled": {other: {metric: paired_difference(values[(metric, utility)], values[(metric, other)])
+                                                 for metric in ("per_start_normalised", "coverage_auc")}
+                                         for other, values in sorted(pooled.items())}}
+
+
+def normalised_auc_scores(results: list[dict]) -> dict:
+    """{utility: {scene: [per start]}}: coverage AUC over the oracle's coverage AUC on the same start."""
+    scores = defaultdict(dict)
+    for scene, row in sorted(_clean_by_start(results).items()):
+        oracle = {start: coverage(result).mean() for start, result in row.get(ORACLE, {}).items()}
+        for utility, runs in sorted(row.items()):
+            values = [coverage(runs[s]).mean() / oracle[s] for s in sorted(runs) if oracle.get(s, 0.0) > 0]
+            if values:
+                scores[utility][scene] = values
+    return dict(scores)
+
+
+def across_scenes(results: list[dict]) -> dict:
+    """One line per utility over every scene of a run (Agarwal et al., NeurIPS 2021): the
+    interquartile mean of the per-start oracle-normalised coverage AUC with a stratified bootstrap
+    interval (the scenes are the strata), the probability of improvement over the best hand-crafted
+    utility (highest IQM) over the scenes both ran, and the performance profile (share of starts,
+    scenes weighted alike, whose score exceeds each threshold)."""
+    scores = normalised_auc_scores(results)
+    if not scores:
+        return {}
+    cells = {}
+    for utility, by_scene in scores.items():
+        strata = list(by_scene.values())
+        cells[utility] = {"iqm": float(pooled_iqm(strata)), "iqm_ci95": stratified_bootstrap_ci(pooled_iqm, strata),
+                          "scenes": len(strata), "starts": sum(map(len, strata))}
+    baselines = [u for u in cells if u not in NOT_BASELINES]
+    best = max(baselines, key=lambda u: cells[u]["iqm"]) if baselines else None
+    for utility, cell in cells.items():
+        common = [scene for scene in scores[utility] if best is not None and scene in scores[best]]
+        if utility == best or not common:
+            continue
+        mine, theirs = [scores[utility][s] for s in common], [scores[best][s] for s in common]
+        cell["improvement_over_best"] = {"probability": float(probability_of_improvement(mine, theirs)),
+                                         "ci95": stratified_bootstrap_ci(probability_of_improvement, mine, theirs),
+                                         "scenes": len(common)}
+    top = max(max(max(values) for values in by_scene.values()) for by_scene in scores.values())
+    thresholds = np.linspace(0.0, max(top, 1.0), PROFILE_POINTS)
+    profile = {utility: performance_profile(list(by_scene.values()), thresholds).tolist()
+               for utility, by_scene in scores.items()}
+    return {"score": "per-start coverage AUC / the oracle's on the same start", "best_baseline": best,
+            "utilities": cells, "profile": {"thresholds": thresholds.tolist(), "share_above": profile}}
 
 
 def oracle_check(results: list[dict]) -> dict:

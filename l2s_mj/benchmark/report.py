@@ -10,6 +10,7 @@ from pathlib import Path
 
 from l2s_mj.benchmark import aggregate
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
+from l2s_mj.benchmark.reuse import key_inputs
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
 from l2s_mj.utilities.learned import BFLOAT16, DEFAULT_CHECKPOINT, FLOAT32, resolve_inference_dtype
 from l2s_mj.utilities.registry import LEARNED, ORACLE
@@ -117,6 +118,8 @@ def render_report(results: dict) -> str:
         lines.append(f"| {utility} | " + " | ".join(cells) + " |")
     lines += _coverage_section(results, utilities)
     lines += _paired_section(results)
+    lines += _against_section(results)
+    lines += _across_section(results)
     lines += _oracle_section(results)
     lines += ["", "## Table 3: time per step (s), this machine, same run", "",
               "| utility | step [95 % CI] | render | integrate | score | select | episodes | paper |", "| --- " * 8 + "|"]
@@ -230,6 +233,58 @@ def _paired_section(results: dict) -> list[str]:
                 cell = cells[key]
                 parts += [f"{cell['mean']:+.3f} {_interval(cell['ci95'])} (n={cell['episodes']})", _verdict(cell)]
             lines.append(f"| {scene} | {utility} | {row['best_baseline']} | " + " | ".join(parts) + " |")
+    return lines
+
+
+def against_lines(results: dict, utility: str) -> list[str]:
+    """The added ``utility`` against each other utility over every scene's starts pooled (a text table)."""
+    pooled = results["against"][utility]["pooled"]
+    lines = [f"{utility} minus each utility over the same starts of all {len(results['against'][utility]['scenes'])} "
+             "scenes: mean [95 % paired bootstrap CI] (n)",
+             "vs".ljust(28) + "per-start normalised efficiency".ljust(44) + "coverage AUC"]
+    for other, cells in pooled.items():
+        parts = [f"{cells[key]['mean']:+.3f} {_interval(cells[key]['ci95'])} (n={cells[key]['episodes']}) "
+                 f"{_verdict(cells[key]).replace('*', '')}" for key in ("per_start_normalised", "coverage_auc")]
+        lines.append(other.ljust(28) + parts[0].ljust(44) + parts[1])
+    return lines
+
+
+def _against_section(results: dict) -> list[str]:
+    lines = []
+    for utility, table in results.get("against", {}).items():
+        lines += ["", f"## Added utility `{utility}` against each utility", "",
+                  f"`{utility}` minus each utility over the same starts (paired), per scene and over every scene's "
+                  "starts pooled: mean [95 % bootstrap CI] (n), **resolved** when the interval excludes 0.", "",
+                  "| scene | vs | per-start normalised efficiency | | coverage AUC | |", "| --- " * 6 + "|"]
+        rows = [(scene, row) for scene, row in table["scenes"].items()] + [("all scenes", table["pooled"])]
+        for scene, row in rows:
+            for other, cells in row.items():
+                parts = []
+                for key in ("per_start_normalised", "coverage_auc"):
+                    cell = cells[key]
+                    parts += [f"{cell['mean']:+.3f} {_interval(cell['ci95'])} (n={cell['episodes']})", _verdict(cell)]
+                lines.append(f"| {scene} | {other} | " + " | ".join(parts) + " |")
+    return lines
+
+
+def _across_section(results: dict) -> list[str]:
+    across = results.get("across_scenes")
+    if not across:
+        return []
+    best = across["best_baseline"]
+    lines = ["", "## Across scenes: interquartile mean and probability of improvement", "",
+             "Score: each start's coverage AUC over the oracle's on the same start. IQM: the mean of the middle "
+             "half of every scene's starts pooled, with a 95 % stratified bootstrap interval (starts resampled "
+             f"within each scene). P(improvement over {best or '-'}): the chance that a start of the utility scores "
+             "above a start of the best hand-crafted utility (highest IQM) on the same scene, averaged over "
+             "scenes (Agarwal et al., NeurIPS 2021). Performance profile: `performance_profile.png`.", "",
+             f"| utility | IQM [95 % CI] | scenes | starts | P(improvement over {best or '-'}) [95 % CI] |",
+             "| --- " * 5 + "|"]
+    for utility, cell in sorted(across["utilities"].items(), key=lambda item: -item[1]["iqm"]):
+        improvement = cell.get("improvement_over_best")
+        better = f"{improvement['probability']:.2f} {_interval(improvement['ci95'], 2)}" if improvement else "-"
+        lines.append(f"| {utility} | {cell['iqm']:.3f} {_interval(cell['iqm_ci95'])} | {cell['scenes']} | "
+                     f"{cell['starts']} | {better} |")
     return lines
 
 
@@ -358,6 +413,16 @@ def _plots(results: dict, out_dir: Path) -> list[str]:
         axes.set(xlabel="path length (m)", ylabel="coverage C_t", title=f"{scene}: coverage vs distance")
         axes.legend(fontsize=6, ncol=2)
         written.append(_save_figure(figure, out_dir / f"coverage_distance_{Path(scene).name}.png"))
+    profile = results.get("across_scenes", {}).get("profile")
+    if profile:
+        figure, axes = plt.subplots(figsize=(7, 4.5))
+        for utility, shares in profile["share_above"].items():
+            axes.step(profile["thresholds"], shares, where="post", label=utility,
+                      linewidth=2 if utility in (ORACLE, LEARNED) else 1)
+        axes.set(xlabel="tau (coverage AUC / oracle's, per start)", ylabel="share of starts with score > tau",
+                 title="performance profile over all scenes (scenes weighted alike)")
+        axes.legend(fontsize=7, ncol=2)
+        written.append(_save_figure(figure, out_dir / "performance_profile.png"))
     return written
 
 
@@ -396,7 +461,9 @@ def _utility_provenance(episode_results: list[dict]) -> dict:
 
 
 def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict], wall_time: float,
-                  episodes_run: int, heldout: list[Path] = ()) -> dict:
+                  episodes_run: int, heldout: list[Path] = (), added: tuple[str, ...] = ()) -> dict:
+    """results.json, report.md and the plots of a run; ``added`` utilities (``l2s bench --add``) also
+    get their paired differences against each other utility (``against``)."""
     failed = [result for result in episode_results if "failed" in result]
     every_result = [result for result in episode_results if "failed" not in result]
     episode_results = [result for result in every_result if aggregate.is_paper_run(result)]
@@ -417,7 +484,11 @@ def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict
         "utilities": _utility_provenance(episode_results + failed),
     }
     results["paired"] = aggregate.paired_table(episode_results, results["efficiency"])
+    if added:
+        results["against"] = {utility: aggregate.against_each(episode_results, utility) for utility in added}
     results["oracle_check"] = aggregate.oracle_check(episode_results)
+    results["across_scenes"] = aggregate.across_scenes(episode_results)
+    results["key_inputs"] = key_inputs(config)
     if config.variants:
         results["beyond"] = aggregate.beyond_table(every_result)
         results["beyond_pooled"] = aggregate.beyond_pooled(every_result)

@@ -158,22 +158,25 @@ def _prepare_starts(config: BenchConfig) -> None:
 
 def run_benchmark(
     config: BenchConfig, out_dir, workers: int = 1, ray_address: str | None = None, show_progress: bool = True,
-    force: bool = False,
+    force: bool = False, reuse: dict | None = None, added: tuple[str, ...] = (),
 ) -> dict:
     """Run every job of ``config`` not already finished in ``out_dir``; write and return the results.
 
     ``out_dir`` must be missing, empty or this config's results folder (``force``: any folder; its
     files are kept); the number-changing settings of its results must be the config's. The run uses
-    (and records) the inference dtype resolved on this machine.
+    (and records) the inference dtype resolved on this machine. ``reuse`` ({job: result}, from
+    ``reuse.reusable``) gives stored results of jobs whose key matches; ``added`` names the
+    utilities scored against each other one (``l2s bench --add``).
     """
     out_dir = Path(out_dir)
     config = resolved(config)
     with output_dir(out_dir, "bench", force=force, recognise=_is_bench_output, temp_names=OUTPUT_FILES):
         _claim_settings(config, out_dir)
-        return _run(config, out_dir, workers, ray_address, show_progress)
+        return _run(config, out_dir, workers, ray_address, show_progress, reuse or {}, added)
 
 
-def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | None, show_progress: bool) -> dict:
+def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | None, show_progress: bool,
+         reuse: dict, added: tuple[str, ...]) -> dict:
     from tqdm import tqdm
 
     from l2s_mj.benchmark.heldout import generate_heldout
@@ -181,7 +184,7 @@ def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | No
 
     _prepare_starts(config)
     jobs = plan_jobs(config)
-    results = {job: finished_result(job, config, out_dir) for job in jobs}
+    results = {job: finished_result(job, config, out_dir) or reuse.get(job) for job in jobs}
     todo = [job for job, result in results.items() if result is None]
     started = time.perf_counter()
     progress = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep",
@@ -198,4 +201,4 @@ def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | No
     heldout = generate_heldout(config, out_dir, workers=workers, ray_address=ray_address, progress=show_progress)
     wall_time = time.perf_counter() - started
     return write_outputs(config, out_dir, list(results.values()), wall_time=wall_time, episodes_run=len(todo),
-                         heldout=heldout)
+                         heldout=heldout, added=added)

@@ -90,3 +90,54 @@ def paired_difference(a, b) -> dict:
     cell["resolved"] = bool(interval is not None and (interval[0] > 0 or interval[1] < 0))
     cell["starts_needed"] = starts_needed(differences) if len(differences) > 1 else None
     return cell
+
+
+# Aggregates over scenes (Agarwal et al., "Deep RL at the Edge of the Statistical Precipice",
+# NeurIPS 2021): a score per (scene, start), the scenes as strata. Their package is not used: these
+# few lines are the definitions. Each takes its strata as arrays of shape [..., n_scene] so that one
+# call evaluates every bootstrap resample.
+
+def interquartile_mean(values, axis=-1):
+    """Mean of the middle half: the lowest and highest ``floor(n / 4)`` values dropped (as
+    ``scipy.stats.trim_mean(values, 0.25)``)."""
+    ordered = np.sort(np.asarray(values, dtype=np.float64), axis=axis)
+    count = ordered.shape[axis]
+    cut = int(0.25 * count)
+    return np.take(ordered, np.arange(cut, count - cut), axis=axis).mean(axis=axis)
+
+
+def pooled_iqm(strata):
+    """The interquartile mean of every stratum's scores together."""
+    return interquartile_mean(np.concatenate(strata, axis=-1))
+
+
+def probability_of_improvement(x_strata, y_strata):
+    """P(X > Y): per stratum, the share of (x, y) pairs of its scores with x > y (ties count a half:
+    the Mann-Whitney U statistic over |x| |y|), averaged over the strata."""
+    shares = []
+    for x, y in zip(x_strata, y_strata):
+        x, y = np.asarray(x, dtype=np.float64)[..., :, None], np.asarray(y, dtype=np.float64)[..., None, :]
+        shares.append(np.mean((x > y) + 0.5 * (x == y), axis=(-2, -1)))
+    return np.mean(shares, axis=0)
+
+
+def stratified_bootstrap_ci(statistic, *arms) -> tuple[float, float] | None:
+    """95 % percentile interval of ``statistic(*arms)``, each arm a list of strata (a utility's
+    per-start scores on each scene), every stratum of every arm resampled with replacement on its
+    own, keeping its size (``RESAMPLES`` resamples, seed ``SEED``); None when no stratum has 2 values."""
+    arms = [[np.asarray(stratum, dtype=np.float64) for stratum in arm] for arm in arms]
+    if not any(len(stratum) > 1 for arm in arms for stratum in arm):
+        return None
+    rng = np.random.default_rng(SEED)
+    resampled = [[stratum[rng.integers(0, len(stratum), (RESAMPLES, len(stratum)))] for stratum in arm] for arm in arms]
+    values = np.asarray(statistic(*resampled))
+    tail = 100 * (1.0 - CONFIDENCE) / 2.0
+    return float(np.percentile(values, tail)), float(np.percentile(values, 100.0 - tail))
+
+
+def performance_profile(strata, thresholds) -> np.ndarray:
+    """The score distribution: for each threshold tau, the share of a stratum's scores above tau,
+    averaged over the strata (each scene weighs the same, whatever its number of starts)."""
+    thresholds = np.asarray(thresholds, dtype=np.float64)
+    return np.mean([np.mean(np.asarray(stratum, dtype=np.float64)[None, :] > thresholds[:, None], axis=1)
+                    for stratum in strata], axis=0)
