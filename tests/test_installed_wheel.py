@@ -91,3 +91,39 @@ def test_the_wheel_works_from_an_empty_folder_with_the_checkouts_numbers(venv, t
     assert int(task) > 0
     assert sorted(path.name for path in work.iterdir()) == ["explored", "installed", "tiny.toml"]
 
+
+QUICKSTART = ROOT / "docs" / "QUICKSTART.md"
+TINY_SIZES = ((r"--steps \d+", "--steps 2"), (r"\bsteps = \d+", "steps = 2"), (r"\bsteps=\d+", "steps=2"),
+              (r"\bepisodes = \d+", "episodes = 2"), (r"\bwidth = \d+", "width = 80"), (r"\bheight = \d+", "height = 60"))
+
+
+def _blocks(language: str) -> list[str]:
+    import re
+
+    text = QUICKSTART.read_text()
+    blocks = re.findall(rf"^```{language}\n(.*?)^```", text, flags=re.S | re.M)
+    for pattern, tiny in TINY_SIZES:
+        blocks = [re.sub(pattern, tiny, block) for block in blocks]
+    return blocks
+
+
+def test_every_quickstart_command_runs_from_an_empty_folder(venv, tmp_path):
+    python, env, _ = venv
+    work = tmp_path / "quickstart"
+    work.mkdir()
+    wheel = next((python.parents[2] / "wheels").glob("l2s_mj-*.whl"))
+    shutil.copy(wheel, work)
+    env = env | {"PATH": f"{python.parent}{os.pathsep}{env['PATH']}"}
+    offline_pip = 'pip() { python -m pip "$@" --no-index --no-deps --quiet; }\n'  # the wheel's deps are there
+    commands = _blocks("bash")
+    assert len(commands) == 4 and "pip install l2s_mj-" in commands[0]
+    (work / "quickstart.sh").write_text("set -euo pipefail\n" + offline_pip + "\n".join(commands))
+    done = subprocess.run(["bash", "quickstart.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "stored episodes of results/small reused" in done.stderr and "UnknownAlongView minus each utility" in done.stdout
+    added = json.loads((work / "results" / "small_mine" / "results.json").read_text())
+    assert added["episodes_run"] == 4 and "my_utilities.unknown_view:UnknownAlongView" in added["against"]
+    assert (work / "runs" / "mine" / "run.rrd").stat().st_size > 0
+    (snippet,) = _blocks("python")
+    (work / "gym_snippet.py").write_text(snippet)
+    assert "observed surface voxels:" in _run([python, "gym_snippet.py"], work, env)
