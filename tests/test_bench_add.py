@@ -72,3 +72,11 @@ def test_bad_add_arguments_are_one_line_and_exit_2(baselines, tmp_path, capsys, 
     err = capsys.readouterr().err
     assert code == 2 and message in err and err.count("\n") == 1
     assert not (tmp_path / "added").exists()
+
+
+def test_the_named_configs_are_package_data():
+    from l2s_mj.benchmark.config import CONFIG_DIR, config_names, load_config
+
+    assert CONFIG_DIR.parent.name == "benchmark" and {"quick", "catalogue", "paper"} <= set(config_names())
+    assert "cities_1m" not in config_names()  # a datagen-cities config, not a bench config
+    assert load_config("catalogue").scenes[-1] == "osm_sanfrancisco"

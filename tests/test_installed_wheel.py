@@ -58,9 +58,6 @@ def venv(tmp_path_factory):
 def test_the_wheel_works_from_an_empty_folder_with_the_checkouts_numbers(venv, tmp_path):
     python, env, work = venv
     l2s = python.parent / "l2s"
-    where = _run([python, "-c", "import l2s_mj, l2s_mj_tasks; print(l2s_mj.__file__); print(l2s_mj_tasks.__file__)"],
-                 work, env).split()
-    assert all(str(ROOT) not in path and "site-packages" in path for path in where)
     missing = subprocess.run([python, "-c", "import tasks"], cwd=work, env=env, capture_output=True, text=True)
     assert "No module named 'tasks'" in missing.stderr  # no generic top-level name in site-packages
 
@@ -85,10 +82,11 @@ def test_the_wheel_works_from_an_empty_folder_with_the_checkouts_numbers(venv, t
     rows = {(row["utility"], row["start_index"]): (row["key"], row["obs_surf"]) for row in checkout}
     assert {(row["utility"], row["start_index"]): (row["key"], row["obs_surf"]) for row in installed} == rows
 
-    task = _run([python, "-c", "import l2s_mj_tasks; from l2s_mj.geometry import CameraSpec; "
+    task = _run([python, "-c", "import l2s_mj, l2s_mj_tasks; from l2s_mj.geometry import CameraSpec; "
                  "env = l2s_mj_tasks.load('default', steps=2, camera=CameraSpec(80, 60), multiscale=False); "
-                 "step = env.reset(); print(int(step.observation['candidate_mask'].sum()))"], work, env)
-    assert int(task) > 0
+                 "step = env.reset(); print(l2s_mj.__file__, l2s_mj_tasks.__file__, "
+                 "int(step.observation['candidate_mask'].sum()))"], work, env).split()
+    assert all(str(ROOT) not in path and "site-packages" in path for path in task[:2]) and int(task[2]) > 0
     assert sorted(path.name for path in work.iterdir()) == ["explored", "installed", "tiny.toml"]
 
 

@@ -9,6 +9,7 @@ the settings of their config and a list of what else a key covers.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from l2s_mj.benchmark.config import DEFAULT_VARIANT, NUMBER_SETTINGS, BenchConfi
 from l2s_mj.benchmark.jobs import EpisodeJob, checkpoint_digest, manifest_digest, plan_jobs, scene_digest
 from l2s_mj.errors import L2SError
 from l2s_mj.utilities.learned import FLOAT32
+from l2s_mj.utilities.plugins import resolve_utility
 from l2s_mj.utilities.registry import LEARNED
 
 RESULTS_FILE = "results.json"
@@ -49,10 +51,6 @@ def read_baselines(path) -> dict:
 
 def with_added(config: BenchConfig, added: list[str], stored: dict) -> BenchConfig:
     """``config`` with the added utilities after its own; they must be new to it and to the stored run."""
-    import dataclasses
-
-    from l2s_mj.utilities.plugins import resolve_utility
-
     if stored["config"].get("name") != config.name:
         raise L2SError(f"bench --add: the stored results are of config {stored['config'].get('name')!r}, "
                        f"not {config.name!r}")

@@ -54,7 +54,8 @@ def run(args) -> int:
     results = run_benchmark(config, out, workers=workers, ray_address=args.ray, show_progress=not args.quiet,
                             force=args.force, reuse=reuse, added=tuple(args.add))
     if args.json:
-        keys = ("config", "wall_time_s", "episodes_run", "efficiency", "timing", "noise", "spearman")
+        keys = ("config", "wall_time_s", "episodes_run", "efficiency", "timing", "noise", "spearman", "across_scenes",
+                *(("against",) if args.add else ()))
         print(json.dumps({key: results[key] for key in keys}, indent=1))
     else:
         print(summary_table(results))
