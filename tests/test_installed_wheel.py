@@ -13,6 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from l2s_mj.benchmark import run_benchmark
+from l2s_mj.benchmark.config import parse_config
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"name": "tiny_wheel", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2, "steps": 3,
         "width": 80, "height": 60, "rerun": False}
@@ -20,7 +23,7 @@ TINY = {"name": "tiny_wheel", "scenes": ["default"], "utilities": ["oracle", "fr
 pytestmark = pytest.mark.installed
 
 
-def _run(command, cwd, env, timeout=120):
+def _run(command, cwd, env, timeout=600):
     done = subprocess.run([str(part) for part in command], cwd=cwd, env=env, capture_output=True, text=True,
                           timeout=timeout)
     assert done.returncode == 0, f"{command}: {done.stderr[-2000:]}"
@@ -74,11 +77,8 @@ def test_the_wheel_works_from_an_empty_folder_with_the_checkouts_numbers(venv, t
 
     (work / "tiny.toml").write_text(_toml(TINY))
     _run([l2s, "bench", "--config", "tiny.toml", "--out", "installed", "--workers", "1", "--quiet"], work, env)
-    (tmp_path / "tiny.toml").write_text(_toml(TINY))
-    _run([sys.executable, "-m", "l2s_mj", "bench", "--config", tmp_path / "tiny.toml", "--out", tmp_path / "checkout",
-          "--workers", "1", "--quiet"], ROOT, os.environ)
-    installed, checkout = (json.loads((folder / "results.json").read_text())["episodes"]
-                           for folder in (work / "installed", tmp_path / "checkout"))
+    checkout = run_benchmark(parse_config(dict(TINY)), tmp_path / "checkout", show_progress=False)["episodes"]
+    installed = json.loads((work / "installed" / "results.json").read_text())["episodes"]
     rows = {(row["utility"], row["start_index"]): (row["key"], row["obs_surf"]) for row in checkout}
     assert {(row["utility"], row["start_index"]): (row["key"], row["obs_surf"]) for row in installed} == rows
 

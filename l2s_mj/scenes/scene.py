@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError
+from l2s_mj.io import atomic_write_bytes
 
 HOME_VARIABLE = "L2S_MJ_HOME"  # the data folder (scenes in its scenes/), for installed use
 CHECKOUT_SCENES = Path(__file__).resolve().parents[2] / "scenes_mjcf"  # a source checkout's scene folder
@@ -262,8 +263,6 @@ def _missing_committed(directory: Path) -> list[Path]:
 def _copy_committed(directory: Path) -> None:
     """Give a catalogue scene folder outside the checkout the committed files it lacks (before the
     build, which keeps the start manifest), so that every copy starts from the same poses."""
-    from l2s_mj.io import atomic_write_bytes
-
     for source in _missing_committed(directory):
         try:
             atomic_write_bytes(directory / source.name, source.read_bytes())
