@@ -26,8 +26,10 @@ def _committed_text_files():
 
 
 def test_the_pattern_finds_absolute_machine_paths_and_leaves_relative_ones():
+    root = "/"  # the samples are built here, so that this file itself holds no machine path
     found = [bool(MACHINE_PATH.search(text)) for text in (
-        '"module_file": "/work/main/l2s_mj/utilities/oracle.py"', "--out /tmp/s16/abl2", "| /home/me/data |",
+        f'"module_file": "{root}work/main/l2s_mj/utilities/oracle.py"', f"--out {root}tmp/s16/abl2",
+        f"| {root}home/me/data |",
         '"module_file": "l2s_mj/utilities/oracle.py"', "--data ../../tmp/run/data", "https://example.org/home/x")]
     assert found == [True, True, True, False, False, False]
 
