@@ -57,6 +57,8 @@ def _worker_setup(parent_pid: int) -> None:
     die_with_parent(parent_pid)
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.update(WORKER_ENV)
+    if "numba" in sys.modules:  # imported with the parent's main module, before this setup: read the new threads
+        sys.modules["numba"].core.config.reload_config()
 
 
 def stop_pool(pool, finished: bool) -> None:

@@ -94,10 +94,10 @@ def test_the_state_is_refused_when_it_does_not_match_its_ledger(tmp_path):
 
         run_slice(campaign, state=state, work=tmp_path / "work", max_rounds=1, progress=False)
     model.write_bytes(original)
-    ledger = json.loads((state / "ledger.json").read_text())
-    (state / "ledger.json").write_text(json.dumps(ledger | {"campaign_version": 0}))
+    ledger_bytes = (state / "ledger.json").read_bytes()
+    (state / "ledger.json").write_text(json.dumps(json.loads(ledger_bytes) | {"campaign_version": 0}))
     assert learn(campaign, state, tmp_path / "work", 1) == 2
-    (state / "ledger.json").write_text(json.dumps(ledger))
+    (state / "ledger.json").write_bytes(ledger_bytes)
     write_campaign(tmp_path, TINY.replace("seed = 3", "seed = 4"))
     assert learn(campaign, state, tmp_path / "work", 1) == 2
     after = digests(state) | {"ledger.json": hashlib.sha256((state / "ledger.json").read_bytes()).hexdigest()}

@@ -547,6 +547,7 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
             slice_row |= {"rounds": ledger.rounds - start_rounds, "seconds": round(time.perf_counter() - started, 1),
                           "samples": ledger.samples() - start_samples}
             _save_state(state, ledger, trainer, slice_row)
+            atomic_write_text(state / README, campaign_readme(config_path, state, ledger))
             bar.update(1)
             bar.set_postfix(samples=ledger.samples(), loss=f"{losses['loss']:.4f}")
     finally:
@@ -554,8 +555,6 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
         runner.close()
     if ledger.rounds == start_rounds:
         raise L2SError(f"learn: the budget of {budget:.0f} s ended before one round finished; give a larger --budget")
-    atomic_write_text(state / README, campaign_readme(config_path, state, ledger))
-    _save_state(state, ledger, trainer, slice_row, readme=True)
     return SliceResult(state, ledger.rounds, ledger.rounds - start_rounds, ledger.samples(),
                        ledger.samples() - start_samples, time.perf_counter() - started, metrics, ledger.data["best"])
 
@@ -655,7 +654,7 @@ def _append_metrics(path: Path, line: dict) -> None:
     atomic_write_text(path, previous + json.dumps(line, sort_keys=True) + "\n")
 
 
-def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict, readme: bool = False) -> None:
+def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict) -> None:
     """Write model, optimiser and ledger (with the digests of every state file), atomically each."""
     import torch
 
