@@ -56,8 +56,13 @@ def heldout_sets(args) -> dict[str, Path]:
 
 def development_rows(args, checkpoints: list[Path], autocast: bool) -> dict:
     """Each checkpoint's pooled development metrics on the campaign's development set."""
-    from l2s_mj.learning.campaign import CampaignConfig, default_folders, development_metrics, development_set, \
-        predict_scores
+    from l2s_mj.learning.campaign import (
+        CampaignConfig,
+        default_folders,
+        development_metrics,
+        development_set,
+        predict_scores,
+    )
     from l2s_mj.learning.model import load_checkpoint
 
     config = CampaignConfig.from_toml(args.campaign)

@@ -676,7 +676,14 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
     """The ledger and trainer of ``state``: resumed when it holds a ledger, else started from the init."""
     import torch
 
-    from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, check_input_layout, load_checkpoint, load_tagged
+    from l2s_mj.learning.model import (
+        CheckpointMeta,
+        NetConfig,
+        ScoreNet,
+        check_input_layout,
+        load_checkpoint,
+        load_tagged,
+    )
     from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
 
     autocast = resolve_inference_dtype(config.train.precision, device) == BFLOAT16
