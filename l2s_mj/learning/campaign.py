@@ -46,6 +46,7 @@ from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
 from l2s_mj.learning.cities import EVALUATION_SCENES, TRAINING_STYLES, build_city, city_seed
+from l2s_mj.learning.dataset import file_digest
 from l2s_mj.learning.ranking import mirror_inputs, step_groups, within_step_metrics
 
 LEDGER = "ledger.json"
@@ -190,7 +191,7 @@ class CampaignConfig:
             bad = sorted(set(given) - known)
             if bad:
                 raise L2SError(f"campaign {path}: unknown key {name}.{bad[0]} (known: {', '.join(sorted(known))})")
-            values[name] = section().__class__(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
+            values[name] = section(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
         return cls(**values)
 
     def to_dict(self) -> dict:
@@ -265,10 +266,6 @@ def parse_budget(text: str) -> float:
     return check_float(seconds, "learn: --budget (seconds)", 0.0, 30 * 86400.0, open_low=True)
 
 
-def file_sha256(path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def machine() -> dict:
     """The CPU, core count and torch version a slice ran on."""
     import platform
@@ -314,7 +311,7 @@ class Ledger:
             raise L2SError(f"learn: ledger {path}: made with another campaign file (its settings are in the ledger's "
                            "'config'); use the same file or a new --state")
         for name, digest in data.get("files", {}).items():
-            if not (state / name).is_file() or file_sha256(state / name) != digest:
+            if not (state / name).is_file() or file_digest(state / name) != digest:
                 raise L2SError(f"learn: {state / name} does not match the ledger (missing or changed since the "
                                "ledger was written); restore the state folder from git")
         return cls(data)
@@ -477,6 +474,8 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
     seconds (at most ``max_rounds``), leave the state ready to commit."""
     import torch
 
+    from l2s_mj.learning.train import code_version
+
     config_path = Path(config_path)
     config = CampaignConfig.from_toml(config_path)
     state, work = default_folders(config_path, state, work)
@@ -488,7 +487,7 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
     initial_policy = str(_resolve_init(config.init, config_path)) if config.init else None
     development = development_set(config, work, workers, ray_address, progress)
     slice_row = {"slice": len(ledger.data["slices"]), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                 "code_version": _code_version(), **machine(), "threads": torch.get_num_threads(),
+                 "code_version": code_version(), **machine(), "threads": torch.get_num_threads(),
                  "workers": workers, "ray": bool(ray_address), "device": device,
                  "first_round": start_rounds}
     metrics = None
@@ -518,7 +517,7 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
                 _set_normalisation(trainer.meta, samples)
             losses = trainer.train_round(r, samples)
             row = {"round": r, "slice": slice_row["slice"], "policy_round": r // config.datagen.policy_every,
-                   "episodes": [{"episode": s.episode, "city": _city_of(config, s.episode), "seed": plan["seed"],
+                   "episodes": [{"episode": s.episode, "city": plan["city"], "seed": plan["seed"],
                                  "on_policy": plan["on_policy"], "samples": len(s)}
                                 for s, plan in ((s, episode_plan(config, s.episode)) for s in samples)],
                    "losses": losses}
@@ -570,10 +569,6 @@ def _shown(value) -> str:
     return "undefined" if value is None else f"{value:.4f}"
 
 
-def _city_of(config: CampaignConfig, episode: int) -> dict:
-    return episode_plan(config, episode)["city"]
-
-
 def _policy_ready(config: CampaignConfig, ledger: Ledger, round_index: int) -> bool:
     """Round ``round_index`` may be generated now: no on-policy episodes, or its policy is saved."""
     if not config.datagen.on_policy_episodes:
@@ -596,12 +591,8 @@ def _collect(runner, episodes: list[int], results: dict) -> list:
     """The samples of ``episodes`` in episode order (results of later rounds are kept for them)."""
     while any(e not in results for e in episodes):
         samples = runner.next_result()
-        results[_episode_number(samples)] = samples
+        results[int(samples.episode)] = samples
     return [results.pop(e) for e in episodes]
-
-
-def _episode_number(samples) -> int:
-    return int(samples.episode)
 
 
 def _episode_settings(config: CampaignConfig) -> dict:
@@ -668,7 +659,7 @@ def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict) 
     else:
         slices.append(dict(slice_row))
     names = [MODEL, OPTIMISER, *(name for name in (BEST, POLICY, METRICS) if (state / name).is_file())]
-    ledger.data["files"] = {name: file_sha256(state / name) for name in names}
+    ledger.data["files"] = {name: file_digest(state / name) for name in names}
     atomic_write_text(state / LEDGER, json.dumps(ledger.data, indent=1, sort_keys=True) + "\n")
 
 
@@ -684,6 +675,7 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
         load_checkpoint,
         load_tagged,
     )
+    from l2s_mj.learning.train import code_version
     from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
 
     autocast = resolve_inference_dtype(config.train.precision, device) == BFLOAT16
@@ -703,12 +695,12 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
         init = _resolve_init(config.init, config_path)
         model, meta = load_checkpoint(init, device=device)
         check_input_layout(meta, layout)
-        meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_sha256(init)}}
-        init_sha = file_sha256(init)
+        meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_digest(init)}}
+        init_sha = file_digest(init)
     else:
         torch.manual_seed(config.seed)
         model = ScoreNet(NetConfig()).to(device)
-        meta = CheckpointMeta(net=NetConfig(), input_layout=layout, code_version=_code_version())
+        meta = CheckpointMeta(net=NetConfig(), input_layout=layout, code_version=code_version())
         init_sha = None
     meta.extra["campaign"] = {"config_digest": config.digest()}
     optimiser = torch.optim.Adam(model.parameters(), lr=config.train.lr)
@@ -732,12 +724,6 @@ def _resolve_init(init: str, config_path: Path) -> Path:
         if candidate.is_file():
             return candidate
     raise L2SError(f"campaign {config_path}: init checkpoint {init!r} not found")
-
-
-def _code_version() -> str:
-    from l2s_mj.learning.train import code_version
-
-    return code_version()
 
 
 def campaign_readme(config_path: Path, state: Path, ledger: Ledger) -> str:
