@@ -38,14 +38,20 @@ def resolve_checkpoint(name: str) -> Path:
     raise L2SError(f"campaign_eval: checkpoint {name!r} not found")
 
 
-def heldout_sets(args) -> dict[str, Path]:
-    """The held-out dataset folder of each scene, generated when missing."""
-    from l2s_mj.geometry import CameraSpec
+def heldout_scenes() -> tuple[str, ...]:
+    """The scenes with a held-out set: a fresh set of the training city, then every evaluation scene."""
     from l2s_mj.learning.cities import EVALUATION_SCENES
+
+    return (FRESH_TRAINING_CITY, *EVALUATION_SCENES)
+
+
+def heldout_sets(args, scenes=None) -> dict[str, Path]:
+    """The held-out dataset folder of each scene (default ``heldout_scenes()``), generated when missing."""
+    from l2s_mj.geometry import CameraSpec
     from l2s_mj.learning.datagen import DatagenConfig, run_datagen
 
     folders = {}
-    for scene in (FRESH_TRAINING_CITY, *EVALUATION_SCENES):
+    for scene in scenes or heldout_scenes():
         folder = Path(args.out) / f"{scene}-s{HELDOUT_SEED}-e{args.episodes}-t{args.steps}-{args.width}x{args.height}"
         config = DatagenConfig(scene=scene, samples=10**9, steps=args.steps, seed=HELDOUT_SEED,
                                max_episodes=args.episodes, camera=CameraSpec(args.width, args.height))

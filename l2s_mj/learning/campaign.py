@@ -600,13 +600,21 @@ def _episode_settings(config: CampaignConfig) -> dict:
     return {"size": config.cities.size, "steps": config.datagen.steps, "camera": asdict(config.camera)}
 
 
+def development_cache(config: CampaignConfig, work: Path) -> Path:
+    """The development set's samples in ``work``, named by what decides them alone (its episodes' plans,
+    steps, layout size and camera): campaigns that differ elsewhere share it."""
+    decided_by = {"plans": development_plan(config), **_episode_settings(config), "steps": config.development.steps}
+    digest = hashlib.sha256(json.dumps(decided_by, sort_keys=True).encode()).hexdigest()
+    return Path(work) / f"development-{digest[:16]}.npz"
+
+
 def development_set(config: CampaignConfig, work: Path, workers: int = 1, ray_address=None, progress=True) -> list:
     """The development episodes' samples: read from the work folder, or generated there (once a machine)."""
     from l2s_mj.executor import Executor
     from l2s_mj.learning.dataset import EpisodeSamples
 
     plans = development_plan(config)
-    cache = work / f"development-{config.digest()[:16]}.npz"
+    cache = development_cache(config, work)
     if cache.is_file():
         with np.load(cache) as data:
             return [EpisodeSamples(str(data[f"scene{i}"]), int(data[f"episode{i}"]), data[f"inputs{i}"],

@@ -41,23 +41,30 @@ def _ranks(values: np.ndarray) -> np.ndarray:
     return ranks
 
 
-def within_step_metrics(prediction, target, groups) -> dict:
-    """Mean within-step Spearman and mean top-1 regret over the groups, with the group counts."""
+def step_values(prediction, target, groups) -> tuple[np.ndarray, np.ndarray]:
+    """Per step group, in group-id order: within-step Spearman (NaN where the oracle scores are all
+    equal or the group has one sample) and top-1 regret (NaN where the best oracle gain is not positive)."""
     prediction, target, groups = np.asarray(prediction, float), np.asarray(target, float), np.asarray(groups)
     order = np.argsort(groups, kind="stable")
-    bounds = np.flatnonzero(np.diff(groups[order])) + 1
-    rhos, regrets = [], []
-    for members in np.split(order, bounds):
-        p, t = prediction[members], target[members]
+    members = np.split(order, np.flatnonzero(np.diff(groups[order])) + 1) if len(order) else []
+    rhos, regrets = np.full(len(members), np.nan), np.full(len(members), np.nan)
+    for index, group in enumerate(members):
+        p, t = prediction[group], target[group]
         if len(t) > 1 and np.ptp(t) > 0:
             rp, rt = _ranks(p), _ranks(t)
             spread = np.std(rp) * np.std(rt)
-            rhos.append(float(np.mean((rp - rp.mean()) * (rt - rt.mean())) / spread) if spread > 0 else 0.0)
+            rhos[index] = float(np.mean((rp - rp.mean()) * (rt - rt.mean())) / spread) if spread > 0 else 0.0
         best = t.max()
         if best > 0:
-            regrets.append(float((best - t[int(np.argmax(p))]) / best))
-    return {"within_step_spearman": float(np.mean(rhos)) if rhos else None, "ranked_steps": len(rhos),
-            "top1_regret": float(np.mean(regrets)) if regrets else None, "regret_steps": len(regrets)}
+            regrets[index] = float((best - t[int(np.argmax(p))]) / best)
+    return rhos, regrets
+
+
+def within_step_metrics(prediction, target, groups) -> dict:
+    """Mean within-step Spearman and mean top-1 regret over the groups, with the group counts."""
+    rhos, regrets = (values[~np.isnan(values)] for values in step_values(prediction, target, groups))
+    return {"within_step_spearman": float(np.mean(rhos)) if len(rhos) else None, "ranked_steps": len(rhos),
+            "top1_regret": float(np.mean(regrets)) if len(regrets) else None, "regret_steps": len(regrets)}
 
 
 def pairwise_loss(prediction, target, groups, temperature: float = 1.0):
