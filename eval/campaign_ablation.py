@@ -1,7 +1,7 @@
 """Data efficiency of the learning campaign at equal compute: one ingredient of the campaign file off per arm.
 
     python eval/campaign_ablation.py [--campaign campaigns/scorenet.toml] [--rounds 3] [--threads 1] \
-        [--arms base no_mirror l2_loss off_policy fixed_cities] [--out build/campaign_ablation] \
+        [--arms base no_mirror l2_loss listwise_loss off_policy fixed_cities] [--out build/campaign_ablation] \
         [--heldout-out build/campaign_eval --episodes 2 --steps 100 --width 320 --height 240] \
         [--json eval/results/campaign_ablation.json]
 
@@ -47,6 +47,7 @@ ARMS = {
     BASE: {},
     "no_mirror": {"train": {"mirror": False}},
     "l2_loss": {"train": {"loss": "l2"}},
+    "listwise_loss": {"train": {"loss": "l2+listwise"}},
     "off_policy": {"datagen": {"on_policy_episodes": 0}},
     "fixed_cities": {"cities": {"styles": []}},
 }
@@ -134,29 +135,37 @@ def run_arm(arm: str, text: str, out: Path, args) -> dict:
 
     folder = out / arm
     config_path, state, compute_path = folder / "campaign.toml", folder / "state", folder / "compute.json"
+    earlier = None
     if compute_path.is_file() and config_path.is_file() and config_path.read_text() == text:
-        compute = json.loads(compute_path.read_text())
-        if compute["rounds"] == args.rounds:
-            return compute
-    if state.exists() and any(state.iterdir()):
+        earlier = json.loads(compute_path.read_text())
+        if earlier["rounds"] == args.rounds:
+            return earlier
+        if earlier["rounds"] > args.rounds:
+            raise L2SError(f"campaign_ablation: {state} holds {earlier['rounds']} rounds, more than --rounds "
+                           f"{args.rounds}; give --rounds {earlier['rounds']} or another --out")
+    elif state.exists() and any(state.iterdir()):
         raise L2SError(f"campaign_ablation: {state} holds an arm's state of another or unfinished run; "
                        "remove it or give another --out")
     folder.mkdir(parents=True, exist_ok=True)
     config_path.write_text(text)
     with Executor(train_arm, 1, label=f"campaign_ablation: {arm}", always_pool=True) as runner:
-        runner.submit(str(config_path), str(state), str(folder / "work"), args.rounds, args.threads, args.workers)
+        runner.submit(str(config_path), str(state), str(folder / "work"),
+                      args.rounds - (earlier["rounds"] if earlier else 0), args.threads, args.workers)
         compute = runner.next_result()
+    if earlier:  # a run of fewer rounds continued (run_slice resumes its state exactly): the compute adds up
+        compute |= {key: round(earlier[key] + compute[key], 1) for key in ("wall_s", "trainer_cpu_s", "datagen_cpu_s")}
     compute_path.write_text(json.dumps(compute, indent=1) + "\n")
     return compute
 
 
 def arm_summary(state: Path) -> dict:
-    """What an arm consumed, from its ledger: samples, batches, episodes, cities, on-policy episodes."""
+    """What an arm consumed, from its ledger: samples, batches, episodes, slices (processes that ran its
+    rounds), on-policy episodes, cities and the plan of its episodes (city, seed, on-policy)."""
     ledger = json.loads((state / "ledger.json").read_text())
     episodes = [episode for row in ledger["rounds"] for episode in row["episodes"]]
     return {"samples": sum(e["samples"] for e in episodes),
             "batches": sum(row["losses"]["batches"] for row in ledger["rounds"]),
-            "episodes": len(episodes), "on_policy_episodes": sum(e["on_policy"] for e in episodes),
+            "episodes": len(episodes), "slices": len(ledger["slices"]), "on_policy_episodes": sum(e["on_policy"] for e in episodes),
             "cities": sorted({e["city"]["name"] for e in episodes}),
             "plan": [[e["city"]["name"], e["seed"], e["on_policy"]] for e in episodes]}
 
@@ -216,17 +225,23 @@ def paired_rows(target, groups, predictions: dict, reference: str) -> dict:
     draws = np.random.default_rng(SEED).integers(0, len(members), (RESAMPLES, len(members)))
     per_step = {name: dict(zip(METRICS[1:], step_values(p, target, groups))) for name, p in predictions.items()}
 
+    def centred_ranks(values):
+        ranks = rankdata(values)
+        return ranks - ranks.mean()
+
     def spearman(prediction, target_ranks, index):
-        return float(np.corrcoef(rankdata(prediction[index]), target_ranks)[0, 1])
+        ranks = centred_ranks(prediction[index])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return float(ranks @ target_ranks / np.sqrt((ranks @ ranks) * (target_ranks @ target_ranks)))
 
     resampled_rho = {name: np.empty(RESAMPLES) for name in predictions}
     for k, draw in enumerate(draws):
         index = np.concatenate([members[g] for g in draw])
-        target_ranks = rankdata(target[index])
+        target_ranks = centred_ranks(target[index])
         for name, prediction in predictions.items():
             resampled_rho[name][k] = spearman(prediction, target_ranks, index)
     whole = np.arange(len(target))
-    full_rho = {name: spearman(p, rankdata(target), whole) for name, p in predictions.items()}
+    full_rho = {name: spearman(p, centred_ranks(target), whole) for name, p in predictions.items()}
     tail = 100 * (1.0 - CONFIDENCE) / 2.0
     rows = {}
     for name, prediction in predictions.items():

@@ -14,7 +14,14 @@ from l2s_mj.cli import main
 from l2s_mj.errors import L2SError
 from l2s_mj.learning.campaign import CampaignConfig, Ledger, development_plan, episode_plan, parse_budget
 from l2s_mj.learning.cities import EVALUATION_SCENES
-from l2s_mj.learning.ranking import MIRROR_AXIS, mirror_inputs, pairwise_loss, step_groups, within_step_metrics
+from l2s_mj.learning.ranking import (
+    MIRROR_AXIS,
+    listwise_loss,
+    mirror_inputs,
+    pairwise_loss,
+    step_groups,
+    within_step_metrics,
+)
 from l2s_mj.mapping import Grid, MultiScaleConfig, VoxelMap, multiscale_input
 
 TINY = """
@@ -194,3 +201,16 @@ def test_pairwise_loss_orders_within_a_step_only():
     expected = (softplus(torch.tensor(-2.0)) + softplus(torch.tensor(5.0))) / 2
     assert float(pairwise_loss(prediction, target, groups)) == pytest.approx(float(expected))
     assert float(pairwise_loss(prediction, torch.zeros(4), groups)) == 0.0
+
+
+def test_listwise_loss_is_the_cross_entropy_of_each_steps_softmax():
+    prediction = torch.tensor([2.0, 0.0, 1.0, 1.5, 7.0], requires_grad=True)
+    target = torch.tensor([1.0, 0.0, 0.0, 2.0, 5.0])
+    groups = torch.tensor([4, 4, 9, 9, 1])  # group 1 has one sample: no ranking, left out
+    expected = sum(-(torch.softmax(target[s], 0) * torch.log_softmax(prediction[s].detach(), 0)).sum()
+                   for s in (slice(0, 2), slice(2, 4))) / 2
+    loss = listwise_loss(prediction, target, groups)
+    assert float(loss.detach()) == pytest.approx(float(expected))
+    loss.backward()
+    assert prediction.grad[4] == 0 and prediction.grad[2] > 0 > prediction.grad[3]
+    assert float(listwise_loss(prediction.detach(), target, torch.arange(5))) == 0.0

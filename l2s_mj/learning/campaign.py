@@ -55,7 +55,7 @@ CAMPAIGN_VERSION = 1  # bumped when a round's semantics (seeds, sampling, traini
 MODEL, OPTIMISER, BEST, POLICY, METRICS, README = "model.pt", "optimiser.pt", "best.pt", "policy.pt", \
     "metrics.jsonl", "README.md"
 OPTIMISER_FORMAT = "l2s-campaign-optimiser"
-LOSSES = ("l2", "pairwise", "l2+pairwise")
+LOSSES = ("l2", "pairwise", "l2+pairwise", "listwise", "l2+listwise")  # L2, a ranking term, or both
 SELECTION_METRICS = ("within_step_spearman", "spearman", "top1_regret")
 PRECISIONS = ("auto", "float32", "bfloat16")
 DEV_SALT = 0x444556  # the development layouts' seed stream, apart from the training layouts'
@@ -91,7 +91,7 @@ class TrainSection:
     weight_reg: float = 1e-4
     passes: int = 2
     loss: str = "l2"
-    pairwise_weight: float = 1.0
+    pairwise_weight: float = 1.0  # the weight of the ranking term, pairwise or listwise
     mirror: bool = True
     precision: str = "auto"
 
@@ -342,7 +342,7 @@ class Trainer:
         """``passes`` passes over one round's samples, whole steps per batch; returns the mean losses."""
         import torch
 
-        from l2s_mj.learning.ranking import pairwise_loss
+        from l2s_mj.learning.ranking import listwise_loss, pairwise_loss
         from l2s_mj.learning.train import weight_penalty
 
         train = self.config.train
@@ -350,7 +350,9 @@ class Trainer:
         rng = np.random.default_rng([self.config.seed, round_index, 0x5452])
         torch.manual_seed(int(rng.integers(2**62)))
         self.model.train()
-        totals = {"loss": 0.0, "mse": 0.0, "pairwise": 0.0}
+        term = "listwise" if train.loss.endswith("listwise") else "pairwise"
+        ranking_loss = listwise_loss if term == "listwise" else pairwise_loss
+        totals = {"loss": 0.0, "mse": 0.0, term: 0.0}
         batches = 0
         normalised = self.meta.normalise(targets).astype(np.float32)
         for _ in range(train.passes):
@@ -365,15 +367,15 @@ class Trainer:
                     prediction = self.model(x)
                 prediction = prediction.float()
                 mse = torch.mean((prediction - y) ** 2)
-                ranking = pairwise_loss(prediction, y, g) if train.loss != "l2" else prediction.sum() * 0.0
-                loss = (mse if train.loss != "pairwise" else 0.0) + train.pairwise_weight * ranking \
+                ranking = ranking_loss(prediction, y, g) if train.loss != "l2" else prediction.sum() * 0.0
+                loss = (mse if train.loss.startswith("l2") else 0.0) + train.pairwise_weight * ranking \
                     + train.weight_reg * weight_penalty(self.model)
                 self.optimiser.zero_grad(set_to_none=True)
                 loss.backward()
                 self.optimiser.step()
                 totals["loss"] += float(loss.detach())
                 totals["mse"] += float(mse.detach())
-                totals["pairwise"] += float(ranking.detach())
+                totals[term] += float(ranking.detach())
                 batches += 1
         return {key: value / max(batches, 1) for key, value in totals.items()} | {"batches": batches}
 

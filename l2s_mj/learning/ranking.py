@@ -10,9 +10,10 @@ of samples that share (scene, episode, step):
   over the groups whose best gain is positive (0: the pick is always the oracle's best).
 
 and gives the training pieces that act on those groups: a pairwise (RankNet) loss over the ordered
-pairs of a group, and the mirror augmentation. Reflecting a camera-aligned input grid across the
-camera's vertical plane (the left axis, H) gives the input of the mirrored world, whose oracle
-label is the same, since the frustum is symmetric about that plane: the label is kept.
+pairs of a group, a listwise (ListNet) loss over each group's softmax, and the mirror augmentation.
+Reflecting a camera-aligned input grid across the camera's vertical plane (the left axis, H) gives
+the input of the mirrored world, whose oracle label is the same, since the frustum is symmetric
+about that plane: the label is kept.
 """
 
 from __future__ import annotations
@@ -78,6 +79,28 @@ def pairwise_loss(prediction, target, groups, temperature: float = 1.0):
         return prediction.sum() * 0.0
     margins = (prediction[:, None] - prediction[None, :])[ordered] / temperature
     return torch.nn.functional.softplus(-margins).mean()
+
+
+def listwise_loss(prediction, target, groups, temperature: float = 1.0):
+    """ListNet loss: per group of two or more samples, the cross-entropy of the softmax of the
+    predictions against the softmax of the targets (each over its group, scaled by 1 / temperature),
+    averaged over those groups (torch tensors; 0 when no group has two samples)."""
+    import torch
+
+    _, index, counts = torch.unique(groups, return_inverse=True, return_counts=True)
+    if not bool((counts > 1).any()):
+        return prediction.sum() * 0.0
+
+    def group_log_softmax(values):
+        peak = torch.full((len(counts),), -torch.inf, dtype=values.dtype, device=values.device)
+        shifted = values - peak.scatter_reduce(0, index, values.detach(), "amax")[index]
+        totals = torch.zeros(len(counts), dtype=values.dtype, device=values.device).index_add(0, index, shifted.exp())
+        return shifted - totals.log()[index]
+
+    weights = group_log_softmax(target / temperature).exp()
+    cross = torch.zeros(len(counts), dtype=prediction.dtype, device=prediction.device)
+    cross = cross.index_add(0, index, -weights * group_log_softmax(prediction / temperature))
+    return cross[counts > 1].mean()
 
 
 def mirror_inputs(inputs: np.ndarray, flip: np.ndarray) -> np.ndarray:
