@@ -1,6 +1,6 @@
 """Data efficiency of the learning campaign at equal compute: one ingredient of the campaign file off per arm.
 
-    python eval/campaign_ablation.py [--campaign campaigns/scorenet.toml] [--rounds 3] [--threads 1] \
+    python eval/campaign_ablation.py [--campaign campaigns/scorenet.toml] [--rounds 6] [--threads 1] \
         [--arms base no_mirror l2_loss listwise_loss off_policy fixed_cities] [--out build/campaign_ablation] \
         [--heldout-out build/campaign_eval --episodes 2 --steps 100 --width 320 --height 240] \
         [--json eval/results/campaign_ablation.json]
@@ -10,7 +10,8 @@ arm), run by ``learning.campaign.run_slice`` in a process of its own for ``--rou
 file's init checkpoint, with its own state and work folders under ``--out/ARM/``. Arms with the
 same rounds train the same number of rounds of about the same number of samples (mirror
 augmentation reflects half of them in place, it adds none); each arm's trainer and datagen CPU
-seconds are recorded so that the reader sees the compute was equal. Every arm reads one development
+seconds are recorded so that the reader can check the compute was equal. A finished arm is read back;
+``--rounds`` above an earlier run's continues each arm from its state. Every arm reads one development
 set (generated once into ``--out/development``; an arm that would change it is refused) and the
 held-out sets of ``eval/campaign_eval.py`` (seed 100: washington2 and every evaluation scene).
 
@@ -18,7 +19,8 @@ Each arm's final checkpoint and the init checkpoint are evaluated on the develop
 on every held-out scene: global Spearman's rho, within-step Spearman and top-1 regret (what the
 planner feels, ``learning.ranking``). Every row is compared with the base arm by a paired 95 %
 percentile bootstrap over step groups (the same resampled steps for every checkpoint, so the pairs
-are exact). Prints one JSON object. Its conclusion reads the development rows only (the selection
+are exact; steps of one episode are correlated and each arm is one training run, so the intervals
+understate the spread over episodes and seeds). Prints one JSON object. Its conclusion reads the development rows only (the selection
 metric of the campaign file); the evaluation-city rows are reported, never used to choose.
 """
 
@@ -286,7 +288,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", default="campaigns/scorenet.toml", help="the base campaign file")
     parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
-    parser.add_argument("--rounds", type=int, default=3, help="rounds each arm trains")
+    parser.add_argument("--rounds", type=int, default=6, help="rounds each arm trains")
     parser.add_argument("--threads", type=int, default=1, help="trainer and evaluation threads")
     parser.add_argument("--workers", type=int, default=1, help="datagen worker processes")
     parser.add_argument("--out", default="build/campaign_ablation", help="the arms' state and work folders")
@@ -304,7 +306,7 @@ def main(argv=None) -> int:
     import torch
 
     from l2s_mj.errors import L2SError, check_int
-    from l2s_mj.learning.campaign import _resolve_init, machine
+    from l2s_mj.learning.campaign import machine, resolve_init
     from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
 
     started = time.perf_counter()
@@ -332,7 +334,7 @@ def main(argv=None) -> int:
             if not args.quiet:
                 print(f"campaign_ablation: arm {arm} ({args.rounds} rounds)", file=sys.stderr)
             compute[arm] = run_arm(arm, files[arm][0], out, args)
-        checkpoints = {INIT: _resolve_init(configs[BASE].init, campaign),
+        checkpoints = {INIT: resolve_init(configs[BASE].init, campaign),
                        **{arm: out / arm / "state" / "model.pt" for arm in arms}}
         if not args.quiet:
             print("campaign_ablation: evaluating", file=sys.stderr)

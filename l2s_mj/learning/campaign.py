@@ -486,7 +486,7 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
     started = time.perf_counter()
     ledger, trainer = _open_state(config, config_path, state, device)
     start_rounds, start_samples = ledger.rounds, ledger.samples()
-    initial_policy = str(_resolve_init(config.init, config_path)) if config.init else None
+    initial_policy = str(resolve_init(config.init, config_path)) if config.init else None
     development = development_set(config, work, workers, ray_address, progress)
     slice_row = {"slice": len(ledger.data["slices"]), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                  "code_version": code_version(), **machine(), "threads": torch.get_num_threads(),
@@ -702,7 +702,7 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
         raise L2SError(f"learn: state folder {state} holds files but no {LEDGER}; give an empty or new --state")
     state.mkdir(parents=True, exist_ok=True)
     if config.init:
-        init = _resolve_init(config.init, config_path)
+        init = resolve_init(config.init, config_path)
         model, meta = load_checkpoint(init, device=device)
         check_input_layout(meta, layout)
         meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_digest(init)}}
@@ -726,7 +726,7 @@ def _input_layout() -> dict:
     return map_configuration(VOXEL_SIZE, DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic(None))["input_layout"]
 
 
-def _resolve_init(init: str, config_path: Path) -> Path:
+def resolve_init(init: str, config_path: Path) -> Path:
     """The init checkpoint: a path relative to the campaign file, the working folder, or a shipped name."""
     from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
 
