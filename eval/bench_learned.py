@@ -111,8 +111,8 @@ def main(argv=None) -> int:
     import torch
 
     from l2s_mj.geometry import CameraSpec
-    from l2s_mj.learning.model import ScoreNet, load_checkpoint
     from l2s_mj.mapping import MultiScaleConfig
+    from l2s_mj.scorenet import ScoreNet, load_checkpoint
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED if SHIPPED.is_file() else None)

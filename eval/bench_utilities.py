@@ -93,8 +93,8 @@ def build_map(scene, camera, frames: int, bin_deg, rng):
 
 
 def random_checkpoint(directory: Path, voxel_size: float) -> Path:
-    from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, multiscale_layout, save_checkpoint
     from l2s_mj.mapping import MultiScaleConfig
+    from l2s_mj.scorenet import CheckpointMeta, NetConfig, ScoreNet, multiscale_layout, save_checkpoint
 
     path = directory / "random_scorenet.pt"
     config = NetConfig()

@@ -96,7 +96,8 @@ def dev_scenes(scenes_dir: Path) -> list[str]:
 
 def check_development_scene(scene: str) -> None:
     """Refuse an evaluation scene (by name, or by its generator, seed and size) as a dev scene."""
-    from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_scene, scene_identity
+    from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_scene
+    from l2s_mj.learning.datagen import scene_identity
     from l2s_mj.scenes import load_scene
 
     if Path(scene).name in EVALUATION_SCENES:  # before loading: an evaluation scene is never built for this

@@ -28,11 +28,16 @@ import contextlib
 import os
 from pathlib import Path
 
+import mujoco
 import numpy as np
+from scipy.stats import spearmanr
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import camera_rotation
+from l2s_mj.mapping.rerun_log import MapTileLogger
 from l2s_mj.scenes.actors import ACTOR_COLOURS
+from l2s_mj.utilities import make_utility
+from l2s_mj.utilities.registry import ORACLE
 
 DEPTH_LOG_WIDTH = 160
 DEPTH_RANGE_M = 60.0  # the depth image's colour scale (the map integrates up to its sensor range, 20 m)
@@ -57,7 +62,7 @@ def recording_name(config) -> str:
 
 def score_colours(scores: np.ndarray) -> np.ndarray:
     """uint8 RGB [K, 3]: viridis of scores normalised to their range; grey where unscored."""
-    from matplotlib import colormaps
+    from matplotlib import colormaps  # matplotlib: only when a plot is drawn
 
     scores = np.asarray(scores, dtype=np.float64)
     finite = np.isfinite(scores)
@@ -112,8 +117,6 @@ def view_directions(poses: np.ndarray) -> np.ndarray:
 
 def _geom_mesh(model, data, geom: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Local-to-world vertices and faces of a mesh, plane or height-field geom (None otherwise)."""
-    import mujoco
-
     kind = model.geom_type[geom]
     if kind == mujoco.mjtGeom.mjGEOM_MESH and model.geom_dataid[geom] >= 0:
         mesh = int(model.geom_dataid[geom])
@@ -143,8 +146,6 @@ def _geom_mesh(model, data, geom: int) -> tuple[np.ndarray, np.ndarray] | None:
 def scene_mesh(model, group: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """World vertices [V, 3] and triangles [F, 3] of the model's geoms of ``group`` (1: the visual
     meshes; 0: the ground, a plane or height field)."""
-    import mujoco
-
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     vertices, faces, offset = [], [], 0
@@ -209,7 +210,7 @@ def _plot_views(rrb, prefixes: list[str], oracle: bool):
 
 def run_blueprint(scene, oracle: bool = False):
     """One run: 3D view left; depth, legend and the time series right."""
-    import rerun.blueprint as rrb
+    import rerun.blueprint as rrb  # rerun: only when a recording is written
 
     return rrb.Blueprint(
         rrb.Horizontal(
@@ -229,7 +230,7 @@ def run_blueprint(scene, oracle: bool = False):
 
 def compare_blueprint(scene, prefixes: list[str]):
     """Runs side by side: one 3D view and depth per run, shared time series (one line per run)."""
-    import rerun.blueprint as rrb
+    import rerun.blueprint as rrb  # rerun: only when a recording is written
 
     columns = [rrb.Vertical(_three_d_view(rrb, prefix, f"3D: {prefix.rstrip('/')}", scene),
                             rrb.Spatial2DView(origin=f"{prefix}world/camera", contents=["+ $origin/depth"],
@@ -248,7 +249,7 @@ class Recording:
     """One ``.rrd`` file with a default blueprint; written to a temp file, moved into place on ``close()``."""
 
     def __init__(self, path, name: str, blueprint, application: str = "l2s_mj"):
-        import rerun as rr
+        import rerun as rr  # rerun: only when a recording is written
 
         self.rr = rr
         self.path = Path(path)
@@ -289,8 +290,6 @@ class RunRecorder:
 
     def __init__(self, recording: Recording, explorer, prefix: str = "", every: int = 1, mesh: bool = True,
                  log_oracle: bool = False, owns: bool = False, series_colour=None):
-        from l2s_mj.mapping.rerun_log import MapTileLogger
-
         self.rr = recording.rr
         self.recording = recording
         self.stream = recording.stream
@@ -300,9 +299,6 @@ class RunRecorder:
         self.owns = owns
         self.oracle = None
         if log_oracle:
-            from l2s_mj.utilities import make_utility
-            from l2s_mj.utilities.registry import ORACLE
-
             if explorer.config.utility == ORACLE:
                 raise L2SError("--log-oracle: the utility is the oracle already")
             self.oracle = make_utility(ORACLE, **{k: v for k, v in explorer.context.items()
@@ -445,8 +441,6 @@ class RunRecorder:
 
 def spearman_rho(a: np.ndarray, b: np.ndarray) -> float | None:
     """Spearman's rank correlation of two score vectors; None when undefined (< 2 or constant)."""
-    from scipy.stats import spearmanr
-
     if len(a) < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
         return None
     return float(spearmanr(a, b).statistic)

@@ -11,8 +11,11 @@ the pool's workers or cancels the Ray tasks, so none goes on writing into an out
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 
 from l2s_mj.errors import L2SError
 from l2s_mj.io import die_with_parent
@@ -63,14 +66,11 @@ class Executor:
         if ray_address:
             self._start_ray(ray_address)
         elif self.workers > 1:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
                                              initializer=_worker_setup, initargs=(os.getpid(),))
 
     def _start_ray(self, address: str) -> None:
-        import ray
+        import ray  # ray: only with a Ray address
 
         self._ray = ray
         if not ray.is_initialized():
@@ -115,8 +115,6 @@ class Executor:
         if self._pool is None:
             args, kwargs = self._inline.pop(0)
             return self.function(*args, **kwargs)
-        from concurrent.futures import FIRST_COMPLETED, wait
-        from concurrent.futures.process import BrokenProcessPool
 
         done, _ = wait(list(self.pending), return_when=FIRST_COMPLETED)
         future = min(done, key=self.pending.get)

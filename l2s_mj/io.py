@@ -12,6 +12,7 @@ its holder dies, so a stale lock is taken over without guessing.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import fcntl
 import json
 import os
@@ -300,8 +301,6 @@ def die_with_parent(parent_pid: int) -> None:
     Without it, the workers of a parent killed with SIGKILL keep writing into its output folder.
     """
     if sys.platform.startswith("linux"):
-        import ctypes
-
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     if os.getppid() != parent_pid:

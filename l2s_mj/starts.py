@@ -35,8 +35,20 @@ import numpy as np
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import YAW_STEP_DEG, YAW_STEPS, CameraSpec
 from l2s_mj.io import atomic_write_text
+from l2s_mj.mapping import (
+    DEFAULT_RAY_BIN_DEG,
+    DEFAULT_RAY_BIN_STATISTIC,
+    Grid,
+    SensorModel,
+    SurfaceCounter,
+    frame_rays,
+    kernels,
+)
 from l2s_mj.planning import NEIGHBOUR_NAMES, PoseLattice, within_bounds
+from l2s_mj.scenes import scene_model
 from l2s_mj.scenes.folders import START_MANIFEST as MANIFEST_FILE
+from l2s_mj.scenes.folders import folder_lock
+from l2s_mj.sensor import Sensor
 
 MANIFEST, INFORMATIVE, UNIFORM = "manifest", "informative", "uniform"
 START_POLICIES = (MANIFEST, INFORMATIVE, UNIFORM)
@@ -69,16 +81,12 @@ class GroundTruthOccupancy:
     """Box queries against a scene's solid ground-truth occupancy (``Scene.occupied``)."""
 
     def __init__(self, scene):
-        from l2s_mj.mapping import Grid
-
         self.solid = np.ascontiguousarray(scene.occupied, dtype=bool).view(np.uint8)
         self.grid = Grid(tuple(scene.grid_origin), self.solid.shape, float(scene.voxel_size))
 
     def collides(self, positions, size: float = 1.0) -> np.ndarray:
         """bool [K]: a cube of edge ``size`` centred at each position overlaps an occupied voxel
         (or leaves the grid); the map's box test (``Grid.box_ranges``, ``boxes_collide``)."""
-        from l2s_mj.mapping import kernels
-
         lo, hi = self.grid.box_ranges(np.atleast_2d(np.asarray(positions, dtype=np.float64)), size)
         return kernels.boxes_collide(lo, hi, self.solid, 0)
 
@@ -118,10 +126,6 @@ class FirstView:
     """Counts the ground-truth surface voxels that one noise-free measurement observes."""
 
     def __init__(self, scene, camera: CameraSpec = CRITERION_CAMERA):
-        from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, Grid, SurfaceCounter, frame_rays
-        from l2s_mj.scenes import scene_model
-        from l2s_mj.sensor import Sensor
-
         reduce = partial(frame_rays, bin_deg=DEFAULT_RAY_BIN_DEG, statistic=DEFAULT_RAY_BIN_STATISTIC)
         self.sensor = Sensor(scene_model(scene), camera, reduce=reduce)
         self.counter = SurfaceCounter(Grid.from_scene(scene), scene.surface_flat)
@@ -187,8 +191,6 @@ def scene_contents_digest(scene) -> str:
 
 def criterion(min_surface: int) -> dict:
     """The admissibility criterion as a manifest records it."""
-    from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC, SensorModel
-
     return {
         "collision_box_m": COLLISION_BOX_M,
         "neighbours_free": True,
@@ -290,8 +292,6 @@ def read_manifest(path) -> StartManifest:
 def scene_manifest(scene) -> StartManifest:
     """The scene's start manifest, checked against the scene; made and saved on first use (under the
     scene folder's lock, so no build replaces the folder meanwhile)."""
-    from l2s_mj.scenes.folders import folder_lock
-
     path = manifest_path(scene)
     if not path.exists():
         try:

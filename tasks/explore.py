@@ -187,7 +187,7 @@ def make(scene: str, utility: str = ORACLE, noise: str = NOISE_FREE, steps: int 
     config = EpisodeConfig(scene=scene, utility=utility, steps=steps, seed=seed, noise=noise,
                            camera=camera or CameraSpec(), start_index=start_index, lazy=lazy, **episode)
     from l2s_mj.scenes import load_scene
-    from l2s_mj.utilities.registry import utility_class
+    from l2s_mj.utilities.plugins import utility_class
 
     utility_class(config.utility)
 

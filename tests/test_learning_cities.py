@@ -9,7 +9,7 @@ from l2s_mj.errors import L2SError
 from l2s_mj.learning.cities import EVALUATION_SCENES, TRAINING_STYLES, CitiesConfig, check_training_scene, run_cities
 from l2s_mj.learning.dataset import DatasetManifest, ShardedDataset, write_shard
 from l2s_mj.learning.train import TrainConfig, train
-from l2s_mj.scenes.scene import OSM_NAMES
+from l2s_mj.scenes.osm import OSM_SCENES
 from tests.test_learning_train import GRID, MAP_CONFIG, SMALL_NET, synthetic_episode
 
 CITIES_TOML = """
@@ -36,8 +36,8 @@ def scene_dataset(root, identity, episodes=3):
 def test_the_split_holds_out_an_osm_city_and_three_200m_procedural_cities():
     from l2s_mj.learning.cities import _generator_defaults
 
-    assert any(name in OSM_NAMES for name in EVALUATION_SCENES)
-    procedural = [name for name in EVALUATION_SCENES if name not in OSM_NAMES]
+    assert any(name in OSM_SCENES for name in EVALUATION_SCENES)
+    procedural = [name for name in EVALUATION_SCENES if name not in OSM_SCENES]
     assert len(procedural) >= 3 and all(_generator_defaults(name)[1] == 200.0 for name in procedural)
     config = CitiesConfig(samples=1000, per_style=4)
     cities = config.cities()
@@ -78,7 +78,7 @@ def test_train_refuses_an_evaluation_scene_dataset(tmp_path, capsys):
     assert not out.exists()
     config = TrainConfig(batch_size=16, max_epochs=1, net=SMALL_NET, allow_evaluation_scenes=True)
     train([tmp_path / "city", tmp_path / "munich"], out, config, progress=False)
-    from l2s_mj.learning.model import load_checkpoint
+    from l2s_mj.scorenet import load_checkpoint
 
     assert load_checkpoint(out)[1].extra["evaluation_split"]["enforced"] is False
 

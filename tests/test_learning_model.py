@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from l2s_mj.errors import L2SError
-from l2s_mj.learning.model import (
+from l2s_mj.scorenet import (
     CheckpointMeta,
     NetConfig,
     ScoreNet,
@@ -91,8 +91,8 @@ def test_bad_checkpoints(tmp_path):
 
 
 def test_layout_extra_fields_compared_where_both_have_them():
-    from l2s_mj.learning.model import multiscale_layout
     from l2s_mj.mapping import MultiScaleConfig
+    from l2s_mj.scorenet import multiscale_layout
 
     meta = CheckpointMeta(input_layout=multiscale_layout(MultiScaleConfig(), 0.4))
     assert meta.input_layout["grid"] == [8, 16, 16]

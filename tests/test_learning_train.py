@@ -10,8 +10,8 @@ import torch
 from l2s_mj.errors import L2SError
 from l2s_mj.learning.dataset import DatasetManifest, EpisodeSamples, ShardedDataset, write_shard
 from l2s_mj.learning.evaluate import evaluate_checkpoint, markdown_table
-from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, make_input_layout, save_checkpoint
 from l2s_mj.learning.train import TrainConfig, train
+from l2s_mj.scorenet import CheckpointMeta, NetConfig, ScoreNet, make_input_layout, save_checkpoint
 
 GRID = (4, 8, 8)
 SMALL_NET = NetConfig(grid=GRID, blocks=1, units=2, features=4, hidden=(32, 16), dropout=0.1)
@@ -137,7 +137,7 @@ def test_training_lowers_loss_resumes_and_evaluates(tmp_path):
 
 
 def test_bfloat16_training_lowers_loss_and_is_recorded(tmp_path):
-    from l2s_mj.learning.model import load_checkpoint
+    from l2s_mj.scorenet import load_checkpoint
 
     torch.set_num_threads(1)
     make_dataset(tmp_path / "train", episodes=6, count=64)
@@ -245,7 +245,7 @@ def test_each_dataset_folder_keeps_its_own_split(tmp_path):
 
 
 def test_fine_tuning_starts_from_the_init_checkpoint(tmp_path):
-    from l2s_mj.learning.model import load_checkpoint
+    from l2s_mj.scorenet import load_checkpoint
 
     torch.set_num_threads(1)
     make_dataset(tmp_path / "first", episodes=6, count=64)

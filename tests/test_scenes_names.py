@@ -62,7 +62,7 @@ def test_cli_datagen(imported, tmp_path):
 
 def test_bench_config_and_digest(imported):
     from l2s_mj.benchmark.config import parse_config
-    from l2s_mj.benchmark.jobs import scene_digest
+    from l2s_mj.benchmark.digests import scene_digest
 
     config = parse_config({"name": "x", "scenes": [NAME], "utilities": ["oracle"], "episodes": 1})
     assert config.scenes == (NAME,) and len(scene_digest(NAME)) == 64

@@ -10,8 +10,7 @@ from l2s_mj.errors import L2SError
 from l2s_mj.scenes import SCENES_ROOT, load_scene
 from l2s_mj.scenes.build import BuildOptions, build_recipe
 from l2s_mj.scenes.hulls import collision_hulls
-from l2s_mj.scenes.osm import osm_recipe
-from l2s_mj.scenes.scene import OSM_SCENES
+from l2s_mj.scenes.osm import OSM_SCENES, osm_recipe
 
 
 def test_osm_paris_crop_selects_buildings_around_the_centre():

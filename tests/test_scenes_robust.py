@@ -244,9 +244,9 @@ def test_out_folder_safety(tmp_path, capsys):
 
 
 def test_names_are_refused_in_one_line(tmp_path, capsys, monkeypatch):
-    from l2s_mj.scenes import scene as scene_module
+    from l2s_mj.scenes import folders
 
-    monkeypatch.setattr(scene_module, "SCENES_ROOT", tmp_path / "root")
+    monkeypatch.setattr(folders, "SCENES_ROOT", tmp_path / "root")
     path = tmp_path / "box.obj"
     _obj(path, *_box([4.0, 4.0, 4.0], [0.0, 0.0, 2.0]))
     (tmp_path / "root").mkdir()

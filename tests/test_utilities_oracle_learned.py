@@ -6,7 +6,8 @@ import torch
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import Pose, Rays
-from l2s_mj.learning.model import (
+from l2s_mj.mapping import Grid, MultiScaleConfig, VoxelMap, multiscale_input, obs_surf
+from l2s_mj.scorenet import (
     CheckpointMeta,
     NetConfig,
     ScoreNet,
@@ -14,7 +15,6 @@ from l2s_mj.learning.model import (
     multiscale_layout,
     save_checkpoint,
 )
-from l2s_mj.mapping import Grid, MultiScaleConfig, VoxelMap, multiscale_input, obs_surf
 from l2s_mj.utilities import make_utility
 
 GRID = Grid((0.0, 0.0, 0.0), (24, 24, 10), 0.4)

@@ -10,12 +10,25 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from l2s_mj.benchmark.digests import checkpoint_digest
+from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
 from l2s_mj.errors import L2SError, check_bool, check_float, check_int, check_str
 from l2s_mj.geometry import CameraSpec
+from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
 from l2s_mj.planning.motion import DEFAULT_TRAVEL_LAMBDA
-from l2s_mj.planning.registry import DEFAULT_LOOKAHEAD_BEAM, DEFAULT_LOOKAHEAD_BUDGET, DEFAULT_LOOKAHEAD_DEPTH
+from l2s_mj.planning.registry import (
+    DEFAULT_LOOKAHEAD_BEAM,
+    DEFAULT_LOOKAHEAD_BUDGET,
+    DEFAULT_LOOKAHEAD_DEPTH,
+    variant_settings,
+)
+from l2s_mj.scenes import resolve_scene
+from l2s_mj.scenes.actors import ActorSettings
+from l2s_mj.sensor.noises import NOISE_FREE, NOISES
 from l2s_mj.starts import DEFAULT_START_POLICY, START_POLICIES
+from l2s_mj.utilities import UTILITIES
 from l2s_mj.utilities.learned import AUTO, resolve_inference_dtype
+from l2s_mj.utilities.plugins import is_plugin_spec, known_names, resolve_utility
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
@@ -102,8 +115,6 @@ DEFAULT_VARIANT = "greedy/teleport"
 
 def _check_value(key: str, value, what: str):
     """One config value, type- and range-checked (the episode room's bounds for steps, seed, image)."""
-    from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
-
     if key == "name":
         check_str(value, what)
         if not NAME_PATTERN.match(value):
@@ -128,8 +139,6 @@ def _check_value(key: str, value, what: str):
             raise L2SError(f"{what} must be below 180, got {value}")
         return value
     if key == "actors":
-        from l2s_mj.scenes.actors import ActorSettings
-
         return ActorSettings.from_value(value).to_dict()
     if key == "travel_lambda":
         return check_float(value, what, 0.0)
@@ -164,14 +173,10 @@ def number_settings(config: BenchConfig) -> dict:
     """The config's settings that change numbers (the checkpoint by content, when ``learned`` runs)."""
     settings = {key: getattr(config, key) for key in NUMBER_SETTINGS}
     if LEARNED in config.utilities:
-        from l2s_mj.benchmark.jobs import checkpoint_digest
-
         settings["checkpoint"] = checkpoint_digest(config.checkpoint)
     else:
         settings["checkpoint"] = None
     if config.variants:
-        from l2s_mj.planning.registry import variant_settings
-
         settings.update({key: getattr(config, key) for key in variant_settings()})
     settings["inference_dtype"] = resolve_inference_dtype(config.inference_dtype) if LEARNED in config.utilities else None
     return settings
@@ -194,10 +199,6 @@ def settings_difference(stored: dict, settings: dict) -> list[str]:
 
 
 def _validate(config: BenchConfig, source: str) -> None:
-    from l2s_mj.scenes import resolve_scene
-    from l2s_mj.utilities import UTILITIES
-    from l2s_mj.utilities.plugins import is_plugin_spec, known_names, resolve_utility
-
     for scene in config.scenes:
         try:
             resolve_scene(scene)
@@ -212,7 +213,6 @@ def _validate(config: BenchConfig, source: str) -> None:
     missing = sorted(set(config.noise_utilities) - set(config.utilities))
     if missing:
         raise L2SError(f"config {source}: noise utility {missing[0]!r} is not among the utilities")
-    from l2s_mj.sensor.noises import NOISE_FREE, NOISES
 
     for level in config.noise_levels:
         if level not in NOISES or level == NOISE_FREE:
@@ -234,8 +234,6 @@ def split_variant(variant: str) -> tuple[str, str]:
 
 
 def _validate_variants(config: BenchConfig, source: str) -> None:
-    from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
-
     for variant in config.variants:
         planner, motion = split_variant(variant)
         if not planner or motion not in MOTION_MODES:

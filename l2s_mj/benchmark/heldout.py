@@ -14,7 +14,9 @@ import json
 from pathlib import Path
 
 from l2s_mj.benchmark.config import BenchConfig
-from l2s_mj.learning.datagen import DatagenConfig
+from l2s_mj.geometry import CameraSpec
+from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+from l2s_mj.planning import NEIGHBOUR_NAMES
 from l2s_mj.utilities.registry import LEARNED
 
 HELDOUT_DIR = "heldout"
@@ -34,9 +36,6 @@ def generate_heldout(config: BenchConfig, out_dir: Path, workers: int = 1, ray_a
     """The held-out dataset folders of the config's scenes, generating what is missing."""
     if config.spearman_episodes < 1 or LEARNED not in config.utilities:
         return []
-    from l2s_mj.geometry import CameraSpec
-    from l2s_mj.learning.datagen import run_datagen
-    from l2s_mj.planning import NEIGHBOUR_NAMES
 
     folders = []
     for scene in config.scenes:

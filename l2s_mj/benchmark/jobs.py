@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 from dataclasses import asdict, dataclass
@@ -10,6 +9,7 @@ from pathlib import Path
 
 import l2s_mj
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig, split_variant
+from l2s_mj.benchmark.digests import checkpoint_digest, manifest_digest, scene_digest, utility_provenance
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
 from l2s_mj.planning.registry import settings_read
 from l2s_mj.sensor.noises import NOISE_FREE
@@ -59,47 +59,6 @@ class EpisodeJob:
             settings.update({name: getattr(config, name) for name in settings_read(*split_variant(self.variant))})
         payload = {"job": job, "settings": settings, "version": l2s_mj.__version__}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def checkpoint_digest(checkpoint: str | None) -> str | None:
-    """Content hash of the learned utility's checkpoint (the shipped one when None)."""
-    from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
-
-    path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
-    if not path.is_file():
-        return None
-    return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
-
-
-def utility_provenance(utility: str) -> dict:
-    """Where a utility's code comes from: distribution, version, module file and its SHA-256."""
-    from l2s_mj.utilities.plugins import provenance, resolve_utility
-
-    return provenance(resolve_utility(utility))
-
-
-def scene_digest(scene: str) -> str:
-    """Content hash of the scene's built ``scene.xml`` (a rebuilt scene invalidates its episodes)."""
-    from l2s_mj.scenes import scene_directory
-
-    path = scene_directory(scene) / "scene.xml"
-    return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
-
-
-def manifest_digest(scene: str) -> str | None:
-    """Content hash of the scene's start manifest (None before its first use makes it)."""
-    from l2s_mj.scenes import scene_directory
-    from l2s_mj.starts import MANIFEST_FILE
-
-    path = scene_directory(scene) / MANIFEST_FILE
-    if not path.is_file():
-        return None
-    return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
-
-
-@functools.lru_cache(maxsize=32)
-def _file_digest(path: str, mtime_ns: int) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def plan_jobs(config: BenchConfig) -> list[EpisodeJob]:

@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import platform
 import subprocess
 from pathlib import Path
 
+import mujoco
+import numpy
+import numpy as np
+
+import l2s_mj
 from l2s_mj.benchmark import aggregate
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
@@ -29,11 +35,7 @@ def _git_commit() -> str | None:
 
 
 def _environment() -> dict:
-    import mujoco
-    import numpy
-    import torch
-
-    import l2s_mj
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
     cpu = platform.processor()
     try:
@@ -56,9 +58,9 @@ def _spearman(config: BenchConfig, heldout: list[Path]) -> list[dict]:
     datasets = list(config.spearman_data) + [str(folder) for folder in heldout]
     if not datasets:
         return []
-    import torch
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
-    from l2s_mj.learning.evaluate import evaluate_checkpoint
+    from l2s_mj.learning.evaluate import evaluate_checkpoint  # imports torch: only where a network runs
 
     dtype = torch.bfloat16 if resolve_inference_dtype(config.inference_dtype) == BFLOAT16 else None
     result = evaluate_checkpoint(config.checkpoint or DEFAULT_CHECKPOINT, datasets, autocast_dtype=dtype)
@@ -318,11 +320,10 @@ def _discussion(results: dict) -> list[str]:
 
 
 def _plots(results: dict, out_dir: Path) -> list[str]:
-    import matplotlib
+    import matplotlib  # matplotlib: only when a plot is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    import matplotlib.pyplot as plt  # matplotlib: only when a plot is drawn
 
     written = []
     for scene, curves in results["curves"].items():
@@ -363,9 +364,7 @@ def _plots(results: dict, out_dir: Path) -> list[str]:
 
 def _save_figure(figure, path: Path) -> str:
     """Write a figure as PNG atomically and close it; returns the file name."""
-    import io
-
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: only when a plot is drawn
 
     buffer = io.BytesIO()
     figure.tight_layout()

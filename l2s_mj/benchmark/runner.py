@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from l2s_mj.benchmark.config import (
     NUMBER_SETTINGS,
@@ -19,11 +20,18 @@ from l2s_mj.benchmark.config import (
     settings_digest,
     split_variant,
 )
-from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs, utility_provenance
+from l2s_mj.benchmark.digests import utility_provenance
+from l2s_mj.benchmark.heldout import generate_heldout
+from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs
+from l2s_mj.benchmark.report import write_outputs
+from l2s_mj.episode import EpisodeConfig, replay_efficiency, run_episode
 from l2s_mj.errors import L2SError
 from l2s_mj.executor import Executor
+from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import atomic_write_text, clean_stale_temps, output_dir
+from l2s_mj.scenes import load_scene
 from l2s_mj.sensor.noises import NOISE_FREE
+from l2s_mj.starts import MANIFEST, scene_manifest
 
 RESULT_FILE = "result.json"
 RESULTS_FILE = "results.json"
@@ -44,9 +52,6 @@ def finished_result(job: EpisodeJob, config: BenchConfig, out_dir: Path) -> dict
 
 def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
     """Run one episode (and its ground-truth replay for a noise case); write trace, rerun log, result."""
-    from l2s_mj.episode import EpisodeConfig, replay_efficiency, run_episode
-    from l2s_mj.geometry import CameraSpec
-
     folder = job.folder(Path(out_dir))
     folder.mkdir(parents=True, exist_ok=True)
     planner, motion = split_variant(job.variant)
@@ -143,11 +148,8 @@ def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
 
 def _prepare_starts(config: BenchConfig) -> None:
     """Check (or make, on first use) each scene's start manifest before the job keys hash it."""
-    from l2s_mj.starts import MANIFEST, scene_manifest
-
     if config.starts != MANIFEST:
         return
-    from l2s_mj.scenes import load_scene
 
     for scene in config.scenes:
         manifest = scene_manifest(load_scene(scene))
@@ -174,11 +176,6 @@ def run_benchmark(
 
 
 def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | None, show_progress: bool) -> dict:
-    from tqdm import tqdm
-
-    from l2s_mj.benchmark.heldout import generate_heldout
-    from l2s_mj.benchmark.report import write_outputs
-
     _prepare_starts(config)
     jobs = plan_jobs(config)
     results = {job: finished_result(job, config, out_dir) for job in jobs}

@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+
+from l2s_mj.benchmark import load_config, run_benchmark
+from l2s_mj.benchmark.report import summary_table
+from l2s_mj.errors import L2SError
 
 MAX_WORKERS = 1024
 
@@ -27,12 +32,6 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    import os
-
-    from l2s_mj.benchmark import load_config, run_benchmark
-    from l2s_mj.benchmark.report import summary_table
-    from l2s_mj.errors import L2SError
-
     config = load_config(args.config, episodes=args.episodes, steps=args.steps, checkpoint=args.checkpoint,
                          inference_dtype=args.inference_dtype)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)

@@ -7,7 +7,12 @@ import re
 from pathlib import Path
 
 from l2s_mj.cli.defaults import episode_defaults
+from l2s_mj.episode import EpisodeConfig, run_episode
+from l2s_mj.episode_log import RUN_COLOURS, Recording, compare_blueprint
 from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec
+from l2s_mj.scenes import load_scene
+from l2s_mj.utilities.plugins import utility_class
 
 COMPARE_STEPS = 100  # shorter episodes and a smaller camera than explore's: a side-by-side look, not a run
 COMPARE_WIDTH, COMPARE_HEIGHT = 320, 240
@@ -46,12 +51,6 @@ def entity_prefix(utility: str) -> str:
 
 
 def compare_command(args) -> int:
-    from l2s_mj.episode import EpisodeConfig, run_episode
-    from l2s_mj.episode_log import RUN_COLOURS, Recording, compare_blueprint
-    from l2s_mj.geometry import CameraSpec
-    from l2s_mj.scenes import load_scene
-    from l2s_mj.utilities.registry import utility_class
-
     utilities = [name.strip() for name in args.utilities.split(",") if name.strip()]
     if len(utilities) < 2:
         raise L2SError(f"--utilities: name at least two utilities separated by commas, got {args.utilities!r}")

@@ -7,6 +7,11 @@ from pathlib import Path
 
 from l2s_mj.cli.defaults import episode_defaults
 from l2s_mj.cli.planner_options import add_planner_arguments, planner_options
+from l2s_mj.episode import EpisodeConfig, Trace, replay, run_episode
+from l2s_mj.geometry import CameraSpec
+from l2s_mj.io import atomic_write_text, output_dir
+from l2s_mj.scenes import load_scene
+from l2s_mj.utilities.plugins import utility_class
 
 
 def register(subparsers) -> None:
@@ -74,12 +79,6 @@ def _is_explore_output(folder: Path) -> bool:
 
 
 def explore_command(args) -> int:
-    from l2s_mj.episode import EpisodeConfig, run_episode
-    from l2s_mj.geometry import CameraSpec
-    from l2s_mj.io import atomic_write_text, output_dir
-    from l2s_mj.scenes import load_scene
-    from l2s_mj.utilities.registry import utility_class
-
     config = EpisodeConfig(
         scene=args.scene, utility=args.utility, steps=args.steps, seed=args.seed, noise=args.noise,
         camera=CameraSpec(args.width, args.height, args.hfov), lazy=not args.no_lazy,
@@ -109,8 +108,6 @@ def explore_command(args) -> int:
 
 
 def replay_command(args) -> int:
-    from l2s_mj.episode import Trace, replay
-
     trace = Trace.load(args.trace)
     curve = replay(trace, scene=args.scene)
     print(json.dumps({

@@ -6,8 +6,13 @@ import json
 import sys
 
 from l2s_mj.cli.planner_options import add_planner_arguments, changed_planner_options
+from l2s_mj.episode import MAX_SEED
 from l2s_mj.errors import L2SError, check_float, check_int
+from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import check_writable_file
+from l2s_mj.learning.cities import CitiesConfig, run_cities
+from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
 
 
 def register(subparsers) -> None:
@@ -92,9 +97,6 @@ def register(subparsers) -> None:
 
 
 def run_datagen_command(args) -> int:
-    from l2s_mj.geometry import CameraSpec
-    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
-
     if args.workers is not None and args.workers < 1:
         raise L2SError(f"datagen: --workers must be >= 1, got {args.workers}")
     camera = {key: value for key, value in (("width", args.width), ("height", args.height), ("hfov_deg", args.hfov))
@@ -119,8 +121,6 @@ def run_datagen_command(args) -> int:
 
 
 def run_cities_command(args) -> int:
-    from l2s_mj.learning.cities import CitiesConfig, run_cities
-
     if args.workers is not None and args.workers < 1:
         raise L2SError(f"datagen-cities: --workers must be >= 1, got {args.workers}")
     config = CitiesConfig.from_toml(args.config, samples=args.samples)
@@ -130,11 +130,10 @@ def run_cities_command(args) -> int:
 
 
 def run_train_command(args) -> int:
-    import torch
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
-    from l2s_mj.episode import MAX_SEED
-    from l2s_mj.learning.model import NetConfig
-    from l2s_mj.learning.train import TrainConfig, train
+    from l2s_mj.learning.train import TrainConfig, train  # imports torch: only where a network runs
+    from l2s_mj.scorenet import NetConfig  # imports torch: only where a network runs
 
     for name, low, high in (("blocks", 1, 4), ("units", 1, 16), ("features", 1, 256), ("epochs", 1, 100_000),
                             ("patience", 1, 100_000), ("batch_size", 1, 65_536), ("seed", 0, MAX_SEED)):
@@ -160,10 +159,14 @@ def run_train_command(args) -> int:
 
 
 def run_eval_command(args) -> int:
-    import torch
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
-    from l2s_mj.learning.evaluate import check_report_paths, evaluate_checkpoint, markdown_table, write_report
-    from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
+    from l2s_mj.learning.evaluate import (  # imports torch: only where a network runs
+        check_report_paths,
+        evaluate_checkpoint,
+        markdown_table,
+        write_report,
+    )
 
     device = _check_device(args.device)
     check_report_paths(args.json, args.markdown)
@@ -183,7 +186,7 @@ def _given(args, **fields) -> dict:
 
 def _check_device(device: str) -> str:
     """The torch device named by ``--device`` (auto: cuda when present, else cpu)."""
-    import torch
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
     if device == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"

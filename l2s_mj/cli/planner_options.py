@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from l2s_mj.cli.defaults import episode_defaults
+from l2s_mj.episode.config import PLANNER_SETTINGS
 
 
 def _defaults() -> dict:
-    from l2s_mj.episode.config import PLANNER_SETTINGS
-
     return {name: value for name, value in episode_defaults().items() if name in PLANNER_SETTINGS}
 
 

@@ -7,6 +7,13 @@ import time
 from pathlib import Path
 
 from l2s_mj.cli.groups import command_group
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec
+from l2s_mj.scenes.build import BuildOptions
+from l2s_mj.scenes.catalogue import SOURCES
+from l2s_mj.scenes.folders import SCENES_ROOT
+from l2s_mj.scenes.importer import import_scene
+from l2s_mj.scenes.scene import build_scene, imported_names
 
 
 def _add_build_options(parser) -> None:
@@ -27,9 +34,6 @@ def _add_build_options(parser) -> None:
 
 
 def _options(args):
-    from l2s_mj.geometry import CameraSpec
-    from l2s_mj.scenes.build import BuildOptions
-
     given = {key: getattr(args, key) for key in ("voxel_size", "voxel_budget", "top_margin", "max_height",
                                                  "include_ground", "hull_time_limit")
              if getattr(args, key) is not None}
@@ -54,12 +58,9 @@ def _summary(path: Path) -> str:
 
 
 def build_command(args) -> int:
-    from l2s_mj.errors import L2SError
-    from l2s_mj.scenes.scene import SCENE_NAMES, build_scene
-
     if args.all == bool(args.name):
         raise L2SError("scenes build: give one scene NAME or --all")
-    names = SCENE_NAMES if args.all else [args.name]
+    names = list(SOURCES) if args.all else [args.name]
     if args.all and args.out is not None:
         raise L2SError("scenes build: --out needs a single scene NAME")
     for name in names:
@@ -70,8 +71,6 @@ def build_command(args) -> int:
 
 
 def import_command(args) -> int:
-    from l2s_mj.scenes.importer import import_scene
-
     crop = tuple(args.crop) if args.crop else None
     path = import_scene(args.path, args.name, up=args.up, scale=args.scale, crop=crop, out_dir=args.out,
                         options=_options(args), force=args.force, progress=_progress(args))
@@ -80,9 +79,7 @@ def import_command(args) -> int:
 
 
 def list_command(args) -> int:
-    from l2s_mj.scenes.scene import SCENE_NAMES, SCENES_ROOT, imported_names
-
-    for name in SCENE_NAMES + tuple(imported_names()):
+    for name in list(SOURCES) + imported_names():
         built = (SCENES_ROOT / name / "scene.json").is_file()
         print(_summary(SCENES_ROOT / name) if built else f"{name}: not built")
     return 0

@@ -6,6 +6,13 @@ import json
 import sys
 
 from l2s_mj.cli.groups import command_group
+from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED
+from l2s_mj.errors import L2SError, check_float, check_int
+from l2s_mj.geometry import Pose
+from l2s_mj.scenes import load_scene
+from l2s_mj.sensor.check import DEFAULT_RESOLUTIONS, parse_resolution, sensor_check
+from l2s_mj.sensor.gl import select_gl_backend
+from l2s_mj.sensor.noises import NOISE_LEVELS
 
 MAX_POSES = 1000
 
@@ -46,15 +53,7 @@ def _summary(report: dict) -> str:
 
 
 def run_check(args) -> int:
-    from l2s_mj.sensor.gl import select_gl_backend
-
     select_gl_backend()
-    from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED
-    from l2s_mj.errors import L2SError, check_float, check_int
-    from l2s_mj.geometry import Pose
-    from l2s_mj.scenes import load_scene
-    from l2s_mj.sensor.check import DEFAULT_RESOLUTIONS, parse_resolution, sensor_check
-    from l2s_mj.sensor.noises import NOISE_LEVELS
 
     check_int(args.poses, "--poses", 1, MAX_POSES)
     check_int(args.seed, "--seed", 0, MAX_SEED)

@@ -5,12 +5,23 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from l2s_mj.cli.groups import command_group
+from l2s_mj.errors import L2SError
+from l2s_mj.io import atomic_write_text
+from l2s_mj.scenes import load_scene
+from l2s_mj.starts import (
+    MANIFEST_SEED,
+    MANIFEST_STARTS,
+    MIN_FIRST_VIEW_SURFACE,
+    make_manifest,
+    manifest_path,
+    read_manifest,
+)
 
 
 def register(subparsers) -> None:
-    from l2s_mj.starts import MANIFEST_SEED, MANIFEST_STARTS, MIN_FIRST_VIEW_SURFACE
-
     sub = command_group(subparsers, "starts", "make and show start manifests (informative start poses)")
     make = sub.add_parser("make", help="draw informative starts of a scene and write its manifest")
     make.add_argument("--scene", required=True, help="scene name or folder")
@@ -27,11 +38,6 @@ def register(subparsers) -> None:
 
 
 def make_command(args) -> int:
-    from l2s_mj.errors import L2SError
-    from l2s_mj.io import atomic_write_text
-    from l2s_mj.scenes import load_scene
-    from l2s_mj.starts import make_manifest, manifest_path
-
     scene = load_scene(args.scene)
     out = args.out if args.out is not None else manifest_path(scene)
     if out.exists() and not args.force:
@@ -48,9 +54,6 @@ def make_command(args) -> int:
 
 
 def show_command(args) -> int:
-    from l2s_mj.scenes import load_scene
-    from l2s_mj.starts import manifest_path, read_manifest
-
     scene = load_scene(args.scene)
     path = manifest_path(scene)
     manifest = read_manifest(path)
@@ -60,8 +63,6 @@ def show_command(args) -> int:
 
 
 def _summary(manifest, path) -> dict:
-    import numpy as np
-
     tried = manifest.collision_free
     return {
         "manifest": str(path), "scene": manifest.scene, "scene_digest": manifest.scene_digest,

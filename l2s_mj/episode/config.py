@@ -6,12 +6,16 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from l2s_mj.errors import L2SError
+from l2s_mj.errors import L2SError, check_bool, check_float, check_int, check_str
 from l2s_mj.geometry import CameraSpec
+from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic
+from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
 from l2s_mj.planning.motion import DEFAULT_TRAVEL_LAMBDA
 from l2s_mj.planning.registry import DEFAULT_LOOKAHEAD_BEAM, DEFAULT_LOOKAHEAD_BUDGET, DEFAULT_LOOKAHEAD_DEPTH
+from l2s_mj.scenes.actors import ActorSettings
 from l2s_mj.sensor.noises import NOISE_FREE, noise_kind
 from l2s_mj.starts import DEFAULT_START_POLICY
+from l2s_mj.utilities.learned import resolve_inference_dtype
 
 MAX_STEPS = 100_000  # episode length t_e; far above the paper's 200, far below what exhausts memory
 MAX_SEED = 2**32 - 1  # numpy's and dm_control's RandomState bound
@@ -21,8 +25,6 @@ MAX_START_INDEX = 10_000
 
 def _check_episode_values(config: "EpisodeConfig") -> None:
     """Types and ranges of every EpisodeConfig value (one L2SError line naming the value)."""
-    from l2s_mj.errors import check_bool, check_float, check_int, check_str
-
     if isinstance(config.scene, Path):
         config.scene = str(config.scene)
     config.scene = check_str(config.scene, "episode: scene")
@@ -54,7 +56,6 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
     for name in ("lookahead_depth", "lookahead_beam", "lookahead_budget"):
         setattr(config, name, check_int(getattr(config, name), f"episode: {name}", 1))
     config.device = check_str(config.device, "episode: device", max_length=100)
-    from l2s_mj.utilities.learned import resolve_inference_dtype
 
     try:
         resolve_inference_dtype(config.inference_dtype, config.device)
@@ -62,7 +63,6 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
         raise L2SError(f"episode: {error}") from None
     config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
     config.mask_dynamic = check_bool(config.mask_dynamic, "episode: mask_dynamic")
-    from l2s_mj.scenes.actors import ActorSettings
 
     config.actors = ActorSettings.from_value(config.actors)
     if config.actors is not None and config.actors.count and config.render_backend == "raycast":
@@ -74,8 +74,6 @@ PLANNER_SETTINGS = ("planner", "motion", "travel_lambda", "lookahead_depth", "lo
 
 def check_planner_settings(config) -> None:
     """A known planner and motion mode, lambda >= 0, and a lookahead that can be met (one L2SError line)."""
-    from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
-
     planner_class(config.planner)
     if config.motion not in MOTION_MODES:
         raise L2SError(f"motion mode {config.motion!r}: unknown (choose from {', '.join(MOTION_MODES)})")
@@ -123,11 +121,8 @@ class EpisodeConfig:
         if isinstance(self.camera, dict):
             self.camera = CameraSpec(**self.camera)
         if self.ray_bin_deg is None:
-            from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG
-
             self.ray_bin_deg = DEFAULT_RAY_BIN_DEG
         _check_episode_values(self)
-        from l2s_mj.mapping import resolve_ray_bin_statistic
 
         self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
         if self.utility_stride < 1 or self.rerun_every < 1:

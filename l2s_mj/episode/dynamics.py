@@ -10,6 +10,7 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import Pose
+from l2s_mj.scenes.actors import ActorSet, actor_geom_ids, actor_mocap_ids, with_actors
 
 
 class Dynamics:
@@ -17,8 +18,6 @@ class Dynamics:
     ``bind`` names the MuJoCo data the actors are moved in (the camera's and the rig test's)."""
 
     def __init__(self, scene, settings, model=None):
-        from l2s_mj.scenes.actors import ActorSet, actor_geom_ids, actor_mocap_ids, with_actors
-
         if model is not None:
             raise L2SError("episode: actors are added to the scene's own model; do not pass a model with actors set")
         self.actors = ActorSet(scene, settings)

@@ -7,10 +7,12 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+from tqdm import tqdm
 
 from l2s_mj.episode.config import EpisodeConfig
 from l2s_mj.episode.trace import Trace
 from l2s_mj.episode.world import World
+from l2s_mj.episode_log import RunRecorder, record_run
 from l2s_mj.errors import L2SError
 from l2s_mj.planning import (
     CandidateSet,
@@ -23,6 +25,8 @@ from l2s_mj.planning import (
     map_rays,
 )
 from l2s_mj.starts import scene_fingerprint, start_pose
+from l2s_mj.utilities import make_utility
+from l2s_mj.utilities.plugins import utility_class
 
 PHASES = ("render", "integrate", "score", "select")
 TIE_BREAK_UTILITY = "unobserved_voxel"
@@ -63,9 +67,6 @@ class Explorer:
     """
 
     def __init__(self, config: EpisodeConfig, model=None, observer: Observer | None = None):
-        from l2s_mj.utilities import make_utility
-        from l2s_mj.utilities.registry import utility_class
-
         utility_class(config.utility)
         self.config = config
         self.world = World(config, model=model)
@@ -272,19 +273,13 @@ def run_episode(config: EpisodeConfig, observer: Observer | None = None, progres
     try:
         explorer.reset()
         if config.rerun_path:
-            from l2s_mj.episode_log import record_run
-
             explorer.recorder = record_run(config.rerun_path, explorer, every=config.rerun_every,
                                            mesh=config.rerun_mesh, log_oracle=config.rerun_oracle)
         elif recording is not None:
-            from l2s_mj.episode_log import RunRecorder
-
             explorer.recorder = RunRecorder(recording, explorer, prefix=recording_prefix, mesh=config.rerun_mesh,
                                             series_colour=recording_colour)
         bar = None
         if progress:
-            from tqdm import tqdm
-
             bar = tqdm(total=config.steps + 1, desc=f"{config.utility} on {explorer.scene.name}", unit="step")
         while not explorer.done:
             state = explorer.step(explorer.select())

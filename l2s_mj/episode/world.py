@@ -6,14 +6,20 @@ import time
 from collections import OrderedDict
 from functools import partial
 
+import mujoco
 import numpy as np
 
 from l2s_mj.episode.config import EpisodeConfig
 from l2s_mj.episode.dynamics import Dynamics, wrongly_occupied
 from l2s_mj.errors import L2SError
+from l2s_mj.mapping import Grid, VoxelMap, frame_rays, obs_surf
+from l2s_mj.planning import sample_path
+from l2s_mj.scenes import load_scene, scene_model
 from l2s_mj.scenes.rig import HULL_GROUP, RIG_GEOM, RIG_JOINT, place_rig
+from l2s_mj.sensor import Sensor
 from l2s_mj.sensor.measurement import as_pose
 from l2s_mj.sensor.noises import NOISE_FREE
+from l2s_mj.starts import GroundTruthOccupancy
 
 GROUND_TRUTH_CACHE = 1024
 GROUND_TRUTH_FRAMES = 16  # noise-free frames kept for a measurement at a pose just rendered as a candidate
@@ -23,8 +29,6 @@ class RigCollision:
     """MuJoCo contact test of the rig's box against the scene's collision hulls (geom group 3)."""
 
     def __init__(self, model):
-        import mujoco
-
         self._mujoco = mujoco
         self.model = model
         self.data = mujoco.MjData(model)
@@ -60,10 +64,6 @@ class World:
     """
 
     def __init__(self, config: EpisodeConfig, model=None):
-        from l2s_mj.mapping import Grid, frame_rays
-        from l2s_mj.scenes import load_scene, scene_model
-        from l2s_mj.sensor import Sensor
-
         self.config = config
         self.scene = load_scene(config.scene)
         self.dynamics = Dynamics.of(self.scene, config.actors, model)
@@ -90,8 +90,6 @@ class World:
             self._ground_truth_frames.clear()
 
     def reset_map(self, start_pose) -> None:
-        from l2s_mj.mapping import VoxelMap
-
         self.map = VoxelMap(self.grid)
         self.map.clear_box(np.asarray(start_pose[:3], float), self.config.clear_box_m)
 
@@ -136,8 +134,6 @@ class World:
         return time.perf_counter() - start
 
     def obs_surf(self) -> float:
-        from l2s_mj.mapping import obs_surf
-
         return float(obs_surf(self.map, self.surface_flat))
 
     def wrongly_occupied(self) -> dict:
@@ -147,9 +143,6 @@ class World:
         """Whether the rig, moved along the polyline ``points`` [P, 3] at heading ``yaw_deg`` (sampled
         every half voxel), touches the scene: the MuJoCo contact test of the rig box against the
         collision hulls (as for poses), run where the box touches a ground-truth occupied voxel."""
-        from l2s_mj.planning import sample_path
-        from l2s_mj.starts import GroundTruthOccupancy
-
         if self._truth is None:
             self._truth = GroundTruthOccupancy(self.scene)
         samples = sample_path(points, 0.5 * self.grid.resolution)

@@ -15,7 +15,6 @@ the same resume and per-seed determinism; a rerun with more samples grows every 
 
 from __future__ import annotations
 
-import inspect
 import json
 import sys
 import tomllib
@@ -24,8 +23,16 @@ from pathlib import Path
 
 import numpy as np
 
+from l2s_mj.episode import MAX_SEED, MAX_STEPS
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.geometry import CameraSpec
+from l2s_mj.io import atomic_write_text, output_dir
+from l2s_mj.learning.datagen import DatagenConfig, run_datagen, scene_identity
+from l2s_mj.scenes import SCENES_ROOT, load_scene, read_scene
+from l2s_mj.scenes.build import MIN_SCENE_SIZE, build_recipe
+from l2s_mj.scenes.catalogue import SOURCES, scene_recipe, seeded, source_defaults
+from l2s_mj.scenes.osm import OSM_SCENES
+from l2s_mj.starts import scene_fingerprint
 
 EVALUATION_SCENES = ("osm_munich", "osm_sanfrancisco", "washington1", "paris", "neighborhood")
 TRAINING_STYLES = ("washington2", "washington1", "paris", "sanfrancisco", "neighborhood")  # default and
@@ -34,6 +41,7 @@ SCENES_DIR = "scenes"
 DATA_DIR = "data"
 CITIES_FILE = "cities.json"
 MAX_CITIES = 1000
+PROCEDURAL_NAMES = tuple(name for name in SOURCES if seeded(name))  # the catalogue's seeded scenes
 
 
 def city_seed(base_seed: int, style: str, index: int) -> int:
@@ -44,30 +52,12 @@ def city_seed(base_seed: int, style: str, index: int) -> int:
 
 def _generator_defaults(name: str) -> tuple[int, float]:
     """(seed, size) of a catalogue procedural scene: its generator's defaults."""
-    from l2s_mj.scenes.procedural import GENERATORS
-
-    parameters = inspect.signature(GENERATORS[name]).parameters
-    return int(parameters["seed"].default), float(parameters["size"].default)
-
-
-def scene_identity(scene) -> dict:
-    """What the split compares (name, generator, seed, size and the content fingerprint) and the
-    versions of the libraries its collision hulls were built with (a dataset is continued only on
-    the same build)."""
-    from l2s_mj.starts import scene_fingerprint
-
-    options = scene.meta.get("options", {})
-    size = options.get("size")
-    return {"name": scene.name, "generator": options.get("generator"), "seed": scene.meta.get("seed"),
-            "size": float(size) if size is not None else None, "fingerprint": scene_fingerprint(scene),
-            "hull_libraries": scene.meta.get("hull_libraries")}
+    defaults = source_defaults(name)
+    return int(defaults["seed"]), float(defaults["size"])
 
 
 def _evaluation_fingerprints() -> dict[str, str]:
     """Fingerprints of the evaluation scenes that are built (none is built for this check)."""
-    from l2s_mj.scenes.scene import SCENES_ROOT, read_scene
-    from l2s_mj.starts import scene_fingerprint
-
     found = {}
     for name in EVALUATION_SCENES:
         if (SCENES_ROOT / name / "scene.json").is_file():
@@ -78,12 +68,10 @@ def _evaluation_fingerprints() -> dict[str, str]:
 def check_training_scene(identity: dict, what: str, fingerprints: dict | None = None) -> None:
     """Refuse (one L2SError line) a training scene that is an evaluation scene: by name, by
     generator settings or by content (``fingerprints``: fingerprint -> evaluation scene)."""
-    from l2s_mj.scenes.procedural import GENERATORS
-
     name = identity.get("name")
     match = (name, "is") if name in EVALUATION_SCENES else None
     for held_out in EVALUATION_SCENES:
-        if match is None and held_out in GENERATORS and identity.get("generator") == held_out and \
+        if match is None and held_out in SOURCES and seeded(held_out) and identity.get("generator") == held_out and \
                 (identity.get("seed"), identity.get("size")) == _generator_defaults(held_out):
             match = (held_out, "has the generator, seed and size of")
     if match is None and identity.get("fingerprint") in (fingerprints or {}):
@@ -121,18 +109,15 @@ class CitiesConfig:
     camera: CameraSpec = field(init=False)
 
     def __post_init__(self):
-        from l2s_mj.episode import MAX_SEED, MAX_STEPS
-        from l2s_mj.scenes.scene import OSM_NAMES, PROCEDURAL_NAMES
-
         self.samples = check_int(self.samples, "cities: samples", 1)
         self.per_style = check_int(self.per_style, "cities: per_style", 0, MAX_CITIES)
-        self.size = check_float(self.size, "cities: size", 20.0, 2000.0)
+        self.size = check_float(self.size, "cities: size", MIN_SCENE_SIZE, 2000.0)
         self.seed = check_int(self.seed, "cities: seed", 0, MAX_SEED)
         self.datagen_seed = check_int(self.datagen_seed, "cities: datagen_seed", 0, MAX_SEED)
         self.steps = check_int(self.steps, "cities: steps", 0, MAX_STEPS)
         self.styles, self.catalogue, self.osm = tuple(self.styles), tuple(self.catalogue), tuple(self.osm)
         for key, values, known in (("styles", self.styles, TRAINING_STYLES), ("catalogue", self.catalogue,
-                                   PROCEDURAL_NAMES), ("osm", self.osm, OSM_NAMES)):
+                                   PROCEDURAL_NAMES), ("osm", self.osm, tuple(OSM_SCENES))):
             for value in values:
                 if value not in known:
                     raise L2SError(f"cities: {key} {value!r} is not one of {', '.join(known)}")
@@ -187,10 +172,6 @@ def cities_command(run: Path) -> str:
 
 def build_city(city: dict, size: float, scenes_dir: Path) -> Path:
     """The folder of a new layout, built once into ``scenes_dir`` (a catalogue scene: its own folder)."""
-    from l2s_mj.scenes import load_scene
-    from l2s_mj.scenes.build import build_recipe
-    from l2s_mj.scenes.scene import scene_recipe
-
     if "style" not in city:
         return Path(load_scene(city["name"]).dir)
     folder = scenes_dir / city["name"]
@@ -205,10 +186,6 @@ def run_cities(config: CitiesConfig, out, workers: int | None = None, ray_addres
                progress: bool = True, scenes_dir=None) -> dict:
     """Build the new layouts (into ``scenes_dir``, default ``out/scenes``; runs may share one) and
     generate every city's share into ``out/data/NAME`` (resumable)."""
-    from l2s_mj.io import atomic_write_text, output_dir
-    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
-    from l2s_mj.scenes import load_scene
-
     out = Path(out)
     cities = config.cities()
     with output_dir(out, "datagen-cities", recognise=lambda folder: (folder / CITIES_FILE).is_file()):

@@ -22,19 +22,45 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS, EpisodeConfig, run_episode
+from l2s_mj.episode.config import PLANNER_SETTINGS
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.executor import Executor
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import output_dir
-from l2s_mj.learning.cities import scene_identity
 from l2s_mj.learning.dataset import MANIFEST, DatasetManifest, EpisodeSamples, shard_name, write_shard
+from l2s_mj.mapping import (
+    DEFAULT_RAY_BIN_DEG,
+    MultiScaleConfig,
+    SensorModel,
+    multiscale_input,
+    oracle_gains,
+    resolve_ray_bin_statistic,
+    surface_mask,
+)
+from l2s_mj.scenes import load_scene
+from l2s_mj.starts import scene_fingerprint
+from l2s_mj.utilities.learned import FLOAT32, resolve_inference_dtype
+from l2s_mj.utilities.plugins import is_plugin_spec, resolve_utility
 
 ORACLE = "oracle"
 LEARNED = "learned"
 POLICIES = (ORACLE, LEARNED)
 MAX_SAMPLES = 10**12
 MAX_EPISODE_INDEX = 999_999  # shard names carry six digits
+
+
+def scene_identity(scene) -> dict:
+    """What the split compares (name, generator, seed, size and the content fingerprint) and the
+    versions of the libraries its collision hulls were built with (a dataset is continued only on
+    the same build)."""
+    options = scene.meta.get("options", {})
+    size = options.get("size")
+    return {"name": scene.name, "generator": options.get("generator"), "seed": scene.meta.get("seed"),
+            "size": float(size) if size is not None else None, "fingerprint": scene_fingerprint(scene),
+            "hull_libraries": scene.meta.get("hull_libraries")}
 
 
 def file_sha256(path) -> str:
@@ -72,8 +98,6 @@ class DatagenConfig:
         self._check_values()
         self._check_planner()
         if self.policy not in POLICIES:
-            from l2s_mj.utilities.plugins import is_plugin_spec, resolve_utility
-
             if not is_plugin_spec(self.policy):
                 raise L2SError(f"datagen: unknown --policy {self.policy!r}; choose one of {', '.join(POLICIES)} "
                                "or a utility plugin")
@@ -82,7 +106,6 @@ class DatagenConfig:
             raise L2SError("datagen: --policy learned needs --checkpoint")
         if self.policy == ORACLE and self.checkpoint:
             raise L2SError("datagen: --checkpoint is only used with --policy learned")
-        from l2s_mj.utilities.learned import resolve_inference_dtype
 
         try:
             self.inference_dtype = resolve_inference_dtype(self.inference_dtype)
@@ -92,17 +115,12 @@ class DatagenConfig:
             raise L2SError(f"datagen: --starts must be informative or uniform, got {self.starts!r} (a manifest "
                            "holds too few starts for a dataset's episodes)")
         if self.ray_bin_deg is None:
-            from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG
-
             self.ray_bin_deg = DEFAULT_RAY_BIN_DEG
-        from l2s_mj.mapping import resolve_ray_bin_statistic
 
         self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
 
     def _check_values(self) -> None:
         """Types and ranges of the numbers (one L2SError line naming the option)."""
-        from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
-
         self.samples = check_int(self.samples, "datagen: --samples", 1, MAX_SAMPLES)
         self.steps = check_int(self.steps, "datagen: --steps", 0, MAX_STEPS)
         self.seed = check_int(self.seed, "datagen: --seed", 0, MAX_SEED)
@@ -118,9 +136,6 @@ class DatagenConfig:
 
     def _check_planner(self) -> None:
         """Planner settings: EpisodeConfig's names and checks (one L2SError line)."""
-        from l2s_mj.episode import EpisodeConfig
-        from l2s_mj.episode.config import PLANNER_SETTINGS
-
         unknown = sorted(set(self.planner) - set(PLANNER_SETTINGS))
         if unknown:
             raise L2SError(f"datagen: unknown planner setting {unknown[0]!r} (known: {', '.join(PLANNER_SETTINGS)})")
@@ -144,8 +159,6 @@ class DatagenConfig:
 
     def _policy_precision(self) -> dict:
         """A learned policy's inference dtype when not float32 (float32 manifests keep their settings)."""
-        from l2s_mj.utilities.learned import FLOAT32
-
         return {"inference_dtype": self.inference_dtype} if self.policy == LEARNED and self.inference_dtype != FLOAT32 else {}
 
 
@@ -181,8 +194,7 @@ def episode_seed(base_seed: int, episode: int) -> int:
 def map_configuration(voxel_size: float, ray_bin_deg: float | None, ray_bin_statistic: str,
                       forward_shift: float = 0.0) -> dict:
     """The map configuration that datagen records in the manifest (and training in checkpoints)."""
-    from l2s_mj.learning.model import multiscale_layout
-    from l2s_mj.mapping import MultiScaleConfig, SensorModel
+    from l2s_mj.scorenet import multiscale_layout  # imports torch: only where a network runs
 
     multiscale = MultiScaleConfig(forward_shift=forward_shift)
     return {
@@ -208,8 +220,6 @@ class SampleRecorder:
     """Episode observer: x(M_t, p) and s(M_t, p) for every collision-free neighbour p at every step."""
 
     def __init__(self, forward_shift: float = 0.0):
-        from l2s_mj.mapping import MultiScaleConfig
-
         self.multiscale = MultiScaleConfig(forward_shift=forward_shift)
         self.inputs: list[np.ndarray] = []
         self.targets: list[np.ndarray] = []
@@ -218,8 +228,6 @@ class SampleRecorder:
         self.obs_surf: list[np.ndarray] = []
 
     def on_step(self, state) -> None:
-        from l2s_mj.mapping import multiscale_input, oracle_gains, surface_mask
-
         poses = np.asarray(state.neighbours, dtype=np.float64).reshape(-1, 6)
         if not len(poses):
             return
@@ -255,10 +263,7 @@ class SampleRecorder:
 
 def generate_episode(config: DatagenConfig, episode: int) -> EpisodeSamples:
     """Run episode ``episode`` of ``config`` with its policy and return its oracle-labelled samples."""
-    import torch
-
-    from l2s_mj.episode import EpisodeConfig, run_episode
-    from l2s_mj.scenes import load_scene
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
     torch.set_num_threads(1)
     started = time.perf_counter()
@@ -302,8 +307,6 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
 
     ``out`` must be missing, empty or a dataset folder (``force``: any folder; its files are kept).
     """
-    from l2s_mj.scenes import load_scene
-
     out = Path(out)
     scene = load_scene(config.scene)
     map_config = map_configuration(scene.voxel_size, config.ray_bin_deg, config.ray_bin_statistic,
@@ -316,8 +319,6 @@ def run_datagen(config: DatagenConfig, out, workers: int | None = None, ray_addr
 
 def _generate(config: DatagenConfig, out: Path, manifest: DatasetManifest, scene_name: str, workers, ray_address,
               progress: bool) -> DatagenResult:
-    from tqdm import tqdm
-
     finished = manifest.finished_episodes(scene_name)
     runner = Executor(generate_episode, workers or os.cpu_count() or 1, ray_address, label="datagen", config=config)
     cores = runner.slots

@@ -65,7 +65,7 @@ SHARD_TEMP = re.compile(r"^\..+-\d{6}\.h5\..+\.tmp$")  # write_shard's temporary
 
 def write_shard(out_dir, samples: EpisodeSamples) -> dict:
     """Write ``samples`` to ``out_dir/shards/`` atomically; returns the shard's manifest entry."""
-    import h5py
+    import h5py  # h5py: only where dataset shards are read or written
 
     shard_dir = Path(out_dir) / SHARD_DIR
     shard_dir.mkdir(parents=True, exist_ok=True)
@@ -138,7 +138,7 @@ def shard_damage(path: Path, entry: dict) -> str | None:
 
 def read_shard_header(path) -> dict:
     """Check a shard's structure; returns its manifest-style entry or raises ValueError/OSError."""
-    import h5py
+    import h5py  # h5py: only where dataset shards are read or written
 
     path = Path(path)
     with h5py.File(path, "r") as handle:
@@ -154,7 +154,7 @@ def read_shard_header(path) -> dict:
 
 def read_shard(path, with_inputs: bool = True) -> dict:
     """All arrays of a shard (inputs as float16)."""
-    import h5py
+    import h5py  # h5py: only where dataset shards are read or written
 
     with h5py.File(path, "r") as handle:
         names = SAMPLE_FIELDS if with_inputs else tuple(n for n in SAMPLE_FIELDS if n != "inputs")

@@ -11,12 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.stats import spearmanr
 
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_text, check_writable_file
 from l2s_mj.learning.dataset import ShardedDataset, ShardSubset, episode_key
-from l2s_mj.learning.model import CheckpointMeta, ScoreNet, check_input_layout, load_checkpoint
 from l2s_mj.learning.train import layout_from_map_config, weight_penalty
+from l2s_mj.scorenet import CheckpointMeta, ScoreNet, check_input_layout, load_checkpoint
 
 
 @torch.no_grad()
@@ -41,8 +42,6 @@ def score_metrics(prediction: np.ndarray, target: np.ndarray, meta: CheckpointMe
     rho is None (undefined) when the oracle scores are all equal, e.g. episodes that never come
     within sensor range of a surface; ``constant_targets`` says so.
     """
-    from scipy.stats import spearmanr
-
     mse = float(np.mean((meta.normalise(prediction) - meta.normalise(target)) ** 2))
     constant = len(target) < 2 or bool(np.all(target == target[0]))
     rho = None if constant else float(spearmanr(prediction, target).statistic)

@@ -17,6 +17,8 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
+import platform
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -24,12 +26,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.stats import spearmanr
+from tqdm import tqdm
 
+import l2s_mj
 from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
 from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_datasets, cities_command, cities_run
+from l2s_mj.learning.datagen import datagen_command
 from l2s_mj.learning.dataset import ShardedDataset, episode_key
-from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, load_tagged, save_checkpoint
+from l2s_mj.scorenet import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, load_tagged, save_checkpoint
 
 STATE_FORMAT = "l2s-train-state"
 
@@ -70,8 +76,6 @@ class TrainResult:
 
 def code_version() -> str:
     """Package version plus the git commit of the source tree when there is one."""
-    import l2s_mj
-
     version = l2s_mj.__version__
     try:
         commit = subprocess.run(
@@ -209,9 +213,6 @@ def train_command(data_dirs, out, config: TrainConfig) -> str:
 
 def hardware() -> str:
     """CPU model and cores, the torch device's name, torch version and threads."""
-    import os
-    import platform
-
     cpu = platform.processor() or platform.machine()
     try:
         cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
@@ -225,8 +226,6 @@ def hardware() -> str:
 def checkpoint_readme(out: Path, dataset: ShardedDataset, config: TrainConfig, history: list[dict],
                       best_epoch: int) -> str:
     """The README beside a checkpoint: what it learned from, the commands that regenerate it, time, hardware."""
-    from l2s_mj.learning.datagen import datagen_command
-
     best = next((row for row in history if row["epoch"] == best_epoch), None)
     lines = [f"# Checkpoint {out.name}", "",
              f"- Best epoch {best_epoch}" + (f": validation loss {best['val_loss']:.4f}, Spearman rho "
@@ -281,8 +280,6 @@ def _output_paths(out: Path) -> dict[str, Path]:
 
 
 def _train_epoch(model, optimiser, train_set, meta, config, epoch, device, progress) -> tuple[float, float]:
-    from tqdm import tqdm
-
     model.train()
     total_loss = total_mse = 0.0
     batches = 0
@@ -311,8 +308,6 @@ def _train_epoch(model, optimiser, train_set, meta, config, epoch, device, progr
 
 @torch.no_grad()
 def _validate(model, subset, meta, config, device) -> dict:
-    from scipy.stats import spearmanr
-
     model.eval()
     predictions, targets = [], []
     for batch in subset.batches(max(config.batch_size, 512), shuffle=False, buffer_samples=config.buffer_samples):
@@ -361,10 +356,10 @@ def _load_state(path: Path, meta: CheckpointMeta, config: TrainConfig) -> dict:
 
 
 def _plot(history: list[dict], path: Path) -> None:
-    import matplotlib
+    import matplotlib  # matplotlib: only when a plot is drawn
 
     matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
+    from matplotlib import pyplot as plt  # after use("Agg"): no display needed
 
     epochs = [row["epoch"] for row in history]
     figure, axis = plt.subplots(figsize=(6, 4))

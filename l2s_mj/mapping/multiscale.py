@@ -95,7 +95,7 @@ def _check_poses(voxel_map: VoxelMap, poses) -> np.ndarray:
 
 def multiscale_input(voxel_map: VoxelMap, poses, config: MultiScaleConfig | None = None):
     """x(M, p) for K poses [K, 6] -> torch.float32 [K, 2 L, D, H, W] (layout in the module doc)."""
-    import torch
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
     config = config or MultiScaleConfig()
     if max(config.levels) > voxel_map.n_levels:

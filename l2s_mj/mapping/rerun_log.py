@@ -31,7 +31,7 @@ def log_map(rr, voxel_map: VoxelMap, entity_path: str = "map", layers=("occupied
     at their centres coloured by uncertainty; ``observed_only`` skips never-observed voxels of
     the unknown layer. Returns the number of voxels logged per layer.
     """
-    import rerun
+    import rerun  # rerun: only when a recording is written
 
     unknown_layers = [name for name in layers if name not in LAYERS]
     if unknown_layers:
@@ -60,7 +60,7 @@ def log_map(rr, voxel_map: VoxelMap, entity_path: str = "map", layers=("occupied
 def log_camera_frustum(rr, pose: Pose, spec: CameraSpec = CameraSpec(), entity_path: str = "camera",
                        image_plane_distance: float = 1.0) -> None:
     """Log the camera pose (RDF frame) and a pinhole frustum of ``spec``."""
-    import rerun
+    import rerun  # rerun: only when a recording is written
 
     _log(rr, entity_path, rerun.Transform3D(translation=pose.position, mat3x3=pose.rotation()))
     _log(rr, entity_path, rerun.Pinhole(
@@ -102,7 +102,7 @@ class MapTileLogger:
 
     def log(self, rr, voxel_map: VoxelMap) -> int:
         """Log the changed tiles to ``rr`` (the module or a RecordingStream); returns voxels logged."""
-        import rerun
+        import rerun  # rerun: only when a recording is written
 
         keys = self._display_keys(voxel_map)
         changed = keys != 0 if self._shown is None else keys != self._shown

@@ -14,6 +14,7 @@ from typing import Callable
 
 from l2s_mj.errors import L2SError
 from l2s_mj.planning.greedy import GreedySelector
+from l2s_mj.planning.motion import MOTION_MODES
 from l2s_mj.plugin_classes import ClassRegistry, known_names, resolve_class
 
 PLANNERS: dict[str, str] = {
@@ -30,15 +31,11 @@ LOOKAHEAD_SETTINGS = ("lookahead_depth", "lookahead_beam", "lookahead_budget")
 def settings_read(planner: str, motion: str) -> tuple[str, ...]:
     """The episode settings a planner and motion mode read (the motion class's ``settings_read``):
     greedy none, the lookahead and any plugin planner (its context carries them) the lookahead's."""
-    from l2s_mj.planning.motion import MOTION_MODES
-
     return (() if planner == "greedy" else LOOKAHEAD_SETTINGS) + MOTION_MODES[motion].settings_read
 
 
 def variant_settings() -> tuple[str, ...]:
     """Every setting some motion mode or planner reads: a results folder records them when variants run."""
-    from l2s_mj.planning.motion import MOTION_MODES
-
     motion = dict.fromkeys(name for mode in MOTION_MODES.values() for name in mode.settings_read)
     return (*motion, *LOOKAHEAD_SETTINGS)
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 from scipy import ndimage
 from scipy.sparse import coo_matrix
@@ -305,8 +306,6 @@ class ActorSet:
 def with_actors(xml_path, actors: ActorSet):
     """The scene's MuJoCo model with one mocap body per actor (names ``actor_NNN``): a visual geom
     (group 1) and a collision twin (hull group 3, contype 1, conaffinity 2)."""
-    import mujoco
-
     spec = mujoco.MjSpec.from_file(str(xml_path))
     positions, quats = actors.poses(0.0)
     for k, actor in enumerate(actors.actors):
@@ -325,8 +324,6 @@ def with_actors(xml_path, actors: ActorSet):
 
 def actor_bodies(model, count: int) -> np.ndarray:
     """Body ids of ``actor_000`` .. in actor order."""
-    import mujoco
-
     return np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{ACTOR_PREFIX}{k:03d}") for k in range(count)],
                     dtype=np.int64)
 

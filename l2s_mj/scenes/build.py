@@ -30,6 +30,7 @@ from l2s_mj.scenes.textures import png_bytes, sky_texture, texture_image, tile_m
 BUILDER_VERSION = 4
 VOXEL_SIZE = 0.4
 VOXEL_BUDGET = 150_000_000
+MIN_SCENE_SIZE = 20.0  # m, the smallest side of a scene's area
 TOP_MARGIN = 10.0
 XY_MARGIN = 2.0
 GROUND_LAYERS = 2

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from l2s_mj.errors import L2SError
 
+SCENES_ROOT = Path(__file__).resolve().parents[2] / "scenes_mjcf"  # the built scenes, by name
 START_MANIFEST = "starts.json"
 OUTPUT_ENTRIES = frozenset({"scene.xml", "assets", "surface_voxels.npz", "scene.json", "README.md", "recipe.json",
                             START_MANIFEST})
@@ -82,8 +83,6 @@ def carry_start_manifest(old_dir: Path, new_dir: Path) -> None:
 def folder_lock(out_dir: Path, wait: bool):
     """Hold the lock of ``out_dir`` (lock files live in scenes_mjcf/.cache/locks/; re-entrant within
     a process); without ``wait`` a folder another process is building gives an L2SError at once."""
-    from l2s_mj.scenes.scene import SCENES_ROOT
-
     key = hashlib.sha256(str(Path(os.path.abspath(out_dir))).encode()).hexdigest()[:24]
     if _HELD.get(key):
         _HELD[key] += 1

@@ -22,10 +22,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import shapely
 from scipy.spatial import ConvexHull, QhullError
+from shapely.geometry import LineString, Polygon
 
+from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_bytes
 from l2s_mj.scenes.mesh import Part, face_components
+from l2s_mj.scenes.shapes import convex_decomposition
 
 COACD_PARAMS = dict(threshold=0.2, max_convex_hull=-1, preprocess_resolution=20, resolution=500, mcts_nodes=10,
                     mcts_iterations=20, mcts_max_depth=1, merge=False, max_ch_vertex=64, seed=0)
@@ -127,11 +131,6 @@ def extrusion_pieces(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray
     """Convex pieces of a building read as an extruded footprint: the union of its upward faces
     projected on the ground, split into convex polygons, each raised from the part's lowest point
     to the highest vertex above it. Empty when the part has no upward faces."""
-    import shapely
-    from shapely.geometry import Polygon
-
-    from l2s_mj.scenes.shapes import convex_decomposition
-
     tris = vertices[faces]
     normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     length = np.linalg.norm(normal, axis=1)
@@ -158,9 +157,6 @@ def extrusion_pieces(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray
 def _enclosed_by_walls(tris: np.ndarray) -> list:
     """The ground regions that a part of walls only (no upward face) encloses: its triangles' edges
     projected on the ground, snapped to 1 cm, polygonised (empty when the walls enclose nothing)."""
-    import shapely
-    from shapely.geometry import LineString
-
     edges = np.round(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])[:, :, :2], 2)
     edges = edges[np.any(edges[:, 0] != edges[:, 1], axis=1)]
     if len(edges) == 0:
@@ -190,7 +186,7 @@ def _content_key(vertices: np.ndarray, faces: np.ndarray) -> str:
 
 
 def _coacd_worker(vertices, faces, connection):
-    import coacd
+    import coacd  # coacd: only when a hull is decomposed
 
     coacd.set_log_level("off")
     parts = coacd.run_coacd(coacd.Mesh(vertices, faces), **COACD_PARAMS)
@@ -260,8 +256,6 @@ def collision_hulls(parts: list[Part], cache_dir: Path, workers: int = 2, time_l
     coacd's decomposition (in worker processes, cached by content; an empty entry records
     that coacd gave no usable hull, so the fallback is taken again). ``time_limit`` (s) stops the
     build with an error instead of ever changing its result; ``progress(text)`` reports on the way."""
-    from l2s_mj.errors import L2SError
-
     hulls: list[list] = [[] for _ in parts]
     report = HullReport(hulls)
     jobs: list[_Job] = []

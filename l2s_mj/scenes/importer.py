@@ -7,9 +7,12 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from l2s_mj.errors import L2SError
+from l2s_mj.scenes import folders
 from l2s_mj.scenes.build import BuildOptions, SceneRecipe, build_recipe
+from l2s_mj.scenes.catalogue import SOURCES
 from l2s_mj.scenes.folders import check_target
 from l2s_mj.scenes.mesh import OBJ_DECIMALS, Part, Repair, repair_mesh
 from l2s_mj.scenes.textures import FACADE_VARIANTS
@@ -50,8 +53,6 @@ def _mesh_files(path: Path) -> list[Path]:
 
 def load_mesh_parts(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """(name, vertices, faces) per mesh in a file, scene-graph transforms applied, nothing repaired."""
-    import trimesh
-
     try:
         loaded = trimesh.load(str(path), process=False)
     except Exception as error:  # trimesh raises many types for unreadable files
@@ -181,13 +182,11 @@ def import_scene(path, name: str, up: str = "z", scale: float = 1.0, crop=None, 
                  options: BuildOptions | None = None, cache_dir=None, force: bool = False, progress=None) -> Path:
     """Import a mesh file or folder into a scene folder (default scenes_mjcf/NAME). An existing
     scene or other folder there is kept unless ``force``; a catalogue name needs ``out_dir``."""
-    from l2s_mj.scenes.scene import SCENE_NAMES, SCENES_ROOT
-
     _check_name(name)
-    if name in SCENE_NAMES and out_dir is None:
+    if name in SOURCES and out_dir is None:
         raise L2SError(f"scene name {name!r} is a catalogue scene; choose another --name")
-    out_dir = Path(out_dir) if out_dir is not None else SCENES_ROOT / name
+    out_dir = Path(out_dir) if out_dir is not None else folders.SCENES_ROOT / name
     check_target(out_dir, name, "import", force, replace_same=False)
     recipe = import_recipe(path, name, up, scale, crop, progress)
-    cache = cache_dir if cache_dir is not None else SCENES_ROOT / ".cache" / "hulls"
+    cache = cache_dir if cache_dir is not None else folders.SCENES_ROOT / ".cache" / "hulls"
     return build_recipe(recipe, out_dir, options, cache, force=force, replace_same=False, progress=progress)

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from l2s_mj.errors import L2SError
 
@@ -85,9 +87,6 @@ class Repair:
 
 def face_components(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     """Connected component label per face (faces sharing a vertex are connected)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     rows = np.repeat(np.arange(len(faces)), 3)
     graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, faces.reshape(-1) + len(faces))),
                        shape=(len(faces) + n_vertices,) * 2)

@@ -122,7 +122,9 @@ def scene_xml(name: str, materials: list[str], visuals: list[VisualGeom], hulls:
 def _headless_gl() -> bool:
     """Whether mujoco's renderer runs on a headless backend (MUJOCO_GL egl or osmesa, set before
     mujoco was imported); other backends may need a display."""
-    from mujoco.rendering.classic import gl_context
+    from mujoco.rendering.classic import (
+        gl_context,  # reads MUJOCO_GL when imported: only after the GL backend is chosen
+    )
 
     backend = os.environ.get("MUJOCO_GL", "").strip().lower()
     return backend in ("egl", "osmesa") and getattr(gl_context.GLContext, "__module__", "") == f"mujoco.{backend}"

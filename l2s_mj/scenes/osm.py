@@ -9,11 +9,11 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from l2s_mj.errors import L2SError
-from l2s_mj.scenes.build import SceneRecipe
+from l2s_mj.scenes.build import MIN_SCENE_SIZE, SceneRecipe
 from l2s_mj.scenes.mesh import Part
-from l2s_mj.scenes.scene import OSM_SCENES
 from l2s_mj.scenes.textures import FACADE_VARIANTS
 
 GROUND_STEMS = ("ground", "plane")
@@ -22,6 +22,12 @@ OSM_LICENCE = ("Geometry (c) OpenStreetMap contributors, Open Database License (
                "https://www.openstreetmap.org/copyright; meshes as distributed in the sionna-rt 2.2.0 wheel "
                "(Apache-2.0), derived by NVIDIA from OpenStreetMap.")
 DEFAULT_SIZE = 250.0
+# The crops of the catalogue: name -> (city of the sionna-rt mesh set, place).
+OSM_SCENES = {
+    "osm_munich": ("munich", "Munich (Germany), old town around the Marienplatz"),
+    "osm_paris": ("etoile", "Paris (France), around the Place Charles-de-Gaulle (Etoile)"),
+    "osm_sanfrancisco": ("san_francisco", "San Francisco (USA), hilly streets with terrain"),
+}
 
 
 def sionna_scene_dir(city: str) -> Path:
@@ -35,8 +41,6 @@ def sionna_scene_dir(city: str) -> Path:
 
 
 def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    import trimesh
-
     mesh = trimesh.load(str(path), process=False)
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
 
@@ -49,8 +53,8 @@ def osm_recipe(name: str, size: float | None = None, centre=None) -> SceneRecipe
     """A ``size`` x ``size`` m crop (parts whose centre lies inside) of a sionna-rt city."""
     city, place = OSM_SCENES[name]
     size = DEFAULT_SIZE if size is None else float(size)
-    if not (np.isfinite(size) and size >= 20.0):
-        raise L2SError(f"scene {name}: size must be at least 20 m, got {size}")
+    if not (np.isfinite(size) and size >= MIN_SCENE_SIZE):
+        raise L2SError(f"scene {name}: size must be at least {MIN_SCENE_SIZE:g} m, got {size}")
     folder = sionna_scene_dir(city)
     files = [folder / e.get("value") for e in ElementTree.parse(folder / f"{city}.xml").iter("string")
              if e.get("name") == "filename"]

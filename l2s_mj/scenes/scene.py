@@ -8,24 +8,17 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from l2s_mj.errors import L2SError
+from l2s_mj.scenes import folders, voxels
+from l2s_mj.scenes.build import BUILDER_VERSION, build_recipe
+from l2s_mj.scenes.catalogue import SOURCES, scene_recipe
+from l2s_mj.scenes.folders import folder_lock
+from l2s_mj.scenes.hulls import hull_library_versions
+from l2s_mj.scenes.importer import read_obj_triangles
 
-SCENES_ROOT = Path(__file__).resolve().parents[2] / "scenes_mjcf"
-# The catalogue. Each procedural name is its generator function: cities in ``procedural``,
-# natural terrain in ``terrain``.
-CITY_NAMES = ("default", "paris_small", "washington2", "washington1", "paris", "sanfrancisco", "neighborhood")
-TERRAIN_NAMES = ("terrain_small", "terrain_medium")
-PROCEDURAL_NAMES = CITY_NAMES + TERRAIN_NAMES
-# OpenStreetMap crops (``osm``): name -> (city of the sionna-rt mesh set, place).
-OSM_SCENES = {
-    "osm_munich": ("munich", "Munich (Germany), old town around the Marienplatz"),
-    "osm_paris": ("etoile", "Paris (France), around the Place Charles-de-Gaulle (Etoile)"),
-    "osm_sanfrancisco": ("san_francisco", "San Francisco (USA), hilly streets with terrain"),
-}
-OSM_NAMES = tuple(OSM_SCENES)
-SCENE_NAMES = PROCEDURAL_NAMES + OSM_NAMES
 MODELS_KEPT = 2  # scene models a process shares (the latest scene files it loaded)
 _MODELS: OrderedDict = OrderedDict()
 
@@ -62,9 +55,6 @@ class Scene:
 
     def surface_voxels_at(self, voxel_size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Surface voxels at another resolution over the same region: (indices, origin, shape)."""
-        from l2s_mj.scenes import voxels
-        from l2s_mj.scenes.importer import read_obj_triangles
-
         if not np.isfinite(voxel_size) or voxel_size <= 0:
             raise L2SError(f"scene {self.name}: voxel size must be positive, got {voxel_size}")
         extent = self.grid_shape * self.voxel_size
@@ -102,8 +92,6 @@ def scene_model(scene: Scene):
     ``MODELS_KEPT`` scene files (loaded again when the file changes), so that the episodes of one
     worker share it and its renderer. A user sets what it changes (the rig cameras' field of view)
     before each use and changes nothing else."""
-    import mujoco
-
     stat = scene.xml_path.stat()
     key = (str(scene.xml_path.resolve()), stat.st_mtime_ns, stat.st_size)
     model = _MODELS.get(key)
@@ -120,37 +108,15 @@ def build_scene(name: str, out_dir=None, seed: int | None = None, size: float | 
                 cache_dir=None, force: bool = False, progress=None) -> Path:
     """Build a catalogue scene (procedural or OSM) into ``out_dir`` (default scenes_mjcf/NAME), which
     must be absent or this scene's own earlier output unless ``force``."""
-    from l2s_mj.scenes.build import build_recipe
-
-    out_dir = Path(out_dir) if out_dir is not None else SCENES_ROOT / name
+    out_dir = Path(out_dir) if out_dir is not None else folders.SCENES_ROOT / name
     recipe = scene_recipe(name, seed=seed, size=size)
-    cache = cache_dir if cache_dir is not None else SCENES_ROOT / ".cache" / "hulls"
+    cache = cache_dir if cache_dir is not None else folders.SCENES_ROOT / ".cache" / "hulls"
     return build_recipe(recipe, out_dir, options, cache, force=force, progress=progress)
-
-
-def scene_recipe(name: str, seed: int | None = None, size: float | None = None):
-    """The recipe of a catalogue scene (its generator's defaults unless seed/size are given)."""
-    if name in PROCEDURAL_NAMES:
-        from l2s_mj.scenes.procedural import GENERATORS
-        from l2s_mj.scenes.terrain import TERRAIN_GENERATORS
-
-        kwargs = {k: v for k, v in (("seed", seed), ("size", size)) if v is not None}
-        if size is not None and not (np.isfinite(size) and size >= 20.0):
-            raise L2SError(f"scene {name}: size must be at least 20 m, got {size}")
-        return (GENERATORS | TERRAIN_GENERATORS)[name](**kwargs)
-    if name in OSM_NAMES:
-        from l2s_mj.scenes.osm import osm_recipe
-
-        return osm_recipe(name, size=size)
-    raise L2SError(f"unknown scene {name!r}; known scenes: {', '.join(SCENE_NAMES)}")
 
 
 def _is_current(directory: Path) -> bool:
     """A built catalogue scene made by this builder version with the installed versions of the
     hull libraries (other builds are rebuilt on load: their collision hulls may differ)."""
-    from l2s_mj.scenes.build import BUILDER_VERSION
-    from l2s_mj.scenes.hulls import hull_library_versions
-
     path = directory / "scene.json"
     if not path.is_file():
         return False
@@ -169,9 +135,9 @@ def load_scene(name_or_dir) -> Scene:
 
 def imported_names() -> list[str]:
     """Names of the built scenes under scenes_mjcf/ that are not catalogue scenes (imports)."""
-    if not SCENES_ROOT.is_dir():
+    if not folders.SCENES_ROOT.is_dir():
         return []
-    return sorted(p.parent.name for p in SCENES_ROOT.glob("*/scene.json") if p.parent.name not in SCENE_NAMES)
+    return sorted(p.parent.name for p in folders.SCENES_ROOT.glob("*/scene.json") if p.parent.name not in SOURCES)
 
 
 def _is_path(text: str) -> bool:
@@ -189,11 +155,11 @@ def resolve_scene(name_or_dir) -> tuple[str, Path]:
         if (path / "scene.json").is_file():
             return "folder", path
         raise L2SError(f"scene folder {path}: no scene.json (not a built scene)")
-    stored = SCENES_ROOT / text
+    stored = folders.SCENES_ROOT / text
     found = {}
-    if text in SCENE_NAMES:
+    if text in SOURCES:
         found["catalogue"] = f"the catalogue scene {text!r}"
-    if (stored / "scene.json").is_file() and (text not in SCENE_NAMES or _stored_generator(stored) == "import"):
+    if (stored / "scene.json").is_file() and (text not in SOURCES or _stored_generator(stored) == "import"):
         found["imported"] = f"the imported scene in {stored}"
     if (path / "scene.json").is_file() and path.resolve() != stored.resolve():
         found["folder"] = f"the folder ./{text}"
@@ -205,7 +171,7 @@ def resolve_scene(name_or_dir) -> tuple[str, Path]:
         return kind, path if kind == "folder" else stored
     if path.exists():
         raise L2SError(f"scene folder {path}: no scene.json (not a built scene)")
-    raise L2SError(f"unknown scene {text!r}; known scenes: {', '.join(SCENE_NAMES + tuple(imported_names()))}")
+    raise L2SError(f"unknown scene {text!r}; known scenes: {', '.join(list(SOURCES) + imported_names())}")
 
 
 def scene_directory(name_or_dir) -> Path:
@@ -213,8 +179,6 @@ def scene_directory(name_or_dir) -> Path:
     rebuilt, when an older builder made it) there first, one process at a time."""
     kind, directory = resolve_scene(name_or_dir)
     if kind == "catalogue" and not _is_current(directory):
-        from l2s_mj.scenes.folders import folder_lock
-
         with folder_lock(directory, wait=True):
             if not _is_current(directory):
                 build_scene(directory.name, directory)

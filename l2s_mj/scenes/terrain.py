@@ -19,7 +19,6 @@ from l2s_mj.errors import L2SError
 from l2s_mj.scenes.build import SceneRecipe
 from l2s_mj.scenes.mesh import Part
 from l2s_mj.scenes.procedural import PROCEDURAL_LICENCE
-from l2s_mj.scenes.scene import TERRAIN_NAMES
 
 TERRAIN_CELL = 1.0  # terrain mesh spacing (m)
 TERRAIN_MARGIN = 4.0  # the terrain mesh reaches this far past the area (the grid's margin is 2 m)
@@ -238,5 +237,3 @@ def terrain_medium(seed: int = 7, size: float = 200.0, **parameters) -> SceneRec
                            description="Natural terrain, 200 m: hills (10 m relief) with escarpments up to 20 m, "
                                        "tors, rock outcrops and boulders; no streets, no buildings.")
 
-
-TERRAIN_GENERATORS = {name: globals()[name] for name in TERRAIN_NAMES}

@@ -173,7 +173,9 @@ def _bind_gl_context(backend: str) -> None:
     """
     if backend not in ("egl", "osmesa"):
         return
-    from mujoco.rendering.classic import gl_context
+    from mujoco.rendering.classic import (
+        gl_context,  # reads MUJOCO_GL when imported: only after the GL backend is chosen
+    )
 
     if getattr(gl_context, "GLContext", None) is None or gl_context.GLContext.__module__ != f"mujoco.{backend}":
         gl_context.GLContext = importlib.import_module(f"mujoco.{backend}").GLContext

@@ -5,6 +5,7 @@ Every utility has ``score(map, poses [K, 6] (x, y, z, yaw, pitch, roll deg)) -> 
 """
 
 from l2s_mj.utilities.base import RayUtility, Utility
-from l2s_mj.utilities.registry import UTILITIES, make_utility
+from l2s_mj.utilities.plugins import make_utility
+from l2s_mj.utilities.registry import UTILITIES
 
 __all__ = ["UTILITIES", "RayUtility", "Utility", "make_utility"]

@@ -1,6 +1,6 @@
 """Learned utility (Hepp et al., ECCV 2018, "Learn-to-Score", section 4.3).
 
-score(p) = f(x(M, p)): the 3D ConvNet ``ScoreNet`` (``l2s_mj.learning.model``) applied to the
+score(p) = f(x(M, p)): the 3D ConvNet ``ScoreNet`` (``l2s_mj.scorenet``) applied to the
 multi-scale input x(M, p) of the map around the pose (``l2s_mj.mapping.multiscale_input``:
 3 scales x (occupancy, uncertainty) on a camera-aligned 16 x 16 x 8 grid), its output mapped
 back to oracle-score units with the checkpoint's target normalisation. The network was trained
@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError
+from l2s_mj.mapping import MultiScaleConfig, multiscale_input
 from l2s_mj.utilities.base import Utility
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "learned.pt"
@@ -66,10 +67,9 @@ class LearnedUtility(Utility):
     rescore_batch = 4  # a CPU forward pass of 4 poses costs about one of 1 (oneDNN conv3d)
 
     def __init__(self, checkpoint=None, device="cpu", inference_dtype: str | None = AUTO):
-        import torch
+        import torch  # torch loads in ~0.6 s: only where a network runs
 
-        from l2s_mj.learning.model import load_checkpoint
-        from l2s_mj.mapping import MultiScaleConfig
+        from l2s_mj.scorenet import load_checkpoint  # imports torch: only where a network runs
 
         path = Path(DEFAULT_CHECKPOINT if checkpoint is None else checkpoint)
         if not path.is_file():
@@ -108,7 +108,7 @@ class LearnedUtility(Utility):
             raise L2SError(f"utility learned: checkpoint {self.checkpoint}: bad input layout ({error})") from None
 
     def _check_layout(self, voxel_map) -> None:
-        from l2s_mj.learning.model import check_input_layout, multiscale_layout
+        from l2s_mj.scorenet import check_input_layout, multiscale_layout  # imports torch: only where a network runs
 
         resolution = float(voxel_map.grid.resolution)
         if self._checked_resolution == resolution:
@@ -121,9 +121,7 @@ class LearnedUtility(Utility):
         self._checked_resolution = resolution
 
     def _score(self, voxel_map, poses: np.ndarray) -> np.ndarray:
-        import torch
-
-        from l2s_mj.mapping import multiscale_input
+        import torch  # torch loads in ~0.6 s: only where a network runs
 
         self._check_layout(voxel_map)
         scores = []

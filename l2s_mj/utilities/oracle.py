@@ -13,6 +13,7 @@ import numpy as np
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import Pose
+from l2s_mj.mapping import oracle_gains, surface_mask
 from l2s_mj.utilities.base import Utility
 
 
@@ -36,7 +37,5 @@ class OracleUtility(Utility):
         self.ray_source = ray_source
 
     def _score(self, voxel_map, poses: np.ndarray) -> np.ndarray:
-        from l2s_mj.mapping import oracle_gains, surface_mask
-
         rays = [self.ray_source(Pose(*pose)) for pose in poses]
         return oracle_gains(voxel_map, surface_mask(voxel_map, self.surface_flat), rays)

@@ -1,6 +1,6 @@
 """Finding a utility: a registry name, an entry point of ``l2s_mj.utilities``, or ``package.module:Class``.
 
-``resolve_utility(spec)`` tries, in this order: the built-in registry (``UTILITIES``), the entry
+``make_utility(name, **context)`` builds a utility; ``resolve_utility(spec)`` tries, in this order: the built-in registry (``UTILITIES``), the entry
 points that installed distributions declare in group ``ENTRY_POINT_GROUP``, and a
 ``package.module:Class`` path on ``sys.path``. Anything that is not built in is a plugin: it is
 made into a ``PluginUtility``, which checks every call (one score per pose, all finite) and turns
@@ -25,6 +25,7 @@ from l2s_mj.plugin_classes import is_plugin_spec as is_plugin_class_spec
 from l2s_mj.plugin_classes import known_names as known_class_names
 from l2s_mj.utilities.base import Utility
 from l2s_mj.utilities.raycast import check_poses
+from l2s_mj.utilities.registry import CONTEXT_KEYS, UTILITIES
 
 ENTRY_POINT_GROUP = "l2s_mj.utilities"
 
@@ -33,8 +34,6 @@ ResolvedUtility = ResolvedClass
 
 
 def _registry() -> ClassRegistry:
-    from l2s_mj.utilities.registry import UTILITIES
-
     return ClassRegistry("utility", UTILITIES, ENTRY_POINT_GROUP, Utility, "l2s_mj.utilities.Utility", "implement _score")
 
 
@@ -140,3 +139,21 @@ def construct(resolved: ResolvedUtility, context: dict):
     except Exception as error:  # a plugin's constructor may raise anything
         raise L2SError(f"utility plugin {resolved.spec!r}: construction raised {type(error).__name__}: {error}") from None
     return PluginUtility(resolved.spec, inner)
+
+
+def utility_class(name: str):
+    """The class ``name`` names (built in or a plugin); an unknown name -> L2SError listing the known ones."""
+    return resolve_utility(name).cls
+
+
+def make_utility(name: str, **context):
+    """Build utility ``name`` from the episode's context; each takes the keys it needs.
+
+    Context keys: camera_spec, stride, max_range, free_below, occupied_above (ray-cast
+    utilities); surface_flat, ray_source (oracle); checkpoint, device, inference_dtype (learned);
+    seed (random). A key outside this list -> L2SError (it is most likely a typo).
+    """
+    unknown = sorted(set(context) - set(CONTEXT_KEYS))
+    if unknown:
+        raise L2SError(f"utility {name}: unknown context keys {unknown} (accepted: {', '.join(CONTEXT_KEYS)})")
+    return construct(resolve_utility(name), context)

@@ -1,14 +1,12 @@
-"""The registry of utilities and ``make_utility(name, **context)``.
+"""The registry of utilities: name -> class path, and the context keys a utility may ask for.
 
 ``UTILITIES`` maps each built-in name to ``"module:Class"``; the module is imported only when the
 utility is made, so listing names stays cheap (``learned`` imports torch). ``name`` may also be a
-plugin: an entry point of group ``l2s_mj.utilities`` or a ``package.module:Class`` path (see
-``plugins``).
+plugin: an entry point of group ``l2s_mj.utilities`` or a ``package.module:Class`` path;
+``plugins.make_utility(name, **context)`` builds one.
 """
 
 from __future__ import annotations
-
-from l2s_mj.errors import L2SError
 
 ORACLE, LEARNED, RANDOM = "oracle", "learned", "random"  # the keys other rooms single out
 UTILITIES: dict[str, str] = {
@@ -25,8 +23,6 @@ UTILITIES: dict[str, str] = {
     LEARNED: "l2s_mj.utilities.learned:LearnedUtility",
 }
 
-_NAMES = {path: name for name, path in UTILITIES.items()}
-
 CONTEXT_KEYS = (
     "camera_spec", "stride", "max_range", "free_below", "occupied_above",
     "surface_flat", "ray_source", "checkpoint", "device", "inference_dtype", "seed",
@@ -36,26 +32,4 @@ CONTEXT_KEYS = (
 def utility_name(cls: type) -> str:
     """The registry key of a utility class (a class outside the registry: its ``module:Class`` path)."""
     path = f"{cls.__module__}:{cls.__qualname__}"
-    return _NAMES.get(path, path)
-
-
-def utility_class(name: str):
-    """The class ``name`` names (built in or a plugin); an unknown name -> L2SError listing the known ones."""
-    from l2s_mj.utilities.plugins import resolve_utility
-
-    return resolve_utility(name).cls
-
-
-def make_utility(name: str, **context):
-    """Build utility ``name`` from the episode's context; each takes the keys it needs.
-
-    Context keys: camera_spec, stride, max_range, free_below, occupied_above (ray-cast
-    utilities); surface_flat, ray_source (oracle); checkpoint, device, inference_dtype (learned);
-    seed (random). A key outside this list -> L2SError (it is most likely a typo).
-    """
-    unknown = sorted(set(context) - set(CONTEXT_KEYS))
-    if unknown:
-        raise L2SError(f"utility {name}: unknown context keys {unknown} (accepted: {', '.join(CONTEXT_KEYS)})")
-    from l2s_mj.utilities.plugins import construct, resolve_utility
-
-    return construct(resolve_utility(name), context)
+    return next((name for name, target in UTILITIES.items() if target == path), path)

@@ -14,6 +14,7 @@ the default ``NetConfig``).
 
 from __future__ import annotations
 
+import copy
 import io
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -160,8 +161,6 @@ class ScoreNet(nn.Module):
         Same outputs as ``self.eval()`` up to float rounding, about 10-15 % faster on CPU; its
         state dict differs, so save the unfolded model.
         """
-        import copy
-
         model = copy.deepcopy(self).eval()
         layers = list(model.features)
         for index, layer in enumerate(layers[:-1]):
