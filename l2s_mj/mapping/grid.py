@@ -44,8 +44,9 @@ class Grid:
         return lo, hi
 
     @classmethod
-    def from_bounds(cls, bounds_min, bounds_max, resolution: float = 0.4) -> "Grid":
-        """Smallest grid with voxel faces on multiples of ``resolution`` covering the bounds."""
+    def from_bounds(cls, bounds_min, bounds_max, resolution: float) -> "Grid":
+        """Smallest grid with voxel faces on multiples of ``resolution`` covering the bounds (a scene's map
+        takes the scene's grid and voxel size, ``Scene.voxel_size``, built at ``scenes.build.VOXEL_SIZE``)."""
         lo = np.asarray(bounds_min, dtype=np.float64).reshape(3)
         hi = np.asarray(bounds_max, dtype=np.float64).reshape(3)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
