@@ -15,6 +15,7 @@ is issue 16's: a learned step of at most 0.06 s. Timings are the machine's under
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -73,16 +74,13 @@ class ScoreProfile:
 
 def run_learned(config, scene: str, start: int, dtype: str) -> dict:
     """One noise-free learned episode of the bench config in ``dtype``: phases, score split, efficiency."""
-    from l2s_mj.episode import EpisodeConfig, run_episode
-    from l2s_mj.geometry import CameraSpec
+    from l2s_mj.episode import run_episode
 
     profile = ScoreProfile()
     undo = profile.install()
     try:
-        trace = run_episode(EpisodeConfig(
-            scene=scene, utility="learned", steps=config.steps, seed=config.seed, start_index=start,
-            camera=CameraSpec(config.width, config.height, config.hfov_deg), lazy=config.lazy,
-            checkpoint=config.checkpoint, starts=config.starts, inference_dtype=dtype))
+        episode = config.episode_config(scene, "learned", start)
+        trace = run_episode(dataclasses.replace(episode, inference_dtype=dtype))
     finally:
         undo()
     steps = len(trace.poses)

@@ -41,12 +41,9 @@ def lookahead_oracle_auc(config: dict, scene: str, start_index: int, depth: int)
     """Coverage AUC of the lookahead oracle on one benchmark start, and the episode's wall seconds."""
     from l2s_mj.benchmark.aggregate import coverage
     from l2s_mj.episode import EpisodeConfig, run_episode
-    from l2s_mj.geometry import CameraSpec
 
-    episode = EpisodeConfig(scene=scene, utility="oracle", steps=config["steps"], seed=config["seed"],
-                            camera=CameraSpec(config["width"], config["height"], config["hfov_deg"]),
-                            lazy=config["lazy"], start_index=start_index, starts=config["starts"],
-                            planner="lookahead", lookahead_depth=depth)
+    settings = dict(config["episode"], lookahead_depth=depth)
+    episode = EpisodeConfig(**settings, scene=scene, utility="oracle", start_index=start_index, planner="lookahead")
     began = time.perf_counter()
     trace = run_episode(episode)
     seconds = time.perf_counter() - began

@@ -48,22 +48,23 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("eval/results/paper_sizing.json"))
     args = parser.parse_args(argv)
     config = load_config("paper")
+    steps, camera = config.settings.steps, config.settings.camera
     kinds = [(utility, NOISE_FREE) for utility in config.utilities] + [("frontier", noise) for noise in config.noise_levels]
     seconds = {}
     for utility, noise in kinds:
         with ProcessPoolExecutor(max_workers=1) as pool:
-            measured = pool.submit(cpu_seconds, (args.scene, utility, noise, args.steps, config.width,
-                                                 config.height)).result()
-        seconds[f"{utility}.{noise}"] = measured * config.steps / args.steps
-        print(f"{utility} {noise}: {seconds[f'{utility}.{noise}']:.1f} CPU s per {config.steps}-step episode",
+            measured = pool.submit(cpu_seconds, (args.scene, utility, noise, args.steps, camera.width,
+                                                 camera.height)).result()
+        seconds[f"{utility}.{noise}"] = measured * steps / args.steps
+        print(f"{utility} {noise}: {seconds[f'{utility}.{noise}']:.1f} CPU s per {steps}-step episode",
               file=sys.stderr, flush=True)
     jobs = plan_jobs(config)
     clean_mean = sum(seconds[f"{u}.{NOISE_FREE}"] for u in config.utilities) / len(config.utilities)
     total = sum(seconds[f"{j.utility}.{NOISE_FREE}"] if j.noise == NOISE_FREE else seconds[f"frontier.{j.noise}"]
                 * seconds.get(f"{j.utility}.{NOISE_FREE}", clean_mean) / seconds[f"frontier.{NOISE_FREE}"] for j in jobs)
     report = {
-        "config": "paper", "scene_measured": args.scene, "steps_measured": args.steps, "steps": config.steps,
-        "camera": [config.width, config.height], "cpu_seconds_per_episode": seconds,
+        "config": "paper", "scene_measured": args.scene, "steps_measured": args.steps, "steps": steps,
+        "camera": [camera.width, camera.height], "cpu_seconds_per_episode": seconds,
         "episodes": len(jobs), "core_hours": total / 3600.0,
         "episodes_per_core_hour": len(jobs) / (total / 3600.0),
         "note": "noise cases scale the frontier noise/clean cost ratio to each utility; Table 1's held-out "

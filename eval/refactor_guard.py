@@ -26,9 +26,10 @@ from l2s_mj.utilities import UTILITIES
 
 COMMITTED = Path(__file__).parent / "results" / "refactor_guard.json"
 GUARD_CONFIG = {"name": "refactor_guard", "scenes": ["default"], "utilities": list(UTILITIES), "episodes": 2,
-                "steps": 4, "width": 80, "height": 60, "noise_levels": ["medium", "stereo"],
-                "noise_utilities": ["frontier", "learned"], "spearman_episodes": 1, "rerun": False,
-                "inference_dtype": "float32"}  # float32: the same numbers on CPUs with and without bfloat16
+                "noise_levels": ["medium", "stereo"], "noise_utilities": ["frontier", "learned"],
+                "spearman_episodes": 1, "rerun": False,
+                # float32: the same numbers on CPUs with and without bfloat16
+                "episode": {"steps": 4, "camera": {"width": 80, "height": 60}, "inference_dtype": "float32"}}
 CELL_KEYS = ("efficiency", "coverage", "noise", "paired")
 
 

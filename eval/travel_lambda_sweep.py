@@ -109,9 +109,10 @@ def sweep_config(scenes, utilities, lam: float, args) -> BenchConfig:
     """The benchmark config of one lambda's episodes (a config always lists the oracle; only ``utilities`` run)."""
     return parse_config({"name": "travel_lambda_sweep", "scenes": list(scenes),
                          "utilities": list(dict.fromkeys([ORACLE, *utilities])), "variant_utilities": list(utilities),
-                         "episodes": args.episodes, "steps": args.steps, "width": args.width, "height": args.height,
-                         "seed": args.seed, "variants": [COST_AWARE], "travel_lambda": float(lam), "rerun": False,
-                         "inference_dtype": "float32"})  # the committed sweep's precision, on any CPU
+                         "episodes": args.episodes, "variants": [COST_AWARE], "rerun": False,
+                         "episode": {"steps": args.steps, "camera": {"width": args.width, "height": args.height},
+                                     "seed": args.seed, "travel_lambda": float(lam),
+                                     "inference_dtype": "float32"}})  # the committed sweep's precision, on any CPU
 
 
 def run_sweep(scenes, utilities, lambdas, args) -> dict:

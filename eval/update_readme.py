@@ -23,14 +23,15 @@ PHASES = ("render", "integrate", "score", "select")
 
 def results_table(results: dict) -> tuple[str, dict]:
     config = results["config"]
+    episode = config["episode"]
     efficiency, timing = results["efficiency"], results["timing"]
     scenes = list(efficiency)
     lines = [
-        f"Config `{config['name']}`: {config['episodes']} episodes x {config['steps']} steps per scene and utility, "
-        f"camera {config['width']}x{config['height']}, {results['machine']['cores']} cores "
+        f"Config `{config['name']}`: {config['episodes']} episodes x {episode['steps']} steps per scene and utility, "
+        f"camera {episode['camera']['width']}x{episode['camera']['height']}, {results['machine']['cores']} cores "
         f"({results['machine'].get('cpu') or 'unknown CPU'}), "
         f"wall time {results['wall_time_s']:.0f} s, commit `{(results['git_commit'] or '')[:10]}`, starts from the "
-        f"`{config.get('starts', 'uniform')}` policy, learned utility in {inference_dtype(results)}. "
+        f"`{episode['starts']}` policy, learned utility in {inference_dtype(results)}. "
         "Efficiency normalised by the oracle (the paper's ratio of means "
         "over the same starts) with its 95 % bootstrap interval over starts and the starts behind it (n); coverage "
         "AUC (mean of ObsSurf_t / |Surf| over the episode) beside it; time per step in seconds.",

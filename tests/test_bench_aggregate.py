@@ -83,7 +83,8 @@ def test_a_new_learned_checkpoint_invalidates_only_learned_episodes(tmp_path):
     second.write_bytes(b"weights two")
     copy.write_bytes(b"weights one")
     raw = {"name": "x", "scenes": ["default"], "utilities": ["oracle", "learned"]}
-    config_a, config_b, config_c = (parse_config(dict(raw, checkpoint=str(path))) for path in (first, second, copy))
+    config_a, config_b, config_c = (parse_config(dict(raw, episode={"checkpoint": str(path)}))
+                                   for path in (first, second, copy))
     learned, oracle = EpisodeJob("default", "learned", 0), EpisodeJob("default", "oracle", 0)
     assert learned.key(config_a) != learned.key(config_b)
     assert learned.key(config_a) == learned.key(config_c)
@@ -97,7 +98,7 @@ def test_the_resolved_inference_dtype_keys_learned_episodes_only(monkeypatch):
     raw = {"name": "x", "scenes": ["default"], "utilities": ["oracle", "learned"]}
     learned_job, oracle = EpisodeJob("default", "learned", 0), EpisodeJob("default", "oracle", 0)
     monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: True)
-    auto, float32, bfloat16 = (parse_config(dict(raw, **pin)) for pin in
+    auto, float32, bfloat16 = (parse_config(dict(raw, episode=pin)) for pin in
                                ({}, {"inference_dtype": "float32"}, {"inference_dtype": "bfloat16"}))
     assert learned_job.key(auto) == learned_job.key(bfloat16) != learned_job.key(float32)
     assert oracle.key(auto) == oracle.key(float32) == oracle.key(bfloat16)

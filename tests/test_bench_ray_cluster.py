@@ -18,7 +18,7 @@ from l2s_mj.benchmark import run_benchmark
 from l2s_mj.benchmark.config import parse_config
 
 TINY = {"name": "tiny_cluster", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2,
-        "steps": 3, "width": 80, "height": 60, "rerun": False}
+        "episode": {"steps": 3, "camera": {"width": 80, "height": 60}}, "rerun": False}
 RAY = str(Path(sys.executable).with_name("ray"))
 
 

@@ -11,8 +11,8 @@ from l2s_mj.errors import L2SError
 from l2s_mj.utilities import learned
 from l2s_mj.utilities.learned import BFLOAT16, FLOAT32, resolve_inference_dtype
 
-TINY = {"name": "tiny", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2, "steps": 3,
-        "width": 80, "height": 60, "noise_levels": ["medium"], "noise_utilities": ["frontier"], "rerun": True}
+TINY = {"name": "tiny", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2,
+        "episode": {"steps": 3, "camera": {"width": 80, "height": 60}}, "noise_levels": ["medium"], "noise_utilities": ["frontier"], "rerun": True}
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +70,7 @@ def test_learned_run_generates_heldout_sets_for_table_1(tmp_path, monkeypatch):
     assert len(list((out / "heldout").glob("default-*/shards/*.h5"))) == 2
     assert "Held-out sets: 2 oracle-driven episodes" in (out / "report.md").read_text()
     dtype = resolve_inference_dtype("auto")  # the run records the precision it resolved on this machine
-    assert results["config"]["inference_dtype"] == dtype and f"learned utility in {dtype};" in (out / "report.md").read_text()
+    assert results["config"]["episode"]["inference_dtype"] == dtype and f"learned utility in {dtype};" in (out / "report.md").read_text()
     by_utility = {episode["utility"]: episode for episode in results["episodes"]}
     assert by_utility["learned"]["inference_dtype"] == dtype and by_utility["oracle"]["inference_dtype"] is None
     trace = json.loads((EpisodeJob("default", "learned", 0).folder(out) / "trace.json").read_text())
@@ -80,7 +80,8 @@ def test_learned_run_generates_heldout_sets_for_table_1(tmp_path, monkeypatch):
     other = FLOAT32 if dtype == BFLOAT16 else BFLOAT16
     monkeypatch.setattr(learned, "cpu_supports_bfloat16", lambda: True)  # a folder of one precision refuses the other
     with pytest.raises(L2SError, match=f"inference_dtype '{dtype}' -> '{other}'"):
-        run_benchmark(parse_config(dict(raw, inference_dtype=other)), out, show_progress=False)
+        run_benchmark(parse_config(dict(raw, episode=dict(raw["episode"], inference_dtype=other))), out,
+                      show_progress=False)
 
 
 def test_local_ray_gives_the_same_numbers(tiny_run, tmp_path):

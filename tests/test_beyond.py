@@ -177,9 +177,8 @@ def test_the_dm_env_task_takes_a_planner():
 
 def test_bench_variants_report_paths_and_compare_with_teleport(tmp_path):
     raw = {"name": "beyond_tiny", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2,
-           "steps": 6, "width": 80, "height": 60, "rerun": False,
-           "variants": ["greedy/local", "greedy/cost_aware", "lookahead/teleport"], "variant_utilities": ["frontier"],
-           "lookahead_beam": 2}
+           "episode": {"steps": 6, "camera": {"width": 80, "height": 60}, "lookahead_beam": 2}, "rerun": False,
+           "variants": ["greedy/local", "greedy/cost_aware", "lookahead/teleport"], "variant_utilities": ["frontier"]}
     results = run_benchmark(parse_config(raw), tmp_path / "bench", workers=1, show_progress=False)
     assert results["episodes_total"] == 2 * 2 + 2 * 3
     assert results["efficiency"]["default"]["frontier"]["episodes"] == 2  # the paper's tables: greedy/teleport only
@@ -198,8 +197,8 @@ def test_bench_variants_report_paths_and_compare_with_teleport(tmp_path):
     ({"variants": ["greedy/fly"]}, "must be 'planner/motion'"),
     ({"variants": ["nope/local"]}, "planner: unknown name 'nope'"),
     ({"variants": ["greedy/teleport"]}, "leave out 'greedy/teleport'"),
-    ({"variants": ["lookahead/teleport"], "lookahead_budget": 3}, "cannot be met"),
-    ({"variants": ["greedy/local"], "travel_lambda": -1}, "travel_lambda must be >= 0"),
+    ({"variants": ["lookahead/teleport"], "episode": {"lookahead_budget": 3}}, "cannot be met"),
+    ({"variants": ["greedy/local"], "episode": {"travel_lambda": -1}}, "travel_lambda must be >= 0"),
 ])
 def test_bad_variant_configs_are_refused(raw, message):
     base = {"name": "bad", "scenes": ["default"], "utilities": ["oracle", "frontier"]}
@@ -216,7 +215,7 @@ def test_a_variant_setting_changes_only_the_keys_of_the_variants_that_read_it():
             for variant in ("greedy/teleport", "greedy/local", "greedy/cost_aware", "lookahead/teleport")}
 
     def keys(**changes):
-        config = parse_config(base | changes)
+        config = parse_config(base | {"episode": changes})
         return {variant: job.key(config) for variant, job in jobs.items()}
 
     before, new_lambda, new_depth = keys(), keys(travel_lambda=0.1), keys(lookahead_depth=3)

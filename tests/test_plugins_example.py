@@ -23,7 +23,7 @@ from l2s_mj.utilities.plugins import ENTRY_POINT_GROUP, provenance, resolve_util
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "my_utility"
 CLASS_PATH = "my_utility.utility:UnknownAheadUtility"
-TINY = {"name": "example", "scenes": ["default"], "episodes": 1, "steps": 3, "width": 80, "height": 60,
+TINY = {"name": "example", "scenes": ["default"], "episodes": 1, "episode": {"steps": 3, "camera": {"width": 80, "height": 60}},
         "rerun": False}
 
 
@@ -66,8 +66,9 @@ def test_the_example_through_l2s_bench_matches_the_class_registered_in_tree(inst
                                                                              monkeypatch):
     config = tmp_path / "example.toml"
     lines = [f"{key} = {json.dumps(value).lower() if isinstance(value, bool) else json.dumps(value)}"
-             for key, value in TINY.items()]
-    config.write_text("\n".join(lines + ['utilities = ["oracle", "unknown_ahead"]']) + "\n")
+             for key, value in TINY.items() if key != "episode"]
+    episode = ["[episode]", "steps = 3", "camera = {width = 80, height = 60}"]
+    config.write_text("\n".join(lines + ['utilities = ["oracle", "unknown_ahead"]'] + episode) + "\n")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(installed_example), str(ROOT)]))
     out = tmp_path / "plugin"
     done = subprocess.run([sys.executable, "-m", "l2s_mj", "bench", "--config", str(config), "--out", str(out),

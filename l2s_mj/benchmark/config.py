@@ -11,67 +11,62 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from l2s_mj.benchmark.digests import checkpoint_digest
-from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
-from l2s_mj.errors import L2SError, check_bool, check_float, check_int, check_str
-from l2s_mj.geometry import CameraSpec
-from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
-from l2s_mj.planning.motion import DEFAULT_TRAVEL_LAMBDA
-from l2s_mj.planning.registry import (
-    DEFAULT_LOOKAHEAD_BEAM,
-    DEFAULT_LOOKAHEAD_BUDGET,
-    DEFAULT_LOOKAHEAD_DEPTH,
-    variant_settings,
-)
+from l2s_mj.episode import MAX_SEED, EpisodeConfig
+from l2s_mj.errors import L2SError, check_bool, check_int, check_str
+from l2s_mj.planning import MOTION_MODES, planner_class
+from l2s_mj.planning.registry import variant_settings
 from l2s_mj.scenes import resolve_scene
-from l2s_mj.scenes.actors import ActorSettings
 from l2s_mj.sensor.noises import NOISE_FREE, NOISES
-from l2s_mj.starts import DEFAULT_START_POLICY, START_POLICIES
 from l2s_mj.utilities import UTILITIES
-from l2s_mj.utilities.learned import AUTO, resolve_inference_dtype
 from l2s_mj.utilities.plugins import is_plugin_spec, known_names, resolve_utility
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
+DEFAULT_VARIANT = "greedy/teleport"
 
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """One benchmark: which scenes, utilities, episodes and noise cases, and the camera."""
+    """One benchmark: which scenes, utilities, episodes and noise cases, and the episode settings.
+
+    ``episode`` holds overrides of ``EpisodeConfig``'s defaults (the TOML's ``[episode]`` table,
+    the camera as a nested table), every setting declared once, there; each job fills in its own
+    scene, utility, start, noise case and planner variant (``episode_config``). ``resolved`` gives
+    the config whose ``episode`` holds every setting an episode reads, resolved on this machine.
+    """
 
     name: str
     scenes: tuple[str, ...]
     utilities: tuple[str, ...]
     episodes: int = 2
-    steps: int = 200
-    seed: int = 0
-    width: int = CameraSpec.width
-    height: int = CameraSpec.height
-    hfov_deg: float = CameraSpec.hfov_deg
+    episode: dict = field(default_factory=dict)
     noise_levels: tuple[str, ...] = ()
     noise_utilities: tuple[str, ...] = ()
     noise_episodes: int | None = None  # noise cases run from the first this many starts (None: all)
     spearman_data: tuple[str, ...] = field(default=())
     spearman_episodes: int = 0
     spearman_seed: int = 100
-    checkpoint: str | None = None
-    lazy: bool = True
     rerun: bool = True
-    starts: str = DEFAULT_START_POLICY  # start policy (l2s_mj.starts.START_POLICIES)
-    actors: dict | None = None  # moving actors (l2s_mj.scenes.actors.ActorSettings as a table); None: static scenes
-    mask_dynamic: bool = False  # drop the actors' pixels before integration (EpisodeConfig.mask_dynamic)
     variants: tuple[str, ...] = ()  # more "planner/motion" runs beside the paper's greedy/teleport
     variant_utilities: tuple[str, ...] = ()  # the utilities the variants run (empty: all)
     variant_episodes: int | None = None  # variants run from the first this many starts (None: all)
-    travel_lambda: float = DEFAULT_TRAVEL_LAMBDA
-    lookahead_depth: int = DEFAULT_LOOKAHEAD_DEPTH
-    lookahead_beam: int = DEFAULT_LOOKAHEAD_BEAM
-    lookahead_budget: int = DEFAULT_LOOKAHEAD_BUDGET
-    inference_dtype: str = AUTO  # the learned utility's precision (utilities.learned.INFERENCE_DTYPE_CHOICES)
 
     @property
     def variant_runs(self) -> tuple[str, ...]:
         """The utilities the variants run."""
         return self.variant_utilities or self.utilities
+
+    def episode_config(self, scene: str, utility: str, start_index: int = 0, noise: str = NOISE_FREE,
+                       variant: str = DEFAULT_VARIANT, rerun_path: str | None = None) -> EpisodeConfig:
+        """The episode of one job: the config's episode settings and the job's own fields."""
+        planner, motion = split_variant(variant)
+        return EpisodeConfig(**self.episode, scene=scene, utility=utility, start_index=start_index, noise=noise,
+                             planner=planner, motion=motion, rerun_path=rerun_path)
+
+    @property
+    def settings(self) -> EpisodeConfig:
+        """The episode settings every job shares (steps, seed, camera, ...), as the first job's episode."""
+        return self.episode_config(self.scenes[0], self.utilities[0])
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -93,28 +88,34 @@ def _resolve(name_or_path: str) -> Path:
     return candidate
 
 
-def load_config(name_or_path: str, **overrides) -> BenchConfig:
-    """Read and validate a config; ``overrides`` replace keys (None values are ignored)."""
+def load_config(name_or_path: str, episodes: int | None = None, **episode_overrides) -> BenchConfig:
+    """Read and validate a config; ``episodes`` and the ``EpisodeConfig`` fields in
+    ``episode_overrides`` replace the config's (None values are ignored)."""
     path = _resolve(name_or_path)
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as error:
         raise L2SError(f"config {path}: not valid TOML ({error})") from None
-    raw.update({key: value for key, value in overrides.items() if value is not None})
+    if episodes is not None:
+        raw["episodes"] = episodes
+    given = {key: value for key, value in episode_overrides.items() if value is not None}
+    if given:
+        if not isinstance(raw.get(EPISODE_TABLE, {}), dict):
+            raise L2SError(f"config {path}: {EPISODE_TABLE} must be a table")
+        raw[EPISODE_TABLE] = {**raw.get(EPISODE_TABLE, {}), **given}
     return parse_config(raw, source=str(path))
 
 
 LIST_KEYS = ("scenes", "utilities", "noise_levels", "noise_utilities", "spearman_data", "variants", "variant_utilities")
 MAX_EPISODES = 10_000
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
-# the settings that change an episode's numbers: a results folder holds results of one value of each
-NUMBER_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "checkpoint", "spearman_seed", "starts", "actors",
-                   "mask_dynamic")
-DEFAULT_VARIANT = "greedy/teleport"
+EPISODE_TABLE = "episode"
+# EpisodeConfig's fields that each job sets: a config's [episode] table cannot
+JOB_FIELDS = ("scene", "utility", "start_index", "noise", "planner", "motion", "rerun_path")
 
 
 def _check_value(key: str, value, what: str):
-    """One config value, type- and range-checked (the episode room's bounds for steps, seed, image)."""
+    """One config value, type- and range-checked (the episode table: by ``_check_episode``)."""
     if key == "name":
         check_str(value, what)
         if not NAME_PATTERN.match(value):
@@ -126,33 +127,32 @@ def _check_value(key: str, value, what: str):
         if key in ("scenes", "utilities") and not value:
             raise L2SError(f"{what} must not be empty")
         return tuple(check_str(v, what) for v in value)
-    bounds = {"episodes": (1, MAX_EPISODES), "steps": (1, MAX_STEPS), "seed": (0, MAX_SEED),
-              "width": (1, MAX_IMAGE_SIDE), "height": (1, MAX_IMAGE_SIDE), "noise_episodes": (1, MAX_EPISODES),
+    bounds = {"episodes": (1, MAX_EPISODES), "noise_episodes": (1, MAX_EPISODES),
               "spearman_episodes": (0, MAX_EPISODES), "spearman_seed": (0, MAX_SEED),
-              "variant_episodes": (1, MAX_EPISODES), "lookahead_depth": (1, MAX_EPISODES),
-              "lookahead_beam": (1, MAX_EPISODES), "lookahead_budget": (1, 10**9)}
+              "variant_episodes": (1, MAX_EPISODES)}
     if key in bounds:
         return check_int(value, what, *bounds[key])
-    if key == "hfov_deg":
-        value = check_float(value, what, 0.0, 180.0, open_low=True)
-        if value == 180.0:
-            raise L2SError(f"{what} must be below 180, got {value}")
-        return value
-    if key == "actors":
-        return ActorSettings.from_value(value).to_dict()
-    if key == "travel_lambda":
-        return check_float(value, what, 0.0)
-    if key in ("lazy", "rerun", "mask_dynamic"):
+    if key == "rerun":
         return check_bool(value, what)
-    if key == "checkpoint":
-        return check_str(value, what)
-    if key == "inference_dtype":
-        try:
-            resolve_inference_dtype(value)
-        except L2SError as error:
-            raise L2SError(f"{what}: {error}") from None
-        return value
+    if key == EPISODE_TABLE:
+        if not isinstance(value, dict):
+            raise L2SError(f"{what} must be a table of EpisodeConfig settings, got {value!r}"[:200])
+        known = [f.name for f in dataclasses.fields(EpisodeConfig) if f.name not in JOB_FIELDS]
+        unknown = sorted(set(value) - set(known))
+        if unknown:
+            raise L2SError(f"{what}: unknown setting {unknown[0]!r} (each job sets {', '.join(JOB_FIELDS)}; "
+                           f"known: {', '.join(known)})")
+        return dict(value)
     raise L2SError(f"{what}: no check for this key")
+
+
+def _check_episode(config: BenchConfig, source: str) -> None:
+    """The episode table makes a valid episode of every utility and variant (EpisodeConfig's checks)."""
+    try:
+        for variant in (DEFAULT_VARIANT, *config.variants):
+            config.episode_config(config.scenes[0], config.utilities[0], variant=variant)
+    except (L2SError, TypeError) as error:
+        raise L2SError(f"config {source}: {EPISODE_TABLE}: {error}") from None
 
 
 def parse_config(raw: dict, source: str = "config") -> BenchConfig:
@@ -169,23 +169,28 @@ def parse_config(raw: dict, source: str = "config") -> BenchConfig:
     return config
 
 
+def resolved(config: BenchConfig) -> BenchConfig:
+    """``config`` with every episode setting resolved on this machine (defaults filled in, the inference
+    dtype's auto made float32 or bfloat16), so that every episode, its key and the results name the
+    settings the run used."""
+    episode = config.settings.to_dict()
+    return dataclasses.replace(config, episode={key: value for key, value in episode.items() if key not in JOB_FIELDS})
+
+
 def number_settings(config: BenchConfig) -> dict:
     """The config's settings that change numbers (the checkpoint by content, when ``learned`` runs)."""
-    settings = {key: getattr(config, key) for key in NUMBER_SETTINGS}
-    if LEARNED in config.utilities:
-        settings["checkpoint"] = checkpoint_digest(config.checkpoint)
-    else:
-        settings["checkpoint"] = None
+    episode = config.settings
+    camera = episode.camera
+    settings = {"steps": episode.steps, "seed": episode.seed, "width": camera.width, "height": camera.height,
+                "hfov_deg": camera.hfov_deg, "lazy": episode.lazy, "spearman_seed": config.spearman_seed,
+                "starts": episode.starts, "actors": episode.actors.to_dict() if episode.actors is not None else None,
+                "mask_dynamic": episode.mask_dynamic}
+    learned = LEARNED in config.utilities
+    settings["checkpoint"] = checkpoint_digest(episode.checkpoint) if learned else None
     if config.variants:
-        settings.update({key: getattr(config, key) for key in variant_settings()})
-    settings["inference_dtype"] = resolve_inference_dtype(config.inference_dtype) if LEARNED in config.utilities else None
+        settings.update({key: getattr(episode, key) for key in variant_settings()})
+    settings["inference_dtype"] = episode.inference_dtype if learned else None
     return settings
-
-
-def resolved(config: BenchConfig) -> BenchConfig:
-    """``config`` with its inference dtype resolved on this machine (auto -> float32 or bfloat16), so that
-    every episode, its key and the results name the one precision the run used."""
-    return dataclasses.replace(config, inference_dtype=resolve_inference_dtype(config.inference_dtype))
 
 
 def settings_digest(settings: dict) -> str:
@@ -223,8 +228,7 @@ def _validate(config: BenchConfig, source: str) -> None:
     if config.noise_episodes is not None and not config.noise_episodes <= config.episodes:
         raise L2SError(f"config {source}: noise_episodes must be between 1 and episodes ({config.episodes})")
     _validate_variants(config, source)
-    if config.starts not in START_POLICIES:
-        raise L2SError(f"config {source}: unknown start policy {config.starts!r} (known: {', '.join(START_POLICIES)})")
+    _check_episode(config, source)
 
 
 def split_variant(variant: str) -> tuple[str, str]:
@@ -243,11 +247,6 @@ def _validate_variants(config: BenchConfig, source: str) -> None:
             planner_class(planner)
         except L2SError as error:
             raise L2SError(f"config {source}: variant {variant!r}: {error}") from None
-        if planner == "lookahead":
-            try:
-                check_lookahead(config.lookahead_depth, config.lookahead_beam, config.lookahead_budget)
-            except L2SError as error:
-                raise L2SError(f"config {source}: {error}") from None
     if DEFAULT_VARIANT in config.variants or len(set(config.variants)) != len(config.variants):
         raise L2SError(f"config {source}: variants must be distinct and leave out {DEFAULT_VARIANT!r} (it always runs)")
     missing = sorted(set(config.variant_utilities) - set(config.utilities))

@@ -14,7 +14,6 @@ import json
 from pathlib import Path
 
 from l2s_mj.benchmark.config import BenchConfig
-from l2s_mj.geometry import CameraSpec
 from l2s_mj.learning.datagen import DatagenConfig, run_datagen
 from l2s_mj.planning import NEIGHBOUR_NAMES
 from l2s_mj.utilities.registry import LEARNED
@@ -24,8 +23,9 @@ HELDOUT_DIR = "heldout"
 
 def heldout_folder(config: BenchConfig, scene: str, out_dir: Path) -> Path:
     """Where the held-out set of ``scene`` under ``config``'s settings lives."""
+    camera = config.settings.camera
     settings = {"scene": scene, "episodes": config.spearman_episodes, "seed": config.spearman_seed,
-                "steps": config.steps, "camera": [config.width, config.height, config.hfov_deg],
+                "steps": config.settings.steps, "camera": [camera.width, camera.height, camera.hfov_deg],
                 "starts": DatagenConfig.starts}
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return Path(out_dir) / HELDOUT_DIR / f"{Path(scene).name}-{digest}"
@@ -40,10 +40,10 @@ def generate_heldout(config: BenchConfig, out_dir: Path, workers: int = 1, ray_a
     folders = []
     for scene in config.scenes:
         folder = heldout_folder(config, scene, out_dir)
-        most_samples = config.spearman_episodes * len(NEIGHBOUR_NAMES) * (config.steps + 1)
-        datagen = DatagenConfig(scene=scene, samples=most_samples, steps=config.steps, seed=config.spearman_seed,
-                                camera=CameraSpec(config.width, config.height, config.hfov_deg),
-                                max_episodes=config.spearman_episodes)
+        steps = config.settings.steps
+        most_samples = config.spearman_episodes * len(NEIGHBOUR_NAMES) * (steps + 1)
+        datagen = DatagenConfig(scene=scene, samples=most_samples, steps=steps, seed=config.spearman_seed,
+                                camera=config.settings.camera, max_episodes=config.spearman_episodes)
         run_datagen(datagen, folder, workers=workers, ray_address=ray_address, progress=progress)
         folders.append(folder)
     return folders

@@ -10,14 +10,15 @@ from pathlib import Path
 import l2s_mj
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig, split_variant
 from l2s_mj.benchmark.digests import checkpoint_digest, manifest_digest, scene_digest, utility_provenance
+from l2s_mj.episode import EpisodeConfig
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
 from l2s_mj.planning.registry import settings_read
 from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.starts import MANIFEST
-from l2s_mj.utilities.learned import FLOAT32, resolve_inference_dtype
+from l2s_mj.utilities.learned import FLOAT32
 from l2s_mj.utilities.registry import LEARNED, UTILITIES
 
-EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "starts")
+RERUN_FILE = "run.rrd"
 
 
 @dataclass(frozen=True)
@@ -36,27 +37,34 @@ class EpisodeJob:
     def folder(self, out_dir: Path) -> Path:
         return Path(out_dir) / "episodes" / Path(self.scene).name / self.label / str(self.start_index)
 
+    def episode_config(self, config: BenchConfig, out_dir: Path | None = None) -> EpisodeConfig:
+        """This job's episode: the config's episode settings, the job's fields, its rerun log in ``out_dir``."""
+        rerun = str(self.folder(out_dir) / RERUN_FILE) if config.rerun and out_dir is not None else None
+        return config.episode_config(self.scene, self.utility, self.start_index, self.noise, self.variant, rerun)
+
     def key(self, config: BenchConfig) -> str:
         """Hash of everything that changes this episode's result; a finished job with it is reused."""
-        settings = {name: getattr(config, name) for name in EPISODE_KEYS}
+        episode = config.settings
+        camera = episode.camera
+        settings = {"steps": episode.steps, "seed": episode.seed, "width": camera.width, "height": camera.height,
+                    "hfov_deg": camera.hfov_deg, "lazy": episode.lazy, "starts": episode.starts}
         settings["scene_xml_sha256"] = scene_digest(self.scene)
         settings["ray_reduction"] = [DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC]
-        if config.actors is not None:  # only then: the keys of static benchmarks stay as they were
-            settings["dynamics"] = [config.actors, config.mask_dynamic]
-        if config.starts == MANIFEST:
+        if episode.actors is not None:  # only then: the keys of static benchmarks stay as they were
+            settings["dynamics"] = [episode.actors.to_dict(), episode.mask_dynamic]
+        if episode.starts == MANIFEST:
             settings["start_manifest_sha256"] = manifest_digest(self.scene)
         if self.utility == LEARNED:
-            settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
-            dtype = resolve_inference_dtype(config.inference_dtype)
-            if dtype != FLOAT32:  # only then: float32 episodes keep the keys they had before the setting
-                settings["inference_dtype"] = dtype
+            settings["checkpoint_sha256"] = checkpoint_digest(episode.checkpoint)
+            if episode.inference_dtype != FLOAT32:  # only then: float32 episodes keep the keys they had before
+                settings["inference_dtype"] = episode.inference_dtype
         if self.utility not in UTILITIES:  # a plugin: a change to its module file reruns its episodes
             settings["utility_module_sha256"] = utility_provenance(self.utility)["module_sha256"]
         job = asdict(self)
         if self.variant == DEFAULT_VARIANT:  # the paper's planner keeps the keys it had before variants
             del job["variant"]
         else:
-            settings.update({name: getattr(config, name) for name in settings_read(*split_variant(self.variant))})
+            settings.update({name: getattr(episode, name) for name in settings_read(*split_variant(self.variant))})
         payload = {"job": job, "settings": settings, "version": l2s_mj.__version__}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 

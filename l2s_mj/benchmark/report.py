@@ -17,7 +17,7 @@ import l2s_mj
 from l2s_mj.benchmark import aggregate
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
-from l2s_mj.utilities.learned import BFLOAT16, DEFAULT_CHECKPOINT, FLOAT32, resolve_inference_dtype
+from l2s_mj.utilities.learned import BFLOAT16, DEFAULT_CHECKPOINT
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
 PAPER_NORMALISED = {"frontier": "0.09-0.57", "average_entropy": "0.26-0.50", "proximity_count": "0.23-0.60",
@@ -62,8 +62,9 @@ def _spearman(config: BenchConfig, heldout: list[Path]) -> list[dict]:
 
     from l2s_mj.learning.evaluate import evaluate_checkpoint  # imports torch: only where a network runs
 
-    dtype = torch.bfloat16 if resolve_inference_dtype(config.inference_dtype) == BFLOAT16 else None
-    result = evaluate_checkpoint(config.checkpoint or DEFAULT_CHECKPOINT, datasets, autocast_dtype=dtype)
+    settings = config.settings
+    dtype = torch.bfloat16 if settings.inference_dtype == BFLOAT16 else None
+    result = evaluate_checkpoint(settings.checkpoint or DEFAULT_CHECKPOINT, datasets, autocast_dtype=dtype)
     return [row for row in result["rows"] if row["samples"]]
 
 
@@ -79,10 +80,11 @@ def _rho(row: dict) -> str:
 
 def render_report(results: dict) -> str:
     config = results["config"]
+    episode = config["episode"]
     lines = [f"# Benchmark `{config['name']}`", "",
              f"{len(config['scenes'])} scenes x {len(config['utilities'])} utilities x {config['episodes']} episodes "
-             f"of {config['steps']} steps, camera {config['width']}x{config['height']}, seed {config['seed']}, "
-             f"starts from the {config.get('starts', 'uniform')} policy, learned utility in "
+             f"of {episode['steps']} steps, camera {episode['camera']['width']}x{episode['camera']['height']}, "
+             f"seed {episode['seed']}, starts from the {episode['starts']} policy, learned utility in "
              f"{inference_dtype(results)}; "
              f"wall time {results['wall_time_s']:.0f} s on {results['machine']['cores']} cores "
              f"({results['machine']['cpu']}){_episode_time(results)}, commit {results['git_commit']}.", ""]
@@ -157,8 +159,8 @@ def render_report(results: dict) -> str:
 
 
 def inference_dtype(results: dict) -> str:
-    """The learned utility's precision in a run (results written before the setting ran float32)."""
-    return results["config"].get("inference_dtype", FLOAT32)
+    """The learned utility's precision in a run (resolved when the run began)."""
+    return results["config"]["episode"]["inference_dtype"]
 
 
 def _episode_time(results: dict) -> str:

@@ -12,22 +12,19 @@ import numpy as np
 from tqdm import tqdm
 
 from l2s_mj.benchmark.config import (
-    NUMBER_SETTINGS,
     BenchConfig,
     number_settings,
     resolved,
     settings_difference,
     settings_digest,
-    split_variant,
 )
 from l2s_mj.benchmark.digests import utility_provenance
 from l2s_mj.benchmark.heldout import generate_heldout
 from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs
 from l2s_mj.benchmark.report import write_outputs
-from l2s_mj.episode import EpisodeConfig, replay_efficiency, run_episode
+from l2s_mj.episode import replay_efficiency, run_episode
 from l2s_mj.errors import L2SError
 from l2s_mj.executor import Executor
-from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import atomic_write_text, clean_stale_temps, output_dir
 from l2s_mj.scenes import load_scene
 from l2s_mj.sensor.noises import NOISE_FREE
@@ -37,6 +34,9 @@ RESULT_FILE = "result.json"
 RESULTS_FILE = "results.json"
 SETTINGS_FILE = "settings.json"
 OUTPUT_FILES = (RESULTS_FILE, SETTINGS_FILE, "report.md", "*.png")  # written at the top of a results folder
+# what a results.json written before settings.json recorded of the number-changing settings
+OLD_RESULTS_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "spearman_seed", "starts", "actors",
+                        "mask_dynamic")
 EPISODE_FILES = ("trace.json", "run.rrd", RESULT_FILE)
 
 
@@ -54,26 +54,8 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
     """Run one episode (and its ground-truth replay for a noise case); write trace, rerun log, result."""
     folder = job.folder(Path(out_dir))
     folder.mkdir(parents=True, exist_ok=True)
-    planner, motion = split_variant(job.variant)
     clean_stale_temps(folder, EPISODE_FILES)
-    episode_config = EpisodeConfig(
-        scene=job.scene,
-        utility=job.utility,
-        steps=config.steps,
-        seed=config.seed,
-        noise=job.noise,
-        camera=CameraSpec(config.width, config.height, config.hfov_deg),
-        lazy=config.lazy,
-        checkpoint=config.checkpoint,
-        start_index=job.start_index,
-        starts=config.starts,
-        rerun_path=str(folder / "run.rrd") if config.rerun else None,
-        actors=config.actors,
-        mask_dynamic=config.mask_dynamic,
-        planner=planner, motion=motion, travel_lambda=config.travel_lambda, lookahead_depth=config.lookahead_depth,
-        lookahead_beam=config.lookahead_beam, lookahead_budget=config.lookahead_budget,
-        inference_dtype=config.inference_dtype,
-    )
+    episode_config = job.episode_config(config, Path(out_dir))
     identity = {"key": job.key(config), "scene": job.scene, "utility": job.utility, "noise": job.noise,
                 "variant": job.variant,
                 "start_index": job.start_index, "utility_provenance": utility_provenance(job.utility)}
@@ -124,7 +106,7 @@ def _stored_settings(out_dir: Path) -> tuple[str | None, dict | None]:
         if name == SETTINGS_FILE:
             return data.get("config"), data.get("settings")
         previous = data.get("config", {})
-        return previous.get("name"), {key: previous.get(key) for key in NUMBER_SETTINGS if key != "checkpoint"}
+        return previous.get("name"), {key: previous.get(key) for key in OLD_RESULTS_SETTINGS}
     return None, None
 
 
@@ -148,9 +130,8 @@ def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
 
 def _prepare_starts(config: BenchConfig) -> None:
     """Check (or make, on first use) each scene's start manifest before the job keys hash it."""
-    if config.starts != MANIFEST:
+    if config.settings.starts != MANIFEST:
         return
-
     for scene in config.scenes:
         manifest = scene_manifest(load_scene(scene))
         if len(manifest) < config.episodes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -11,11 +12,18 @@ from l2s_mj.geometry import CameraSpec
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic
 from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
 from l2s_mj.planning.motion import DEFAULT_TRAVEL_LAMBDA
-from l2s_mj.planning.registry import DEFAULT_LOOKAHEAD_BEAM, DEFAULT_LOOKAHEAD_BUDGET, DEFAULT_LOOKAHEAD_DEPTH
+from l2s_mj.planning.registry import (
+    DEFAULT_LOOKAHEAD_BEAM,
+    DEFAULT_LOOKAHEAD_BUDGET,
+    DEFAULT_LOOKAHEAD_DEPTH,
+    LOOKAHEAD_SETTINGS,
+    settings_read,
+)
 from l2s_mj.scenes.actors import ActorSettings
 from l2s_mj.sensor.noises import NOISE_FREE, noise_kind
-from l2s_mj.starts import DEFAULT_START_POLICY
+from l2s_mj.starts import DEFAULT_START_POLICY, START_POLICIES
 from l2s_mj.utilities.learned import resolve_inference_dtype
+from l2s_mj.utilities.plugins import utility_class
 
 MAX_STEPS = 100_000  # episode length t_e; far above the paper's 200, far below what exhausts memory
 MAX_SEED = 2**32 - 1  # numpy's and dm_control's RandomState bound
@@ -58,9 +66,11 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
     config.device = check_str(config.device, "episode: device", max_length=100)
 
     try:
-        resolve_inference_dtype(config.inference_dtype, config.device)
+        config.inference_dtype = resolve_inference_dtype(config.inference_dtype, config.device)
     except L2SError as error:
         raise L2SError(f"episode: {error}") from None
+    if config.starts not in START_POLICIES:
+        raise L2SError(f"episode: unknown start policy {config.starts!r} (known: {', '.join(START_POLICIES)})")
     config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
     config.mask_dynamic = check_bool(config.mask_dynamic, "episode: mask_dynamic")
 
@@ -69,7 +79,10 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
         raise L2SError("episode: actors need render_backend 'render' (the ray caster's copy of the scene does not move)")
 
 
-PLANNER_SETTINGS = ("planner", "motion", "travel_lambda", "lookahead_depth", "lookahead_beam", "lookahead_budget")
+PLANNER_OPTIONS = ("travel_lambda", *LOOKAHEAD_SETTINGS)  # read by some planners and motion modes
+PLANNER_SETTINGS = ("planner", "motion", *PLANNER_OPTIONS)
+LOGGING_SETTINGS = ("rerun_path", "rerun_every", "rerun_mesh", "rerun_oracle")  # what is logged, never a number
+UTILITY_SETTINGS = ("checkpoint", "device", "inference_dtype")  # read only by a utility that names them
 
 
 def check_planner_settings(config) -> None:
@@ -99,7 +112,7 @@ class EpisodeConfig:
     rerun_every: int = 1  # log the map at most every k steps (1: whenever it changes)
     checkpoint: str | None = None
     device: str = "cpu"
-    inference_dtype: str = "auto"  # the learned utility's precision: auto, float32 or bfloat16 (utilities.learned)
+    inference_dtype: str = "auto"  # the learned utility's precision: auto, float32 or bfloat16; resolved here
     start_index: int = 0
     starts: str = DEFAULT_START_POLICY  # start policy: "manifest", "informative" or "uniform" (l2s_mj.starts)
     clear_box_m: float = 6.0
@@ -135,3 +148,13 @@ class EpisodeConfig:
         values["camera"] = asdict(self.camera)
         values["actors"] = self.actors.to_dict() if self.actors is not None else None
         return values
+
+    def number_settings(self) -> dict:
+        """The resolved settings that change this episode's numbers: every field but the logging ones,
+        the utility settings (checkpoint path, device, precision) only when the utility's constructor
+        names them, the planner settings only those its planner and motion mode read."""
+        accepted = inspect.signature(utility_class(self.utility).__init__).parameters
+        read = set(settings_read(self.planner, self.motion))
+        left_out = {*LOGGING_SETTINGS, *(name for name in UTILITY_SETTINGS if name not in accepted),
+                    *(name for name in PLANNER_OPTIONS if name not in read)}
+        return {name: value for name, value in self.to_dict().items() if name not in left_out}
