@@ -10,16 +10,15 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from l2s_mj.benchmark.digests import checkpoint_digest
+from l2s_mj.benchmark.digests import KEY_VERSION, checkpoint_digest
 from l2s_mj.episode import MAX_SEED, EpisodeConfig
 from l2s_mj.errors import L2SError, check_bool, check_int, check_str
 from l2s_mj.planning import MOTION_MODES, planner_class
-from l2s_mj.planning.registry import variant_settings
 from l2s_mj.scenes import resolve_scene
 from l2s_mj.sensor.noises import NOISE_FREE, NOISES
 from l2s_mj.utilities import UTILITIES
 from l2s_mj.utilities.plugins import is_plugin_spec, known_names, resolve_utility
-from l2s_mj.utilities.registry import LEARNED, ORACLE
+from l2s_mj.utilities.registry import ORACLE
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
 DEFAULT_VARIANT = "greedy/teleport"
@@ -178,18 +177,15 @@ def resolved(config: BenchConfig) -> BenchConfig:
 
 
 def number_settings(config: BenchConfig) -> dict:
-    """The config's settings that change numbers (the checkpoint by content, when ``learned`` runs)."""
-    episode = config.settings
-    camera = episode.camera
-    settings = {"steps": episode.steps, "seed": episode.seed, "width": camera.width, "height": camera.height,
-                "hfov_deg": camera.hfov_deg, "lazy": episode.lazy, "spearman_seed": config.spearman_seed,
-                "starts": episode.starts, "actors": episode.actors.to_dict() if episode.actors is not None else None,
-                "mask_dynamic": episode.mask_dynamic}
-    learned = LEARNED in config.utilities
-    settings["checkpoint"] = checkpoint_digest(episode.checkpoint) if learned else None
-    if config.variants:
-        settings.update({key: getattr(episode, key) for key in variant_settings()})
-    settings["inference_dtype"] = episode.inference_dtype if learned else None
+    """The settings that change a results folder's numbers: the resolved episode settings its utilities
+    and variants read (the checkpoint by content), and Table 1's held-out seed."""
+    settings = {"key_version": KEY_VERSION, "spearman_seed": config.spearman_seed}
+    for utility in config.utilities:
+        for variant in (DEFAULT_VARIANT, *config.variants):
+            episode = config.episode_config(config.scenes[0], utility, variant=variant).number_settings()
+            settings.update({key: value for key, value in episode.items() if key not in JOB_FIELDS})
+    if "checkpoint" in settings:
+        settings["checkpoint"] = checkpoint_digest(settings["checkpoint"])
     return settings
 
 
@@ -198,9 +194,9 @@ def settings_digest(settings: dict) -> str:
 
 
 def settings_difference(stored: dict, settings: dict) -> list[str]:
-    """'key: stored -> now' for each stored number-changing setting that differs from ``settings``."""
-    return [f"{key} {stored[key]!r} -> {settings.get(key)!r}" for key in sorted(stored)
-            if json.dumps(stored[key]) != json.dumps(settings.get(key))]
+    """'key: stored -> now' for each number-changing setting that differs between ``stored`` and ``settings``."""
+    return [f"{key} {stored.get(key)!r} -> {settings.get(key)!r}" for key in sorted(stored.keys() | settings.keys())
+            if json.dumps(stored.get(key)) != json.dumps(settings.get(key))]
 
 
 def _validate(config: BenchConfig, source: str) -> None:

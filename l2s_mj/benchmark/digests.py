@@ -1,15 +1,19 @@
-"""Content digests that a benchmark episode's key holds: scene file, start manifest, checkpoint, plugin module."""
+"""What a benchmark episode's key holds beside its settings: the key version and the content digests
+of its scene file, start manifest, checkpoint and plugin module, and the scene's voxel size."""
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import json
 from pathlib import Path
 
 from l2s_mj.scenes import scene_directory
 from l2s_mj.starts import MANIFEST_FILE
 from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
 from l2s_mj.utilities.plugins import provenance, resolve_utility
+
+KEY_VERSION = 2  # bumped when what a key holds changes (an older results folder then reruns, never mixes)
 
 
 def checkpoint_digest(checkpoint: str | None) -> str | None:
@@ -29,6 +33,17 @@ def scene_digest(scene: str) -> str:
     """Content hash of the scene's built ``scene.xml`` (a rebuilt scene invalidates its episodes)."""
     path = scene_directory(scene) / "scene.xml"
     return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
+
+
+def scene_voxel_size(scene: str) -> float:
+    """The voxel size the scene (and so its map) was built with, from its ``scene.json``."""
+    path = scene_directory(scene) / "scene.json"
+    return _voxel_size(str(path.resolve()), path.stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=32)
+def _voxel_size(path: str, mtime_ns: int) -> float:
+    return float(json.loads(Path(path).read_text())["voxel_size"])
 
 
 def manifest_digest(scene: str) -> str | None:

@@ -4,19 +4,23 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import l2s_mj
-from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig, split_variant
-from l2s_mj.benchmark.digests import checkpoint_digest, manifest_digest, scene_digest, utility_provenance
+from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
+from l2s_mj.benchmark.digests import (
+    KEY_VERSION,
+    checkpoint_digest,
+    manifest_digest,
+    scene_digest,
+    scene_voxel_size,
+    utility_provenance,
+)
 from l2s_mj.episode import EpisodeConfig
-from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
-from l2s_mj.planning.registry import settings_read
 from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.starts import MANIFEST
-from l2s_mj.utilities.learned import FLOAT32
-from l2s_mj.utilities.registry import LEARNED, UTILITIES
+from l2s_mj.utilities.registry import UTILITIES
 
 RERUN_FILE = "run.rrd"
 
@@ -43,29 +47,17 @@ class EpisodeJob:
         return config.episode_config(self.scene, self.utility, self.start_index, self.noise, self.variant, rerun)
 
     def key(self, config: BenchConfig) -> str:
-        """Hash of everything that changes this episode's result; a finished job with it is reused."""
-        episode = config.settings
-        camera = episode.camera
-        settings = {"steps": episode.steps, "seed": episode.seed, "width": camera.width, "height": camera.height,
-                    "hfov_deg": camera.hfov_deg, "lazy": episode.lazy, "starts": episode.starts}
-        settings["scene_xml_sha256"] = scene_digest(self.scene)
-        settings["ray_reduction"] = [DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC]
-        if episode.actors is not None:  # only then: the keys of static benchmarks stay as they were
-            settings["dynamics"] = [episode.actors.to_dict(), episode.mask_dynamic]
-        if episode.starts == MANIFEST:
-            settings["start_manifest_sha256"] = manifest_digest(self.scene)
-        if self.utility == LEARNED:
-            settings["checkpoint_sha256"] = checkpoint_digest(episode.checkpoint)
-            if episode.inference_dtype != FLOAT32:  # only then: float32 episodes keep the keys they had before
-                settings["inference_dtype"] = episode.inference_dtype
+        """Digest of everything that changes this episode's result, a finished job with it is reused: the
+        episode's resolved number settings (a checkpoint by content) and the digests of what it reads."""
+        settings = self.episode_config(config).number_settings()
+        if "checkpoint" in settings:
+            settings["checkpoint"] = checkpoint_digest(settings["checkpoint"])
+        digests = {"scene_xml_sha256": scene_digest(self.scene), "voxel_size": scene_voxel_size(self.scene)}
+        if settings["starts"] == MANIFEST:
+            digests["start_manifest_sha256"] = manifest_digest(self.scene)
         if self.utility not in UTILITIES:  # a plugin: a change to its module file reruns its episodes
-            settings["utility_module_sha256"] = utility_provenance(self.utility)["module_sha256"]
-        job = asdict(self)
-        if self.variant == DEFAULT_VARIANT:  # the paper's planner keeps the keys it had before variants
-            del job["variant"]
-        else:
-            settings.update({name: getattr(episode, name) for name in settings_read(*split_variant(self.variant))})
-        payload = {"job": job, "settings": settings, "version": l2s_mj.__version__}
+            digests["utility_module_sha256"] = utility_provenance(self.utility)["module_sha256"]
+        payload = {"key_version": KEY_VERSION, "package": l2s_mj.__version__, "settings": settings, "digests": digests}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 

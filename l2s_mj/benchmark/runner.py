@@ -34,9 +34,6 @@ RESULT_FILE = "result.json"
 RESULTS_FILE = "results.json"
 SETTINGS_FILE = "settings.json"
 OUTPUT_FILES = (RESULTS_FILE, SETTINGS_FILE, "report.md", "*.png")  # written at the top of a results folder
-# what a results.json written before settings.json recorded of the number-changing settings
-OLD_RESULTS_SETTINGS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "spearman_seed", "starts", "actors",
-                        "mask_dynamic")
 EPISODE_FILES = ("trace.json", "run.rrd", RESULT_FILE)
 
 
@@ -95,19 +92,14 @@ def _is_bench_output(folder: Path) -> bool:
 
 def _stored_settings(out_dir: Path) -> tuple[str | None, dict | None]:
     """(config name, number-changing settings) of the results already in ``out_dir`` (None: none)."""
-    for name in (SETTINGS_FILE, RESULTS_FILE):
-        path = out_dir / name
-        if not path.is_file():
-            continue
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):
-            raise L2SError(f"results folder {out_dir}: {name} is corrupt; remove it or choose another --out") from None
-        if name == SETTINGS_FILE:
-            return data.get("config"), data.get("settings")
-        previous = data.get("config", {})
-        return previous.get("name"), {key: previous.get(key) for key in OLD_RESULTS_SETTINGS}
-    return None, None
+    path = out_dir / SETTINGS_FILE
+    if not path.is_file():
+        return None, None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        raise L2SError(f"results folder {out_dir}: {SETTINGS_FILE} is corrupt; remove it or choose another --out") from None
+    return data.get("config"), data.get("settings")
 
 
 def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
@@ -119,7 +111,7 @@ def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
             f"results folder {out_dir}: holds results of config {name!r}, not {config.name!r}; "
             "choose another --out"
         )
-    differences = settings_difference(stored or {}, settings)
+    differences = settings_difference(stored, settings) if stored is not None else []
     if differences:
         raise L2SError(f"results folder {out_dir}: holds results of other settings "
                        f"({', '.join(differences)}); choose another --out")
