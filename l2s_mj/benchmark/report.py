@@ -1,7 +1,9 @@
-"""Benchmark outputs: results.json (every number), report.md (the paper's tables), PNG plots, a summary."""
+"""Benchmark outputs, rendering only: results.json (every number), report.md (the paper's tables), PNG
+plots and a summary, from the episodes' results and Table 1's rows (computed by ``runner`` and ``heldout``)."""
 
 from __future__ import annotations
 
+import importlib.metadata
 import io
 import json
 import os
@@ -17,7 +19,6 @@ import l2s_mj
 from l2s_mj.benchmark import aggregate
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
-from l2s_mj.utilities.learned import BFLOAT16, DEFAULT_CHECKPOINT
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
 PAPER_NORMALISED = {"frontier": "0.09-0.57", "average_entropy": "0.26-0.50", "proximity_count": "0.23-0.60",
@@ -35,8 +36,6 @@ def _git_commit() -> str | None:
 
 
 def _environment() -> dict:
-    import torch  # torch loads in ~0.6 s: only where a network runs
-
     cpu = platform.processor()
     try:
         cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
@@ -45,27 +44,11 @@ def _environment() -> dict:
         pass
     return {
         "versions": {"l2s_mj": l2s_mj.__version__, "python": platform.python_version(), "mujoco": mujoco.__version__,
-                     "numpy": numpy.__version__, "torch": torch.__version__},
+                     "numpy": numpy.__version__, "torch": importlib.metadata.version("torch")},
         "machine": {"platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(),
                     "mujoco_gl": os.environ.get("MUJOCO_GL")},
         "git_commit": _git_commit(),
     }
-
-
-def _spearman(config: BenchConfig, heldout: list[Path]) -> list[dict]:
-    """Table 1: the learned checkpoint's Spearman's rho on ``spearman_data`` and the generated held-out sets,
-    in the run's inference dtype."""
-    datasets = list(config.spearman_data) + [str(folder) for folder in heldout]
-    if not datasets:
-        return []
-    import torch  # torch loads in ~0.6 s: only where a network runs
-
-    from l2s_mj.learning.evaluate import evaluate_checkpoint  # imports torch: only where a network runs
-
-    settings = config.settings
-    dtype = torch.bfloat16 if settings.inference_dtype == BFLOAT16 else None
-    result = evaluate_checkpoint(settings.checkpoint or DEFAULT_CHECKPOINT, datasets, autocast_dtype=dtype)
-    return [row for row in result["rows"] if row["samples"]]
 
 
 def _fmt(value, digits=3):
@@ -396,8 +379,9 @@ def _utility_provenance(episode_results: list[dict]) -> dict:
     return {r["utility"]: r["utility_provenance"] for r in episode_results if "utility_provenance" in r}
 
 
-def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict], wall_time: float,
-                  episodes_run: int, heldout: list[Path] = ()) -> dict:
+def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict], spearman: list[dict],
+                  wall_time: float, episodes_run: int) -> dict:
+    """Aggregate the episodes into the tables and write results.json, report.md and the plots."""
     failed = [result for result in episode_results if "failed" in result]
     every_result = [result for result in episode_results if "failed" not in result]
     episode_results = [result for result in every_result if aggregate.is_paper_run(result)]
@@ -407,7 +391,7 @@ def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict
         "wall_time_s": wall_time,
         "episodes_run": episodes_run,
         "episodes_total": len(every_result),
-        "spearman": _spearman(config, list(heldout)),
+        "spearman": spearman,
         "efficiency": aggregate.efficiency_table(episode_results),
         "coverage": aggregate.coverage_table(episode_results),
         "timing": aggregate.timing_table(episode_results),

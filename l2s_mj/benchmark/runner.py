@@ -1,11 +1,12 @@
-"""Runs a benchmark's episodes (``l2s_mj.executor``: process pool or Ray) and its held-out datagen, resumable
-from disk."""
+"""Runs a benchmark in stages, resumable from disk: plan, episodes (``l2s_mj.executor``: process pool
+or Ray), Table 1 (``heldout``), report (``report``)."""
 
 from __future__ import annotations
 
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from l2s_mj.benchmark.config import (
     settings_digest,
 )
 from l2s_mj.benchmark.digests import utility_provenance
-from l2s_mj.benchmark.heldout import generate_heldout
+from l2s_mj.benchmark.heldout import table_1
 from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs
 from l2s_mj.benchmark.report import write_outputs
 from l2s_mj.episode import replay_efficiency, run_episode
@@ -138,34 +139,50 @@ def run_benchmark(
     """Run every job of ``config`` not already finished in ``out_dir``; write and return the results.
 
     ``out_dir`` must be missing, empty or this config's results folder (``force``: any folder; its
-    files are kept); the number-changing settings of its results must be the config's. The run uses
-    (and records) the inference dtype resolved on this machine.
+    files are kept); the number-changing settings of its results must be the config's. The stages:
+    plan (settings resolved on this machine, start manifests, the jobs and which are finished),
+    episodes, Table 1 (held-out datagen and the checkpoint's evaluation), report (rendering only).
     """
     out_dir = Path(out_dir)
     config = resolved(config)
     with output_dir(out_dir, "bench", force=force, recognise=_is_bench_output, temp_names=OUTPUT_FILES):
         _claim_settings(config, out_dir)
-        return _run(config, out_dir, workers, ray_address, show_progress)
+        plan = plan_run(config, out_dir)
+        started = time.perf_counter()
+        results = run_episodes(config, plan, out_dir, workers, ray_address, show_progress)
+        spearman = table_1(config, out_dir, workers=workers, ray_address=ray_address, progress=show_progress)
+        return write_outputs(config, out_dir, results, spearman, wall_time=time.perf_counter() - started,
+                             episodes_run=len(plan.todo))
 
 
-def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | None, show_progress: bool) -> dict:
+@dataclass(frozen=True)
+class Plan:
+    """A run's jobs, the stored results of those finished under the same key, and the jobs to run."""
+
+    jobs: list[EpisodeJob]
+    finished: dict
+    todo: list[EpisodeJob]
+
+
+def plan_run(config: BenchConfig, out_dir: Path) -> Plan:
+    """Stage 1: the start manifests checked (made on first use), every job, which of them are finished."""
     _prepare_starts(config)
     jobs = plan_jobs(config)
-    results = {job: finished_result(job, config, out_dir) for job in jobs}
-    todo = [job for job, result in results.items() if result is None]
-    started = time.perf_counter()
-    progress = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep",
+    finished = {job: result for job in jobs if (result := finished_result(job, config, out_dir)) is not None}
+    return Plan(jobs, finished, [job for job in jobs if job not in finished])
+
+
+def run_episodes(config: BenchConfig, plan: Plan, out_dir: Path, workers: int, ray_address: str | None,
+                 show_progress: bool) -> list[dict]:
+    """Stage 2: the episodes still to run, through the executor; every job's result in plan order."""
+    progress = tqdm(total=len(plan.jobs), initial=len(plan.finished), desc="episodes", unit="ep",
                     disable=not show_progress, file=sys.stderr)
-    fresh = []
+    results = dict(plan.finished)
     with Executor(execute_job, workers, ray_address, label="bench", config=config, out_dir=str(out_dir)) as executor:
-        for result in executor.results((job,) for job in todo):
-            fresh.append(result)
+        for result in executor.results((job,) for job in plan.todo):
+            job = EpisodeJob(result["scene"], result["utility"], result["start_index"], result["noise"],
+                             result["variant"])
+            results[job] = result
             progress.update()
     progress.close()
-    for result in fresh:
-        job = EpisodeJob(result["scene"], result["utility"], result["start_index"], result["noise"], result["variant"])
-        results[job] = result
-    heldout = generate_heldout(config, out_dir, workers=workers, ray_address=ray_address, progress=show_progress)
-    wall_time = time.perf_counter() - started
-    return write_outputs(config, out_dir, list(results.values()), wall_time=wall_time, episodes_run=len(todo),
-                         heldout=heldout)
+    return [results[job] for job in plan.jobs]

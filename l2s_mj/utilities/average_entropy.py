@@ -25,7 +25,7 @@ from l2s_mj.utilities.raycast import (
 @njit(cache=True, parallel=True)
 def _ray_sums(args, steps):
     """Per ray: (entropy sum, voxel count) of rays ending on an occupied voxel, else (0, 0)."""
-    logodds = args[6]
+    logodds = args.logodds
     sums = np.zeros((ray_count(args), 2))
     for chunk in prange(chunk_count(args)):
         voxels = np.empty(steps, np.int64)

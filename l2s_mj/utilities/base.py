@@ -12,6 +12,7 @@ from l2s_mj.utilities.raycast import (
     FREE_BELOW,
     OCCUPIED_ABOVE,
     CandidateRays,
+    KernelArgs,
     MapArrays,
     candidate_rays,
     check_poses,
@@ -91,8 +92,8 @@ class RayUtility(Utility):
         rays = candidate_rays(poses, self.camera_spec, self.stride)
         return self._reduce(voxel_map, arrays, rays, max_range)
 
-    def _kernel_inputs(self, arrays: MapArrays, rays: CandidateRays, max_range: float) -> tuple[tuple, int]:
-        """The ``cast`` argument tuple and the scratch length for a utility kernel."""
+    def _kernel_inputs(self, arrays: MapArrays, rays: CandidateRays, max_range: float) -> tuple[KernelArgs, int]:
+        """The named ``KernelArgs`` and the scratch length for a utility kernel."""
         args = kernel_args(arrays, rays, max_range, self.free_below, self.occupied_above)
         return args, max_steps(arrays, max_range)
 

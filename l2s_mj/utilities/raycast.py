@@ -16,8 +16,9 @@ never measured (p = 0.5). These deliberately differ from the map's own state thr
 log-odds directly (thresholds converted to log-odds; p and H(p) only for visited voxels), so
 no whole-grid array is computed per call.
 
-A utility kernel (numba, ``prange`` over chunks of poses x rays) calls ``cast`` for each ray
-into a per-chunk scratch buffer and reduces the traversed flat voxel indices; results are
+A utility kernel (numba, ``prange`` over chunks of poses x rays) reads its ``KernelArgs`` by name
+(``args.logodds``, ``args.free_below``, ...) and calls ``cast`` for each ray into a per-chunk
+scratch buffer and reduces the traversed flat voxel indices; results are
 written per ray and summed per pose in a fixed order, so scores are deterministic. Each metric
 keeps its own short ``prange`` loop around ``cast``: a shared driver taking the per-ray gain as a
 jitted-function argument would be recompiled in every process (numba's cache cannot key such a
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -273,23 +275,37 @@ def count_distinct(arrays: MapArrays, rays: CandidateRays, max_range: float, fre
     return np.concatenate(counts)
 
 
+class KernelArgs(NamedTuple):
+    """What a utility kernel reads, by name (a named tuple: numba passes it into nopython code)."""
+
+    origins: np.ndarray  # float64 [K, 3] candidate positions
+    rotations: np.ndarray  # float64 [K, 3, 3] world-from-camera rotations
+    directions: np.ndarray  # float64 [R, 3] camera-frame unit ray directions, the same for every pose
+    grid_origin: np.ndarray  # float64 [3] world position of voxel (0, 0, 0)'s min corner
+    resolution: float  # voxel edge (m)
+    shape: np.ndarray  # int64 [3] (nx, ny, nz)
+    logodds: np.ndarray  # float32 [nx * ny * nz] the map's log-odds occupancy, flat (C order)
+    max_range: float  # ray length (m)
+    free_below: float  # the IG-metric free threshold, in log-odds
+    occupied_above: float  # the IG-metric occupied threshold, in log-odds
+
+
 def kernel_args(arrays: MapArrays, rays: CandidateRays, max_range: float, free_below: float,
-                occupied_above: float) -> tuple:
-    """The tuple a utility kernel reads: rays (0-2), grid (3-5), log-odds (6), range (7) and the
-    free / occupied thresholds in log-odds (8, 9)."""
-    return (rays.origins, rays.rotations, rays.directions, arrays.origin, arrays.resolution, arrays.shape,
-            arrays.logodds, float(max_range), logit(free_below), logit(occupied_above))
+                occupied_above: float) -> KernelArgs:
+    """The named arguments of a utility kernel (the thresholds given as probabilities)."""
+    return KernelArgs(rays.origins, rays.rotations, rays.directions, arrays.origin, arrays.resolution, arrays.shape,
+                      arrays.logodds, float(max_range), logit(free_below), logit(occupied_above))
 
 
 @njit(cache=True, inline="always")
 def classify(args, flat):
     """UNKNOWN, FREE or OCCUPIED of voxel ``flat`` by the thresholds in ``args``."""
-    return voxel_class(args[6][flat], args[8], args[9])
+    return voxel_class(args.logodds[flat], args.free_below, args.occupied_above)
 
 
 @njit(cache=True, inline="always")
 def ray_count(args):
-    return args[0].shape[0] * args[2].shape[0]
+    return args.origins.shape[0] * args.directions.shape[0]
 
 
 @njit(cache=True, inline="always")
@@ -306,10 +322,9 @@ def chunk_rays(args, chunk):
 @njit(cache=True, inline="always")
 def cast(args, ray, voxels):
     """Traverse flat ray ``ray`` of ``kernel_args``; returns (count, ended_on_occupied)."""
-    origins, rotations, directions, grid_origin, resolution, shape, logodds, max_range, _, occupied_above = args
-    ox, oy, oz, dx, dy, dz = ray_world(origins, rotations, directions, ray)
-    return trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape, logodds,
-                     occupied_above, voxels)
+    ox, oy, oz, dx, dy, dz = ray_world(args.origins, args.rotations, args.directions, ray)
+    return trace_ray(ox, oy, oz, dx, dy, dz, args.max_range, args.grid_origin, args.resolution, args.shape,
+                     args.logodds, args.occupied_above, voxels)
 
 
 def per_pose_sum(per_ray: np.ndarray, rays: CandidateRays) -> np.ndarray:

@@ -26,7 +26,7 @@ from l2s_mj.utilities.raycast import (
 
 @njit(cache=True, parallel=True)
 def _ray_gains(args, steps):
-    logodds = args[6]
+    logodds = args.logodds
     gains = np.zeros(ray_count(args))
     for chunk in prange(chunk_count(args)):
         voxels = np.empty(steps, np.int64)
