@@ -1,8 +1,8 @@
 """The ``l2s`` command line: one module per room registers its subcommands.
 
 Each module in ``COMMAND_MODULES`` defines ``register(subparsers)``, adding its parsers with
-``set_defaults(func=...)``; ``func(args)`` returns an exit code. Heavy imports stay inside the
-command functions so that ``l2s --help`` is fast. Bad input raises ``L2SError``: one line on
+``set_defaults(func=...)``; ``func(args)`` returns an exit code (torch loads only in the commands
+that run a network). Bad input raises ``L2SError``: one line on
 stderr, exit code 2; a malformed command line gets one line too. SIGTERM unwinds like Ctrl-C, so
 that temporary files are removed on the way out.
 """
