@@ -39,7 +39,6 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 ARMS = ("one_city", "procedural", "procedural_osm")
 LAYOUTS = {"centred": 0.0, "forward": 0.375}

@@ -15,17 +15,17 @@ import argparse
 import json
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from l2s_mj.executor import Executor
 from l2s_mj.sensor.noises import NOISE_FREE
 
 STATISTICS = ("min", "median")
 
 
-def run_one(job: tuple) -> float:
-    """Efficiency of one episode (noisy runs: of their viewpoints replayed with true depth)."""
+def run_one(job: tuple) -> tuple[tuple, float]:
+    """The job and its episode's efficiency (noisy runs: of their viewpoints replayed with true depth)."""
     scene, utility, noise, start, statistic, steps, width, height = job
     from l2s_mj.episode import EpisodeConfig, replay_efficiency, run_episode
     from l2s_mj.geometry import CameraSpec
@@ -33,7 +33,7 @@ def run_one(job: tuple) -> float:
     config = EpisodeConfig(scene=scene, utility=utility, steps=steps, noise=noise, start_index=start,
                            camera=CameraSpec(width, height), ray_bin_statistic=statistic)
     trace = run_episode(config)
-    return trace.efficiency if noise == NOISE_FREE else replay_efficiency(trace)
+    return job, trace.efficiency if noise == NOISE_FREE else replay_efficiency(trace)
 
 
 def main(argv=None) -> int:
@@ -53,8 +53,8 @@ def main(argv=None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     jobs = [(args.scene, args.utility, noise, start, statistic, args.steps, args.width, args.height)
             for statistic in STATISTICS for noise in (NOISE_FREE, args.noise) for start in range(args.starts)]
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        efficiencies = dict(zip(jobs, pool.map(run_one, jobs)))
+    with Executor(run_one, args.workers, label="bench_bin_statistic") as executor:
+        efficiencies = dict(executor.results((job,) for job in jobs))
     results = {}
     for statistic in STATISTICS:
         clean = np.array([efficiencies[job] for job in jobs if job[4] == statistic and job[2] == NOISE_FREE])

@@ -38,7 +38,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE = "d56318e"  # main as merged into the issue-16 branch: the code without its datagen speed-ups
 CHILD = """
 import json, os, sys, time
 try:
@@ -156,7 +155,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2)
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--baseline", default=BASELINE, help=f"commit of the old path (default {BASELINE})")
+    parser.add_argument("--baseline", required=True, help="commit of the old path (the code without the change measured)")
     parser.add_argument("--repeats", type=int, default=2, help="runs per path (alternating)")
     parser.add_argument("--out", default=None, help="write the JSON here too")
     args = parser.parse_args()
