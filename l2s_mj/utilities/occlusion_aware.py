@@ -10,41 +10,14 @@ by p_occ instead, REFERENCE.md).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
 
 from l2s_mj.utilities.base import RayUtility
-from l2s_mj.utilities.raycast import (
-    cast,
-    chunk_count,
-    chunk_rays,
-    occupancy_entropy,
-    per_pose_sum,
-    ray_count,
-)
-
-
-@njit(cache=True, parallel=True)
-def _ray_gains(args, steps):
-    logodds = args.logodds
-    gains = np.zeros(ray_count(args))
-    for chunk in prange(chunk_count(args)):
-        voxels = np.empty(steps, np.int64)
-        start, stop = chunk_rays(args, chunk)
-        for ray in range(start, stop):
-            count, _ = cast(args, ray, voxels)
-            visibility = 1.0
-            gain = 0.0
-            for i in range(count):
-                p, h = occupancy_entropy(logodds[voxels[i]])
-                gain += visibility * h
-                visibility *= 1.0 - p
-            gains[ray] = gain
-    return gains
+from l2s_mj.utilities.raycast import per_pose_sum, visible_entropy
 
 
 class OcclusionAwareUtility(RayUtility):
     """Visibility-weighted entropy of every traversed voxel."""
 
-
     def _reduce(self, voxel_map, arrays, rays, max_range) -> np.ndarray:
-        return per_pose_sum(_ray_gains(*self._kernel_inputs(arrays, rays, max_range)), rays)
+        args, steps = self._kernel_inputs(arrays, rays, max_range)
+        return per_pose_sum(visible_entropy(args, steps, False), rays)

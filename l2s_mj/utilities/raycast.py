@@ -330,3 +330,26 @@ def cast(args, ray, voxels):
 def per_pose_sum(per_ray: np.ndarray, rays: CandidateRays) -> np.ndarray:
     """Sum per-ray values [K * R, ...] over each pose's rays -> [K, ...] (fixed order)."""
     return per_ray.reshape(rays.poses, rays.per_pose, *per_ray.shape[1:]).sum(axis=1)
+
+
+@njit(cache=True, parallel=True)
+def visible_entropy(args, steps, unknown_only):
+    """Per ray: the sum over its traversed voxels x_n (only the unknown ones with ``unknown_only``)
+    of V(x_n) H(x_n), the visibility V(x_n) = prod_{j<n} (1 - p(x_j)) over every voxel before x_n
+    (the OcclusionAware and UnobservedVoxel gains, Isler et al. 2016)."""
+    logodds = args.logodds
+    gains = np.zeros(ray_count(args))
+    for chunk in prange(chunk_count(args)):
+        voxels = np.empty(steps, np.int64)
+        start, stop = chunk_rays(args, chunk)
+        for ray in range(start, stop):
+            count, _ = cast(args, ray, voxels)
+            visibility = 1.0
+            gain = 0.0
+            for i in range(count):
+                p, h = occupancy_entropy(logodds[voxels[i]])
+                if not unknown_only or classify(args, voxels[i]) == UNKNOWN:
+                    gain += visibility * h
+                visibility *= 1.0 - p
+            gains[ray] = gain
+    return gains
