@@ -23,14 +23,20 @@ from l2s_mj.io import LOCK_FILE, output_dir
 from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
 
 TINY_BENCH = {"name": "tiny", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 1,
-              "steps": 2, "width": 32, "height": 24, "rerun": False}
+              "rerun": False, "episode": {"steps": 2, "camera": {"width": 32, "height": 24}}}
 TINY_EPISODE = ["--scene", "default", "--steps", "1", "--width", "32", "--height", "24"]
 EXPLORE = ["explore", "--utility", "frontier", "--no-mesh", *TINY_EPISODE]
 DATAGEN = ["datagen", "--samples", "5", "--episodes", "1", "--workers", "1", "--quiet", *TINY_EPISODE]
 
 
+def toml_value(value) -> str:
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{key} = {toml_value(item)}" for key, item in value.items()) + "}"
+    return json.dumps(value)
+
+
 def toml_text(values: dict) -> str:
-    return "".join(f"{key} = {json.dumps(value)}\n" for key, value in values.items())
+    return "".join(f"{key} = {toml_value(value)}\n" for key, value in values.items())
 
 
 def dead_pid() -> int:
@@ -69,12 +75,15 @@ def home(tmp_path, monkeypatch):
     (root / "work" / "draft.txt").write_text("draft")
     configs = root / "configs"
     configs.mkdir()
-    bad_values = {"negative_seed": {"seed": -3}, "word_episodes": {"episodes": "two"}, "number_scenes": {"scenes": 5},
-                  "fractional_steps": {"steps": 2.5}, "huge_steps": {"steps": 10**9}, "bool_width": {"width": True},
-                  "slash_name": {"name": "../up"}, "steps6": {"steps": 6}, "half_dtype": {"inference_dtype": "half"},
-                  "number_dtype": {"inference_dtype": 16}}
-    for name, values in {"tiny": {}, **bad_values}.items():
-        (configs / f"{name}.toml").write_text(toml_text(dict(TINY_BENCH, **values)))
+    episode = TINY_BENCH["episode"]
+    bad_values = {"word_episodes": {"episodes": "two"}, "number_scenes": {"scenes": 5}, "slash_name": {"name": "../up"}}
+    bad_episodes = {"negative_seed": {"seed": -3}, "fractional_steps": {"steps": 2.5}, "huge_steps": {"steps": 10**9},
+                    "bool_width": {"camera": {"width": True, "height": 24}}, "steps6": {"steps": 6},
+                    "half_dtype": {"inference_dtype": "half"}, "number_dtype": {"inference_dtype": 16},
+                    "unknown_setting": {"stpes": 3}}
+    values = {"tiny": {}, **bad_values, **{name: {"episode": {**episode, **bad}} for name, bad in bad_episodes.items()}}
+    for name, changes in values.items():
+        (configs / f"{name}.toml").write_text(toml_text(dict(TINY_BENCH, **changes)))
     monkeypatch.chdir(root / "work")
     return root
 
@@ -127,14 +136,16 @@ CASES = [
     ("bench episodes as a word", ["bench", "--config", "{home}/configs/word_episodes.toml"], "episodes must be an integer"),
     ("bench scenes as a number", ["bench", "--config", "{home}/configs/number_scenes.toml"], "scenes must be a list"),
     ("bench fractional steps", ["bench", "--config", "{home}/configs/fractional_steps.toml"], "steps must be an integer, got 2.5"),
-    ("bench absurd steps", ["bench", "--config", "{home}/configs/huge_steps.toml"], "steps must be between 1 and 100000"),
+    ("bench absurd steps", ["bench", "--config", "{home}/configs/huge_steps.toml"], "episode: steps must be between 0 and 100000"),
     ("bench boolean width", ["bench", "--config", "{home}/configs/bool_width.toml"], "width must be an integer"),
     ("bench name with a slash", ["bench", "--config", "{home}/configs/slash_name.toml"], "name must be letters"),
-    ("bench negative steps override", ["bench", "--config", "{home}/configs/tiny.toml", "--steps", "-1"], "steps must be between 1"),
+    ("bench negative steps override", ["bench", "--config", "{home}/configs/tiny.toml", "--steps", "-1"], "steps must be between 0"),
     ("bench into the user's folder", ["bench", "--config", "{home}/configs/tiny.toml", "--out", "{home}/user"],
      "not the output of an earlier l2s bench"),
     ("bench unknown inference dtype", ["bench", "--config", "{home}/configs/half_dtype.toml"],
-     "inference_dtype: inference dtype 'half': unknown (choose from auto, float32, bfloat16)"),
+     "episode: inference dtype 'half': unknown (choose from auto, float32, bfloat16)"),
+    ("bench unknown episode setting", ["bench", "--config", "{home}/configs/unknown_setting.toml"],
+     "episode: unknown setting 'stpes'"),
     ("bench inference dtype as a number", ["bench", "--config", "{home}/configs/number_dtype.toml"],
      "inference dtype 16: unknown"),
     ("bench unknown inference dtype override", ["bench", "--config", "{home}/configs/tiny.toml", "--inference-dtype",

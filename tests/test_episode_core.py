@@ -184,8 +184,8 @@ def test_explore_command_defaults_are_the_episode_config_defaults():
 
     args = build_parser().parse_args(["explore", "--scene", "default", "--utility", "frontier"])
     config, camera = EpisodeConfig(scene="default", utility="frontier"), CameraSpec()
-    assert (args.steps, args.seed, args.start_index, args.noise, args.rerun_every, args.device, args.inference_dtype) == (
-        config.steps, config.seed, config.start_index, config.noise, config.rerun_every, config.device,
-        config.inference_dtype)
+    assert (args.steps, args.seed, args.start_index, args.noise, args.rerun_every, args.device) == (
+        config.steps, config.seed, config.start_index, config.noise, config.rerun_every, config.device)
+    assert args.inference_dtype == EpisodeConfig.__dataclass_fields__["inference_dtype"].default  # resolved per run
     assert (args.width, args.height, args.hfov) == (camera.width, camera.height, camera.hfov_deg)
     assert (args.planner, args.motion, args.travel_lambda) == (config.planner, config.motion, config.travel_lambda)

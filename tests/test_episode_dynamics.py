@@ -192,7 +192,7 @@ def test_bench_config_with_bad_actors_is_exit_2(tmp_path, capsys):
 
     path = tmp_path / "bad.toml"
     path.write_text('name = "bad"\nscenes = ["default"]\nutilities = ["oracle"]\n'
-                    'actors = {pedestrians = 3, vehicle_speed = [5.0, 40.0]}\n')
+                    '[episode]\nactors = {pedestrians = 3, vehicle_speed = [5.0, 40.0]}\n')
     assert main(["bench", "--config", str(path), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "vehicle_speed" in err

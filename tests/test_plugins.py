@@ -139,10 +139,8 @@ def test_a_benchmark_records_the_failed_episodes_and_keeps_the_others(plugin_mod
         scenes = ["default"]
         utilities = ["oracle", "bad_plugins:Raises", "bad_plugins:Good"]
         episodes = 1
-        steps = 2
-        width = 80
-        height = 60
         rerun = false
+        episode = {steps = 2, camera = {width = 80, height = 60}}
     '''))
     out = tmp_path / "out"
     assert main(["bench", "--config", str(config), "--out", str(out), "--workers", "1", "--quiet", "--json"]) == 2

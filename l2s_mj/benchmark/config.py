@@ -151,7 +151,7 @@ def _check_episode(config: BenchConfig, source: str) -> None:
         for variant in (DEFAULT_VARIANT, *config.variants):
             config.episode_config(config.scenes[0], config.utilities[0], variant=variant)
     except (L2SError, TypeError) as error:
-        raise L2SError(f"config {source}: {EPISODE_TABLE}: {error}") from None
+        raise L2SError(f"config {source}: {error}") from None
 
 
 def parse_config(raw: dict, source: str = "config") -> BenchConfig:
