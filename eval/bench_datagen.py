@@ -1,9 +1,9 @@
 """Datagen throughput, old path vs new, in one run: samples/s per core and whether the samples agree.
 
     python eval/bench_datagen.py [--scene washington2] [--width 640 --height 480] [--episodes 2]
-                                 [--steps 100] [--baseline COMMIT] [--repeats 2] [--out JSON]
+                                 [--steps 100] --baseline COMMIT [--repeats 2] [--out JSON]
 
-The old path is the ``l2s_mj`` package of ``--baseline`` (main without the datagen speed-ups),
+The old path is the ``l2s_mj`` package of ``--baseline`` (e.g. main before the change measured),
 unpacked with ``git archive`` into a temporary folder; the new one is this tree's. Each path first
 runs a 2-step warm-up (numba compiles into its own cache), then the runs alternate old, new, new,
 old, old, new ... (so that neither path always runs first) on one worker (``run_datagen(..., workers=1)``) in the environment of that path's pool workers
@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parents[1]
 CHILD = """
 import json, os, sys, time

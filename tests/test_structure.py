@@ -25,7 +25,7 @@ FLOORS = (
 )
 # What an import inside a function may load: modules that are slow to import or needed on few paths.
 HEAVY = ("torch", "ray", "rerun", "h5py", "matplotlib", "coacd", "mujoco.rendering",
-         "l2s_mj.scorenet", "l2s_mj.learning.evaluate", "l2s_mj.learning.train")
+         "l2s_mj.scorenet", "l2s_mj.learning.evaluate", "l2s_mj.learning.train", "l2s_mj.learning.campaign")
 
 
 def _modules() -> dict[str, tuple[Path, ast.Module]]:
