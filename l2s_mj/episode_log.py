@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 from pathlib import Path
 
 import mujoco
@@ -34,6 +35,7 @@ from scipy.stats import spearmanr
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import camera_rotation
+from l2s_mj.io import publish_file
 from l2s_mj.mapping.rerun_log import MapTileLogger
 from l2s_mj.scenes.actors import ACTOR_COLOURS
 from l2s_mj.utilities import make_utility
@@ -245,6 +247,9 @@ def compare_blueprint(scene, prefixes: list[str]):
     )
 
 
+FLUSH_TIMEOUT_S = 20.0  # rerun waits forever for a file writer that died (a full disk); this long at most
+
+
 class Recording:
     """One ``.rrd`` file with a default blueprint; written to a temp file, moved into place on ``close()``."""
 
@@ -268,13 +273,21 @@ class Recording:
     def close(self) -> None:
         """Flush and move the recording into place."""
         try:
-            self.stream.flush()
+            try:
+                self.stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
+            except Exception as error:  # rerun's own error types; its file writer dies on a full disk
+                free = shutil.disk_usage(self._tmp.parent).free
+                raise L2SError(f"rerun log {self.path}: could not be written (rerun's {type(error).__name__} within "
+                               f"{FLUSH_TIMEOUT_S:g} s; {free:,} bytes free on its disk); free space or choose another "
+                               "--out, then run again") from None
             self.stream.disconnect()
-            os.replace(self._tmp, self.path)
-        except OSError as error:
+            publish_file(self._tmp, self.path)
+        except BaseException as error:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self._tmp)
-            raise L2SError(f"rerun log {self.path}: cannot write ({error.strerror})") from None
+            if isinstance(error, OSError):
+                raise L2SError(f"rerun log {self.path}: cannot write ({error.strerror})") from None
+            raise
 
 
 class RunRecorder:

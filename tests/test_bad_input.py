@@ -84,6 +84,8 @@ def home(tmp_path, monkeypatch):
     values = {"tiny": {}, **bad_values, **{name: {"episode": {**episode, **bad}} for name, bad in bad_episodes.items()}}
     for name, changes in values.items():
         (configs / f"{name}.toml").write_text(toml_text(dict(TINY_BENCH, **changes)))
+    (configs / "binary.toml").write_bytes(bytes(range(256)) * 8)
+    (root / "user.rrd").mkdir()
     monkeypatch.chdir(root / "work")
     return root
 
@@ -156,7 +158,7 @@ CASES = [
      "datagen: --inference-dtype: inference dtype 'int8': unknown"),
     ("eval-model unknown inference dtype", ["eval-model", str(DEFAULT_CHECKPOINT), "--data", "{home}/data",
                                             "--inference-dtype", "half"], "inference dtype 'half': unknown"),
-    ("bench zero workers", ["bench", "--config", "{home}/configs/tiny.toml", "--workers", "0"], "--workers must be between"),
+    ("bench zero workers", ["bench", "--config", "{home}/configs/tiny.toml", "--workers", "0"], "--workers must be >= 1"),
     ("eval-model unwritable --json", ["eval-model", str(DEFAULT_CHECKPOINT), "--data", "{home}/data",
                                       "--json", "/proc/x/rows.json"], "--json /proc/x/rows.json"),
     ("eval-model --json is a folder", ["eval-model", str(DEFAULT_CHECKPOINT), "--data", "{home}/data",
@@ -173,6 +175,31 @@ CASES = [
     ("sensor check short pose", ["sensor", "check", "--pose", "1", "2"], "--pose takes X Y Z"),
     ("sensor check NaN pose", ["sensor", "check", "--pose", "1", "2", "nan"], "--pose value must be a finite number"),
     ("sensor check huge resolution", ["sensor", "check", "--resolution", "99999x10"], "--resolution width"),
+    ("explore learned on a missing GPU", [*EXPLORE, "--utility", "learned", "--device", "cuda:7", "--out", "{home}/new"],
+     "device 'cuda:7'"),
+    ("train on a missing GPU", ["train", "--data", "{home}/data", "--out", "{home}/new.pt", "--device", "cuda:7"],
+     "--device 'cuda:7'"),
+    ("scenes build negative seed", ["scenes", "build", "default", "--seed", "-1", "--out", "{home}/new"],
+     "--seed must be between 0"),
+    ("scenes build huge size", ["scenes", "build", "default", "--size", "1e9", "--out", "{home}/new"],
+     "exceeds the voxel budget"),
+    ("scenes build negative hull time limit", ["scenes", "build", "default", "--hull-time-limit", "-1", "--out",
+                                                "{home}/new"], "--hull-time-limit must be > 0"),
+    ("scenes build zero voxel size", ["scenes", "build", "default", "--voxel-size", "0", "--out", "{home}/new"],
+     "--voxel-size must be > 0"),
+    ("compare empty utility name", ["compare", "--scene", "default", "--utilities", "frontier,,random"],
+     "an empty name in 'frontier,,random'"),
+    ("compare --out a folder", ["compare", "--scene", "default", "--utilities", "frontier,random", "--out",
+                                "{home}/user.rrd"], "is a folder"),
+    ("starts make impossible min surface", ["starts", "make", "--scene", "default", "--min-surface", "100000000",
+                                            "--out", "{home}/new.json"], "a --min-surface between 1 and"),
+    ("starts make --out a folder", ["starts", "make", "--scene", "default", "--out", "{home}/user", "--force"],
+     "name the manifest file"),
+    ("bench --ray where nothing listens", ["bench", "--config", "{home}/configs/tiny.toml", "--out", "{home}/new",
+                                          "--ray", "127.0.0.1:9"], "nothing answers at the Ray address"),
+    ("datagen-cities given a bench config", ["datagen-cities", "--config", "{home}/configs/tiny.toml", "--out",
+                                             "{home}/new"], "no [cities] table"),
+    ("bench binary config", ["bench", "--config", "{home}/configs/binary.toml"], "not a text file"),
 ]
 
 
@@ -223,9 +250,12 @@ def test_forced_explore_keeps_the_users_files_and_reruns_replace_only_its_own(ho
 
 
 def test_datagen_never_deletes_a_shard_it_did_not_write(home, capsys):
-    data = home / "data"
-    assert main([*DATAGEN, "--out", str(data), "--force"]) == 0
-    assert (data / "shards" / "mine.h5").read_bytes() == b"someone's shard"
+    before = snapshot(home / "data")
+    code, stderr = run_cli([*DATAGEN, "--out", str(home / "data"), "--force"], capsys)
+    assert code == 2 and "shards/ was not made by l2s datagen" in stderr
+    assert snapshot(home / "data") == before
+    data = home / "fresh"
+    assert main([*DATAGEN, "--out", str(data)]) == 0
     manifest = json.loads((data / "manifest.json").read_text())
     assert [shard["file"] for shard in manifest["shards"]] == ["default-000000.h5"]
     (data / "shards" / "default-000001.h5").write_bytes(b"a look-alike of the user's")
@@ -233,7 +263,6 @@ def test_datagen_never_deletes_a_shard_it_did_not_write(home, capsys):
     assert code == 2 and "default-000001.h5 exists but was not written by this dataset" in stderr
     assert len(stderr.strip().splitlines()) == 1
     assert (data / "shards" / "default-000001.h5").read_bytes() == b"a look-alike of the user's"
-    assert (data / "shards" / "mine.h5").read_bytes() == b"someone's shard"
 
 
 @pytest.mark.parametrize("command", ["bench", "datagen", "explore"])

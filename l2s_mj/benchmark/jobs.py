@@ -22,6 +22,7 @@ from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.starts import MANIFEST
 from l2s_mj.utilities.registry import UTILITIES
 
+EPISODES_DIR = "episodes"
 RERUN_FILE = "run.rrd"
 
 
@@ -39,7 +40,7 @@ class EpisodeJob:
         return label if self.variant == DEFAULT_VARIANT else f"{label}@{self.variant.replace('/', '-')}"
 
     def folder(self, out_dir: Path) -> Path:
-        return Path(out_dir) / "episodes" / Path(self.scene).name / self.label / str(self.start_index)
+        return Path(out_dir) / EPISODES_DIR / Path(self.scene).name / self.label / str(self.start_index)
 
     def episode_config(self, config: BenchConfig, out_dir: Path | None = None) -> EpisodeConfig:
         """This job's episode: the config's episode settings, the job's fields, its rerun log in ``out_dir``."""

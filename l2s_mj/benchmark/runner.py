@@ -20,12 +20,12 @@ from l2s_mj.benchmark.config import (
     settings_digest,
 )
 from l2s_mj.benchmark.digests import utility_provenance
-from l2s_mj.benchmark.heldout import table_1
-from l2s_mj.benchmark.jobs import EpisodeJob, plan_jobs
+from l2s_mj.benchmark.heldout import HELDOUT_DIR, table_1
+from l2s_mj.benchmark.jobs import EPISODES_DIR, EpisodeJob, plan_jobs
 from l2s_mj.benchmark.report import write_outputs
 from l2s_mj.episode import replay_efficiency, run_episode
 from l2s_mj.errors import L2SError
-from l2s_mj.executor import Executor
+from l2s_mj.executor import Executor, probe_ray_address
 from l2s_mj.io import atomic_write_text, clean_stale_temps, output_dir
 from l2s_mj.scenes import load_scene
 from l2s_mj.sensor.noises import NOISE_FREE
@@ -36,6 +36,7 @@ RESULTS_FILE = "results.json"
 SETTINGS_FILE = "settings.json"
 OUTPUT_FILES = (RESULTS_FILE, SETTINGS_FILE, "report.md", "*.png")  # written at the top of a results folder
 EPISODE_FILES = ("trace.json", "run.rrd", RESULT_FILE)
+OUTPUT_FOLDERS = (EPISODES_DIR, HELDOUT_DIR)  # the episodes' folders and the held-out datasets: wholly the bench's
 
 
 def finished_result(job: EpisodeJob, config: BenchConfig, out_dir: Path) -> dict | None:
@@ -84,11 +85,6 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
         result["replay_efficiency"] = float(replay_efficiency(trace))
     atomic_write_text(folder / RESULT_FILE, json.dumps(result))
     return result
-
-
-def _is_bench_output(folder: Path) -> bool:
-    """A results folder written before output folders were marked."""
-    return (folder / RESULTS_FILE).is_file() or (folder / SETTINGS_FILE).is_file()
 
 
 def _stored_settings(out_dir: Path) -> tuple[str | None, dict | None]:
@@ -145,8 +141,11 @@ def run_benchmark(
     """
     out_dir = Path(out_dir)
     config = resolved(config)
-    with output_dir(out_dir, "bench", force=force, recognise=_is_bench_output, temp_names=OUTPUT_FILES):
+    probe_ray_address(ray_address, "bench")
+    with output_dir(out_dir, "bench", force=force, files=OUTPUT_FILES, folders=OUTPUT_FOLDERS) as claim:
         _claim_settings(config, out_dir)
+        for name in OUTPUT_FOLDERS:
+            claim.own_folder(name)
         plan = plan_run(config, out_dir)
         started = time.perf_counter()
         results = run_episodes(config, plan, out_dir, workers, ray_address, show_progress)

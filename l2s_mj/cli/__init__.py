@@ -2,8 +2,9 @@
 
 Each module in ``COMMAND_MODULES`` defines ``register(subparsers)``, adding its parsers with
 ``set_defaults(func=...)``; ``func(args)`` returns an exit code (torch loads only in the commands
-that run a network). Bad input raises ``L2SError``: one line on
-stderr, exit code 2; a malformed command line gets one line too. SIGTERM unwinds like Ctrl-C, so
+that run a network). Bad input raises ``L2SError``: one line on stderr, exit code 2; so does a
+full, read-only or forbidden file system; a malformed command line gets one line too. SIGTERM
+unwinds like Ctrl-C, so
 that temporary files are removed on the way out.
 """
 
@@ -15,6 +16,7 @@ import signal
 import sys
 
 from l2s_mj.errors import L2SError
+from l2s_mj.io import disk_error_line
 
 COMMAND_MODULES = (
     "l2s_mj.cli.scenes",
@@ -64,6 +66,12 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except L2SError as error:
         print(f"l2s {args.command}: error: {' '.join(str(error).split())}", file=sys.stderr)
+        return 2
+    except OSError as error:
+        line = disk_error_line(error)
+        if line is None:
+            raise
+        print(f"l2s {args.command}: error: {line}", file=sys.stderr)
         return 2
     except Terminated:
         print(f"l2s {args.command}: terminated", file=sys.stderr)

@@ -130,8 +130,16 @@ class CitiesConfig:
         path = Path(path)
         try:
             raw = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as error:
-            raise L2SError(f"cities config {path}: unreadable ({error})") from None
+        except UnicodeDecodeError:
+            raise L2SError(f"cities config {path}: not a text file (a cities config is TOML, see "
+                           "eval/configs/cities_small.toml)") from None
+        except OSError as error:
+            raise L2SError(f"cities config {path}: cannot read ({error.strerror})") from None
+        except tomllib.TOMLDecodeError as error:
+            raise L2SError(f"cities config {path}: not valid TOML ({error})") from None
+        if not isinstance(raw.get("cities"), dict):
+            raise L2SError(f"cities config {path}: no [cities] table (is it a bench config? datagen-cities reads "
+                           "files like eval/configs/cities_small.toml)")
         known = {f.name for f in fields(cls) if f.init}
         values = {**raw.get("cities", {}), **raw.get("datagen", {})}
         unknown = sorted(set(values) - known)
@@ -188,7 +196,10 @@ def run_cities(config: CitiesConfig, out, workers: int | None = None, ray_addres
     generate every city's share into ``out/data/NAME`` (resumable)."""
     out = Path(out)
     cities = config.cities()
-    with output_dir(out, "datagen-cities", recognise=lambda folder: (folder / CITIES_FILE).is_file()):
+    with output_dir(out, "datagen-cities", files=(CITIES_FILE,), folders=(SCENES_DIR, DATA_DIR),
+                    forceable=False) as claim:
+        for name in (DATA_DIR, *(() if scenes_dir else (SCENES_DIR,))):
+            claim.own_folder(name)
         recorded = out / CITIES_FILE
         settings = json.loads(json.dumps(config.to_dict()))
         if recorded.is_file():

@@ -12,10 +12,12 @@ manifest never recorded are left alone.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
 import re
+import shutil
 import sys
 import tempfile
 import warnings
@@ -63,6 +65,16 @@ def shard_name(scene: str, episode: int) -> str:
 SHARD_TEMP = re.compile(r"^\..+-\d{6}\.h5\..+\.tmp$")  # write_shard's temporary names
 
 
+SHARD_OVERHEAD_BYTES = 1 << 20  # HDF5's headers, B-trees and chunk index, with room to spare
+
+
+def shard_bytes_bound(samples: EpisodeSamples) -> int:
+    """An upper bound of a shard's size: its arrays uncompressed (inputs as float16) plus HDF5's overhead."""
+    count = len(samples)
+    return int(samples.inputs.size * 2 + count * (4 + 64 + 8 + 4) + samples.pose.size * 4 + samples.obs_surf.size * 4
+               + SHARD_OVERHEAD_BYTES)
+
+
 def write_shard(out_dir, samples: EpisodeSamples) -> dict:
     """Write ``samples`` to ``out_dir/shards/`` atomically; returns the shard's manifest entry."""
     import h5py  # h5py: only where dataset shards are read or written
@@ -71,6 +83,11 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
     shard_dir.mkdir(parents=True, exist_ok=True)
     name = shard_name(samples.scene, samples.episode)
     count = len(samples)
+    needed = shard_bytes_bound(samples)
+    free = shutil.disk_usage(shard_dir).free
+    if free < needed:  # HDF5 on a full disk fails inside its C library (and may crash the process): refuse first
+        raise OSError(errno.ENOSPC, f"No space left on device ({free:,} bytes free, a shard needs up to {needed:,})",
+                      str(shard_dir / name))
     fd, tmp = tempfile.mkstemp(dir=shard_dir, prefix=f".{name}.", suffix=".tmp")
     os.close(fd)
     try:
@@ -97,9 +114,11 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
         os.chmod(tmp, 0o644)
         digest = file_digest(tmp)
         os.replace(tmp, shard_dir / name)
-    except BaseException:
+    except BaseException as error:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(error, RuntimeError) and "errno = 28" in str(error):  # HDF5's word for a full disk
+            raise OSError(errno.ENOSPC, "No space left on device", str(shard_dir / name)) from None
         raise
     return {
         "file": name,
@@ -132,7 +151,7 @@ def shard_damage(path: Path, entry: dict) -> str | None:
     if size != int(entry["bytes"]):
         return f"{size} bytes where the manifest lists {entry['bytes']} (truncated or replaced)"
     if "sha256" in entry and file_digest(path) != entry["sha256"]:
-        return "its SHA-256 differs from the manifest's (changed after it was written)"
+        return "changed after it was written (its SHA-256 is not the manifest's)"
     return None
 
 
@@ -186,14 +205,26 @@ class DatasetManifest:
             raise L2SError(f"dataset {root}: no such folder")
         if not path.is_file():
             raise L2SError(f"dataset {root}: empty (no {MANIFEST})")
+        way_out = (f"without it the shards cannot be checked: move the folder away and generate it again with "
+                   f"`l2s datagen --scene SCENE --samples N --out {root}`")
         try:
             data = json.loads(path.read_text())
-        except (OSError, ValueError) as error:
-            raise L2SError(f"dataset {root}: unreadable {MANIFEST} ({error})") from None
-        if data.get("format") != DATASET_FORMAT or data.get("version") != DATASET_VERSION:
-            raise L2SError(f"dataset {root}: {MANIFEST} is not an l2s dataset manifest (version {DATASET_VERSION})")
-        return cls(root, data["map_config"], {s["file"]: s for s in data["shards"]}, data.get("input_shape"),
-                   data.get("generator"), data.get("writing", ()), data.get("scene"))
+        except OSError as error:
+            raise L2SError(f"dataset {root}: cannot read {MANIFEST} ({error.strerror})") from None
+        except ValueError as error:
+            detail = error.msg if isinstance(error, json.JSONDecodeError) else "not text"
+            raise L2SError(f"dataset {root}: {MANIFEST} is truncated or not JSON ({detail}); {way_out}") from None
+        if not isinstance(data, dict) or data.get("format") != DATASET_FORMAT:
+            raise L2SError(f"dataset {root}: {MANIFEST} is not an l2s dataset manifest (a user's file?); choose "
+                           "the folder l2s datagen wrote")
+        if data.get("version") != DATASET_VERSION:
+            raise L2SError(f"dataset {root}: {MANIFEST} is of dataset version {data.get('version')}, this l2s reads "
+                           f"version {DATASET_VERSION}; generate it again with `l2s datagen ... --out NEW_FOLDER`")
+        try:
+            return cls(root, data["map_config"], {s["file"]: s for s in data["shards"]}, data.get("input_shape"),
+                       data.get("generator"), data.get("writing", ()), data.get("scene"))
+        except (KeyError, TypeError) as error:
+            raise L2SError(f"dataset {root}: {MANIFEST} lacks {error} (damaged); {way_out}") from None
 
     @classmethod
     def open_or_create(cls, root, map_config: dict, generator: dict | None = None,

@@ -14,9 +14,9 @@ import inspect
 
 import numpy as np
 
-from l2s_mj.errors import L2SError
+from l2s_mj.errors import L2SError, check_int
 from l2s_mj.scenes import osm, procedural, terrain
-from l2s_mj.scenes.build import MIN_SCENE_SIZE, SceneRecipe
+from l2s_mj.scenes.build import MAX_SCENE_SIZE, MIN_SCENE_SIZE, SceneRecipe
 
 SOURCES = {
     "default": procedural.default,
@@ -32,6 +32,7 @@ SOURCES = {
     "osm_paris": functools.partial(osm.osm_recipe, "osm_paris"),
     "osm_sanfrancisco": functools.partial(osm.osm_recipe, "osm_sanfrancisco"),
 }
+MAX_GENERATOR_SEED = 2**32 - 1
 SCENE_NAMES = tuple(SOURCES)  # the catalogue's names, for listings (rooms look names up in SOURCES)
 
 
@@ -51,8 +52,10 @@ def scene_recipe(name: str, seed: int | None = None, size: float | None = None) 
     without a seed ignores one)."""
     if name not in SOURCES:
         raise L2SError(f"unknown scene {name!r}; known scenes: {', '.join(SOURCES)}")
-    if size is not None and not (np.isfinite(size) and size >= MIN_SCENE_SIZE):
-        raise L2SError(f"scene {name}: size must be at least {MIN_SCENE_SIZE:g} m, got {size}")
+    if size is not None and not (np.isfinite(size) and MIN_SCENE_SIZE <= size <= MAX_SCENE_SIZE):
+        raise L2SError(f"scene {name}: --size must be between {MIN_SCENE_SIZE:g} and {MAX_SCENE_SIZE:g} m, got {size}")
+    if seed is not None:
+        check_int(seed, f"scene {name}: --seed", 0, MAX_GENERATOR_SEED)
     accepted = inspect.signature(SOURCES[name]).parameters
     return SOURCES[name](**{key: value for key, value in (("seed", seed), ("size", size))
                             if value is not None and key in accepted})
