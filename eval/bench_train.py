@@ -1,6 +1,6 @@
 """Training throughput of ``l2s train``, old tree vs new, in one run: samples trained per CPU second.
 
-    python eval/bench_train.py [--data DIR] [--baseline COMMIT] [--repeats 2] [--threads 2] [--out JSON]
+    python eval/bench_train.py [--data DIR] --baseline COMMIT [--repeats 2] [--threads 2] [--out JSON]
 
 The old path is the ``l2s_mj`` package of ``--baseline`` (before ``--precision``), unpacked with
 ``git archive`` into a temporary folder; the new one is this tree's. Each arm trains one epoch of
@@ -28,7 +28,6 @@ from io import BytesIO
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE = "40f6e1c"  # main before the training campaign: float32 unless --bf16
 CHILD = """
 import json, sys, time
 import torch
@@ -89,7 +88,7 @@ def cpu_name() -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default=str(ROOT / "build" / "bench_train" / "data"))
-    parser.add_argument("--baseline", default=BASELINE)
+    parser.add_argument("--baseline", required=True, help="commit of the old path (the code without the change measured)")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", default=None, help="also write the JSON here")
