@@ -1,4 +1,4 @@
-"""Benchmark configs: TOML files, by name from ``eval/configs/`` or by path."""
+"""Benchmark configs: TOML files, by name from the package's ``l2s_mj/benchmark/configs/`` or by path."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from l2s_mj.utilities import UTILITIES
 from l2s_mj.utilities.plugins import is_plugin_spec, known_names, resolve_utility
 from l2s_mj.utilities.registry import ORACLE
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "eval" / "configs"
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"  # package data: the named configs
 DEFAULT_VARIANT = "greedy/teleport"
 
 

@@ -62,6 +62,21 @@ class EpisodeJob:
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def key_inputs(config: BenchConfig) -> dict:
+    """What the config's job keys hash besides their settings, recorded in results.json so that
+    ``l2s bench --add`` can say which input moved: the key version, the l2s_mj version, each scene's
+    ``scene.xml`` and start-manifest digests and voxel size, and the checkpoint's digest."""
+    reads_checkpoint = any("checkpoint" in config.episode_config(config.scenes[0], utility).number_settings()
+                           for utility in config.utilities)
+    return {
+        "key_version": KEY_VERSION,
+        "version": l2s_mj.__version__,
+        "scenes": {scene: {"scene_xml_sha256": scene_digest(scene), "start_manifest_sha256": manifest_digest(scene),
+                           "voxel_size": scene_voxel_size(scene)} for scene in config.scenes},
+        "checkpoint_sha256": checkpoint_digest(config.settings.checkpoint) if reads_checkpoint else None,
+    }
+
+
 def plan_jobs(config: BenchConfig) -> list[EpisodeJob]:
     """Every episode of the config: all utilities noise-free, then the noise cases (from the first
     ``noise_episodes`` starts), then the planner variants (from the first ``variant_episodes``)."""

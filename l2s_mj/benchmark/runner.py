@@ -21,7 +21,7 @@ from l2s_mj.benchmark.config import (
 )
 from l2s_mj.benchmark.digests import utility_provenance
 from l2s_mj.benchmark.heldout import HELDOUT_DIR, table_1
-from l2s_mj.benchmark.jobs import EPISODES_DIR, EpisodeJob, plan_jobs
+from l2s_mj.benchmark.jobs import EPISODES_DIR, EpisodeJob, key_inputs, plan_jobs
 from l2s_mj.benchmark.report import write_outputs
 from l2s_mj.episode import replay_efficiency, run_episode
 from l2s_mj.errors import L2SError
@@ -130,7 +130,7 @@ def _prepare_starts(config: BenchConfig) -> None:
 
 def run_benchmark(
     config: BenchConfig, out_dir, workers: int = 1, ray_address: str | None = None, show_progress: bool = True,
-    force: bool = False,
+    force: bool = False, reuse: dict | None = None, added: tuple[str, ...] = (),
 ) -> dict:
     """Run every job of ``config`` not already finished in ``out_dir``; write and return the results.
 
@@ -138,6 +138,8 @@ def run_benchmark(
     files are kept); the number-changing settings of its results must be the config's. The stages:
     plan (settings resolved on this machine, start manifests, the jobs and which are finished),
     episodes, Table 1 (held-out datagen and the checkpoint's evaluation), report (rendering only).
+    ``reuse`` ({job: result}, from ``reuse.reusable``) gives stored results of jobs whose key matches;
+    ``added`` names the utilities scored against each other one (``l2s bench --add``).
     """
     out_dir = Path(out_dir)
     config = resolved(config)
@@ -146,12 +148,12 @@ def run_benchmark(
         _claim_settings(config, out_dir)
         for name in OUTPUT_FOLDERS:
             claim.own_folder(name)
-        plan = plan_run(config, out_dir)
+        plan = plan_run(config, out_dir, reuse or {})
         started = time.perf_counter()
         results = run_episodes(config, plan, out_dir, workers, ray_address, show_progress)
         spearman = table_1(config, out_dir, workers=workers, ray_address=ray_address, progress=show_progress)
         return write_outputs(config, out_dir, results, spearman, wall_time=time.perf_counter() - started,
-                             episodes_run=len(plan.todo))
+                             episodes_run=len(plan.todo), key_inputs=plan.key_inputs, added=added)
 
 
 @dataclass(frozen=True)
@@ -161,14 +163,17 @@ class Plan:
     jobs: list[EpisodeJob]
     finished: dict
     todo: list[EpisodeJob]
+    key_inputs: dict  # what the keys hash besides the settings (``jobs.key_inputs``)
 
 
-def plan_run(config: BenchConfig, out_dir: Path) -> Plan:
-    """Stage 1: the start manifests checked (made on first use), every job, which of them are finished."""
+def plan_run(config: BenchConfig, out_dir: Path, reuse: dict) -> Plan:
+    """Stage 1: the start manifests checked (made on first use), every job, which of them are finished
+    (in ``out_dir``, else among the stored results ``reuse`` of ``l2s bench --add``)."""
     _prepare_starts(config)
     jobs = plan_jobs(config)
-    finished = {job: result for job in jobs if (result := finished_result(job, config, out_dir)) is not None}
-    return Plan(jobs, finished, [job for job in jobs if job not in finished])
+    finished = {job: result for job in jobs
+                if (result := finished_result(job, config, out_dir) or reuse.get(job)) is not None}
+    return Plan(jobs, finished, [job for job in jobs if job not in finished], key_inputs(config))
 
 
 def run_episodes(config: BenchConfig, plan: Plan, out_dir: Path, workers: int, ray_address: str | None,

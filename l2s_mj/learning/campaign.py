@@ -54,7 +54,7 @@ from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
 from l2s_mj.learning.cities import EVALUATION_SCENES, PROCEDURAL_NAMES, TRAINING_STYLES, build_city, city_seed
 from l2s_mj.learning.datagen import DatagenConfig, episode_seed, generate_episode, map_configuration
-from l2s_mj.learning.dataset import EpisodeSamples
+from l2s_mj.learning.dataset import EpisodeSamples, file_digest
 from l2s_mj.learning.ranking import mirror_inputs, pairwise_loss, step_groups, within_step_metrics
 from l2s_mj.learning.train import code_version, weight_penalty
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic
@@ -210,7 +210,7 @@ class CampaignConfig:
             bad = sorted(set(given) - known)
             if bad:
                 raise L2SError(f"campaign {path}: unknown key {name}.{bad[0]} (known: {', '.join(sorted(known))})")
-            values[name] = section().__class__(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
+            values[name] = section(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
         return cls(**values)
 
     def to_dict(self) -> dict:
@@ -277,10 +277,6 @@ def parse_budget(text: str) -> float:
     return check_float(seconds, "learn: --budget (seconds)", 0.0, 30 * 86400.0, open_low=True)
 
 
-def file_sha256(path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def machine() -> dict:
     """The CPU, core count and torch version a slice ran on."""
     cpu = platform.machine()
@@ -322,7 +318,7 @@ class Ledger:
             raise L2SError(f"learn: ledger {path}: made with another campaign file (its settings are in the ledger's "
                            "'config'); use the same file or a new --state")
         for name, digest in data.get("files", {}).items():
-            if not (state / name).is_file() or file_sha256(state / name) != digest:
+            if not (state / name).is_file() or file_digest(state / name) != digest:
                 raise L2SError(f"learn: {state / name} does not match the ledger (missing or changed since the "
                                "ledger was written); restore the state folder from git")
         return cls(data)
@@ -485,7 +481,7 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
     initial_policy = str(_resolve_init(config.init, config_path)) if config.init else None
     development = development_set(config, work, workers, ray_address, progress)
     slice_row = {"slice": len(ledger.data["slices"]), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                 "code_version": _code_version(), **machine(), "threads": torch.get_num_threads(),
+                 "code_version": code_version(), **machine(), "threads": torch.get_num_threads(),
                  "workers": workers, "ray": bool(ray_address), "device": device,
                  "first_round": start_rounds}
     metrics = None
@@ -512,7 +508,7 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
                 _set_normalisation(trainer.meta, samples)
             losses = trainer.train_round(r, samples)
             row = {"round": r, "slice": slice_row["slice"], "policy_round": r // config.datagen.policy_every,
-                   "episodes": [{"episode": s.episode, "city": _city_of(config, s.episode), "seed": plan["seed"],
+                   "episodes": [{"episode": s.episode, "city": plan["city"], "seed": plan["seed"],
                                  "on_policy": plan["on_policy"], "samples": len(s)}
                                 for s, plan in ((s, episode_plan(config, s.episode)) for s in samples)],
                    "losses": losses}
@@ -541,6 +537,7 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
             slice_row |= {"rounds": ledger.rounds - start_rounds, "seconds": round(time.perf_counter() - started, 1),
                           "samples": ledger.samples() - start_samples}
             _save_state(state, ledger, trainer, slice_row)
+            atomic_write_text(state / README, campaign_readme(config_path, state, ledger))
             bar.update(1)
             bar.set_postfix(samples=ledger.samples(), loss=f"{losses['loss']:.4f}")
     finally:
@@ -548,8 +545,6 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
         runner.close()
     if ledger.rounds == start_rounds:
         raise L2SError(f"learn: the budget of {budget:.0f} s ended before one round finished; give a larger --budget")
-    atomic_write_text(state / README, campaign_readme(config_path, state, ledger))
-    _save_state(state, ledger, trainer, slice_row, readme=True)
     return SliceResult(state, ledger.rounds, ledger.rounds - start_rounds, ledger.samples(),
                        ledger.samples() - start_samples, time.perf_counter() - started, metrics, ledger.data["best"])
 
@@ -563,10 +558,6 @@ def _set_normalisation(meta, samples: list) -> None:
 
 def _shown(value) -> str:
     return "undefined" if value is None else f"{value:.4f}"
-
-
-def _city_of(config: CampaignConfig, episode: int) -> dict:
-    return episode_plan(config, episode)["city"]
 
 
 def _policy_ready(config: CampaignConfig, ledger: Ledger, round_index: int) -> bool:
@@ -591,12 +582,8 @@ def _collect(runner, episodes: list[int], results: dict) -> list:
     """The samples of ``episodes`` in episode order (results of later rounds are kept for them)."""
     while any(e not in results for e in episodes):
         samples = runner.next_result()
-        results[_episode_number(samples)] = samples
+        results[int(samples.episode)] = samples
     return [results.pop(e) for e in episodes]
-
-
-def _episode_number(samples) -> int:
-    return int(samples.episode)
 
 
 def _episode_settings(config: CampaignConfig) -> dict:
@@ -644,7 +631,7 @@ def _append_metrics(path: Path, line: dict) -> None:
     atomic_write_text(path, previous + json.dumps(line, sort_keys=True) + "\n")
 
 
-def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict, readme: bool = False) -> None:
+def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict) -> None:
     """Write model, optimiser and ledger (with the digests of every state file), atomically each."""
     _save_checkpoint(state / MODEL, trainer)
     buffer = io.BytesIO()
@@ -656,7 +643,7 @@ def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict, 
     else:
         slices.append(dict(slice_row))
     names = [MODEL, OPTIMISER, *(name for name in (BEST, POLICY, METRICS) if (state / name).is_file())]
-    ledger.data["files"] = {name: file_sha256(state / name) for name in names}
+    ledger.data["files"] = {name: file_digest(state / name) for name in names}
     atomic_write_text(state / LEDGER, json.dumps(ledger.data, indent=1, sort_keys=True) + "\n")
 
 
@@ -679,12 +666,12 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
         init = _resolve_init(config.init, config_path)
         model, meta = load_checkpoint(init, device=device)
         check_input_layout(meta, layout)
-        meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_sha256(init)}}
-        init_sha = file_sha256(init)
+        meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_digest(init)}}
+        init_sha = file_digest(init)
     else:
         torch.manual_seed(config.seed)
         model = ScoreNet(NetConfig()).to(device)
-        meta = CheckpointMeta(net=NetConfig(), input_layout=layout, code_version=_code_version())
+        meta = CheckpointMeta(net=NetConfig(), input_layout=layout, code_version=code_version())
         init_sha = None
     meta.extra["campaign"] = {"config_digest": config.digest()}
     optimiser = torch.optim.Adam(model.parameters(), lr=config.train.lr)
@@ -702,10 +689,6 @@ def _resolve_init(init: str, config_path: Path) -> Path:
         if candidate.is_file():
             return candidate
     raise L2SError(f"campaign {config_path}: init checkpoint {init!r} not found")
-
-
-def _code_version() -> str:
-    return code_version()
 
 
 def campaign_readme(config_path: Path, state: Path, ledger: Ledger) -> str:

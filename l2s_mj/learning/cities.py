@@ -26,7 +26,7 @@ import numpy as np
 from l2s_mj.episode import MAX_SEED, MAX_STEPS
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.io import atomic_write_text, output_dir
+from l2s_mj.io import atomic_write_text, output_dir, relative_path
 from l2s_mj.learning.datagen import DatagenConfig, run_datagen, scene_identity
 from l2s_mj.scenes import SCENES_ROOT, load_scene, read_scene
 from l2s_mj.scenes.build import MIN_SCENE_SIZE, build_recipe
@@ -175,7 +175,7 @@ def cities_command(run: Path) -> str:
     settings = json.loads((Path(run) / CITIES_FILE).read_text())["config"]
     lines = ["cat > cities.toml <<'EOF'", "[cities]"]
     lines += [f"{key} = {json.dumps(value)}" for key, value in settings.items()]
-    return "\n".join(lines + ["EOF", f"l2s datagen-cities --config cities.toml --out {run}"])
+    return "\n".join(lines + ["EOF", f"l2s datagen-cities --config cities.toml --out {relative_path(run)}"])
 
 
 def build_city(city: dict, size: float, scenes_dir: Path) -> Path:

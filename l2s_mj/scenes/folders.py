@@ -19,7 +19,35 @@ from pathlib import Path
 
 from l2s_mj.errors import L2SError
 
-SCENES_ROOT = Path(__file__).resolve().parents[2] / "scenes_mjcf"  # the built scenes, by name
+HOME_VARIABLE = "L2S_MJ_HOME"  # the data folder (scenes in its scenes/), for installed use
+CHECKOUT_SCENES = Path(__file__).resolve().parents[2] / "scenes_mjcf"  # a source checkout's scene folder
+PACKAGED_CATALOGUE = Path(__file__).resolve().parents[1] / "data" / "catalogue"  # the wheel's copy of its files
+CATALOGUE_FILES = ("README.md", "recipe.json", "starts.json")  # committed per catalogue scene (scenes_mjcf/NAME/)
+
+
+def data_home() -> Path:
+    """Where built scenes live outside a checkout: ``$L2S_MJ_HOME``, else the per-user data folder
+    (``$XDG_DATA_HOME/l2s-mj``, default ``~/.local/share/l2s-mj``)."""
+    if os.environ.get(HOME_VARIABLE):
+        return Path(os.environ[HOME_VARIABLE]).expanduser()
+    return Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share") / "l2s-mj"
+
+
+def scenes_root() -> Path:
+    """The folder of named scenes: ``$L2S_MJ_HOME/scenes`` when set, else a source checkout's
+    ``scenes_mjcf/``, else the per-user data folder's ``scenes/``."""
+    if not os.environ.get(HOME_VARIABLE) and (CHECKOUT_SCENES / "README.md").is_file():
+        return CHECKOUT_SCENES
+    return data_home() / "scenes"
+
+
+def catalogue_source() -> Path:
+    """The committed files of the catalogue scenes (``CATALOGUE_FILES`` in NAME/): the checkout's
+    ``scenes_mjcf/``, or the copy an installed wheel carries."""
+    return PACKAGED_CATALOGUE if PACKAGED_CATALOGUE.is_dir() else CHECKOUT_SCENES
+
+
+SCENES_ROOT = scenes_root()  # the built scenes, by name
 START_MANIFEST = "starts.json"
 OUTPUT_ENTRIES = frozenset({"scene.xml", "assets", "surface_voxels.npz", "scene.json", "README.md", "recipe.json",
                             START_MANIFEST})

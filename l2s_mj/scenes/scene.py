@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from l2s_mj.errors import L2SError
+from l2s_mj.io import atomic_write_bytes
 from l2s_mj.scenes import folders, voxels
 from l2s_mj.scenes.build import BUILDER_VERSION, BuildOptions, build_recipe
 from l2s_mj.scenes.catalogue import SOURCES, scene_recipe
@@ -264,11 +265,33 @@ def scene_directory(name_or_dir) -> Path:
     """The folder of a scene named as ``resolve_scene`` reads it; a catalogue scene is built (or
     rebuilt, when an older builder made it) there first, one process at a time."""
     kind, directory = resolve_scene(name_or_dir)
-    if kind == "catalogue" and not _is_current(directory):
+    if kind == "catalogue" and not (_is_current(directory) and not _missing_committed(directory)):
         with folder_lock(directory, wait=True):
+            _copy_committed(directory)
             if not _is_current(directory):
                 build_scene(directory.name, directory)
     return directory
+
+
+def _missing_committed(directory: Path) -> list[Path]:
+    """The committed files (``CATALOGUE_FILES``: start manifest, recipe, README) of a catalogue
+    scene that its folder outside the checkout lacks."""
+    source = folders.catalogue_source() / directory.name
+    if source.resolve() == directory.resolve():
+        return []
+    return [source / name for name in folders.CATALOGUE_FILES
+            if (source / name).is_file() and not (directory / name).is_file()]
+
+
+def _copy_committed(directory: Path) -> None:
+    """Give a catalogue scene folder outside the checkout the committed files it lacks (before the
+    build, which keeps the start manifest), so that every copy starts from the same poses."""
+    for source in _missing_committed(directory):
+        try:
+            atomic_write_bytes(directory / source.name, source.read_bytes())
+        except OSError as error:
+            raise L2SError(f"scene {directory.name}: cannot write {source.name} into {directory} "
+                           f"({error.strerror})") from None
 
 
 def _stored_generator(directory: Path) -> str | None:
