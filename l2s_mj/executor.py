@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import platform
 import socket
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 
 from l2s_mj.errors import L2SError
 from l2s_mj.io import die_with_parent
@@ -28,6 +30,15 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1", "LP_NUM_THREADS"
 LOCAL_RAY = "local"
 LOCAL_RAY_CPUS = os.cpu_count() or 1
 RAY_CONNECT_TIMEOUT_S = 10.0  # a cluster address is probed for this long before Ray is asked to join it
+
+
+def cpu_model() -> str:
+    """This machine's CPU model (``model name`` in /proc/cpuinfo, else the platform's processor string)."""
+    try:
+        return next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                    if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
 
 
 def local_cores() -> int:

@@ -33,6 +33,7 @@ import signal
 import socket
 import sys
 import tempfile
+import tomllib
 from pathlib import Path
 
 from l2s_mj.errors import L2SError
@@ -91,11 +92,25 @@ def publish_file(tmp, path) -> None:
 
 
 def file_sha256(path) -> str:
+    """SHA-256 (hex) of a file's bytes, read in blocks."""
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def read_toml(path, what: str, example: str) -> dict:
+    """A TOML file's tables; a file that cannot be read, is not text (``example`` says what it should
+    be) or is not valid TOML is one L2SError line that starts with ``what``."""
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except UnicodeDecodeError:
+        raise L2SError(f"{what}: not a text file ({example})") from None
+    except OSError as error:
+        raise L2SError(f"{what}: cannot read ({error.strerror})") from None
+    except tomllib.TOMLDecodeError as error:
+        raise L2SError(f"{what}: not valid TOML ({error})") from None
 
 
 def disk_error_line(error: OSError) -> str | None:

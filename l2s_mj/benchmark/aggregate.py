@@ -129,13 +129,21 @@ def paired_table(results: list[dict], efficiency: dict) -> dict:
             starts = sorted(s for s in runs if s in row[best] and s in oracle and oracle[s]["efficiency"] > 0)
             if not starts:
                 continue
-            ratio = {u: [row[u][s]["efficiency"] / oracle[s]["efficiency"] for s in starts] for u in (utility, best)}
-            auc = {u: [coverage(row[u][s]).mean() for s in starts] for u in (utility, best)}
-            table[scene]["differences"][utility] = {
-                "per_start_normalised": paired_difference(ratio[utility], ratio[best]),
-                "coverage_auc": paired_difference(auc[utility], auc[best]),
-            }
+            mine, theirs = _paired_metrics(row, utility, starts), _paired_metrics(row, best, starts)
+            table[scene]["differences"][utility] = {metric: paired_difference(mine[metric], theirs[metric])
+                                                    for metric in PAIRED_METRICS}
     return table
+
+
+PAIRED_METRICS = ("per_start_normalised", "coverage_auc")  # what the paired differences compare
+
+
+def _paired_metrics(row: dict, utility: str, starts: list[int]) -> dict[str, list[float]]:
+    """``utility``'s per-start values of each paired metric over ``starts`` of one scene's ``row``:
+    efficiency over the oracle's on the same start, coverage AUC."""
+    oracle = row[ORACLE]
+    return {"per_start_normalised": [row[utility][s]["efficiency"] / oracle[s]["efficiency"] for s in starts],
+            "coverage_auc": [coverage(row[utility][s]).mean() for s in starts]}
 
 
 def against_each(results: list[dict], utility: str) -> dict:
@@ -152,16 +160,13 @@ def against_each(results: list[dict], utility: str) -> dict:
             starts = sorted(s for s in row[utility] if s in row[other] and s in oracle and oracle[s]["efficiency"] > 0)
             if not starts:
                 continue
-            pairs = {}
-            for u in (utility, other):
-                pairs[("per_start_normalised", u)] = [row[u][s]["efficiency"] / oracle[s]["efficiency"] for s in starts]
-                pairs[("coverage_auc", u)] = [coverage(row[u][s]).mean() for s in starts]
-            for (metric, u), values in pairs.items():
-                pooled[other][(metric, u)] += values
-            scenes[scene][other] = {metric: paired_difference(pairs[(metric, utility)], pairs[(metric, other)])
-                                    for metric in ("per_start_normalised", "coverage_auc")}
+            mine, theirs = _paired_metrics(row, utility, starts), _paired_metrics(row, other, starts)
+            for metric in PAIRED_METRICS:
+                pooled[other][(metric, utility)] += mine[metric]
+                pooled[other][(metric, other)] += theirs[metric]
+            scenes[scene][other] = {metric: paired_difference(mine[metric], theirs[metric]) for metric in PAIRED_METRICS}
     return {"scenes": scenes, "pooled": {other: {metric: paired_difference(values[(metric, utility)], values[(metric, other)])
-                                                 for metric in ("per_start_normalised", "coverage_auc")}
+                                                 for metric in PAIRED_METRICS}
                                          for other, values in sorted(pooled.items())}}
 
 

@@ -6,13 +6,13 @@ import dataclasses
 import hashlib
 import json
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from l2s_mj.benchmark.digests import KEY_VERSION, checkpoint_digest
 from l2s_mj.episode import MAX_SEED, EpisodeConfig
 from l2s_mj.errors import L2SError, check_bool, check_int, check_str
+from l2s_mj.io import read_toml
 from l2s_mj.planning import MOTION_MODES, planner_class
 from l2s_mj.scenes import resolve_scene
 from l2s_mj.sensor.noises import NOISE_FREE, NOISES
@@ -91,14 +91,7 @@ def load_config(name_or_path: str, episodes: int | None = None, **episode_overri
     """Read and validate a config; ``episodes`` and the ``EpisodeConfig`` fields in
     ``episode_overrides`` replace the config's (None values are ignored)."""
     path = _resolve(name_or_path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except UnicodeDecodeError:
-        raise L2SError(f"config {path}: not a text file (a bench config is TOML, see eval/configs/quick.toml)") from None
-    except OSError as error:
-        raise L2SError(f"config {path}: cannot read ({error.strerror})") from None
-    except tomllib.TOMLDecodeError as error:
-        raise L2SError(f"config {path}: not valid TOML ({error})") from None
+    raw = read_toml(path, f"config {path}", "a bench config is TOML, see l2s_mj/benchmark/configs/quick.toml")
     if episodes is not None:
         raw["episodes"] = episodes
     given = {key: value for key, value in episode_overrides.items() if value is not None}

@@ -4,10 +4,10 @@ of its scene file, start manifest, checkpoint and plugin module, and the scene's
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 from pathlib import Path
 
+from l2s_mj.io import file_sha256
 from l2s_mj.scenes import scene_directory
 from l2s_mj.starts import MANIFEST_FILE
 from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
@@ -56,4 +56,4 @@ def manifest_digest(scene: str) -> str | None:
 
 @functools.lru_cache(maxsize=32)
 def _file_digest(path: str, mtime_ns: int) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return file_sha256(path)

@@ -18,6 +18,7 @@ import numpy as np
 import l2s_mj
 from l2s_mj.benchmark import aggregate
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
+from l2s_mj.executor import cpu_model
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
@@ -36,12 +37,7 @@ def _git_commit() -> str | None:
 
 
 def _environment() -> dict:
-    cpu = platform.processor()
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_model()
     return {
         "versions": {"l2s_mj": l2s_mj.__version__, "python": platform.python_version(), "mujoco": mujoco.__version__,
                      "numpy": numpy.__version__, "torch": importlib.metadata.version("torch")},
@@ -214,12 +210,18 @@ def _paired_section(results: dict) -> list[str]:
     lines += ["| scene | utility | vs | per-start normalised efficiency | | coverage AUC | |", "| --- " * 7 + "|"]
     for scene, row in results["paired"].items():
         for utility, cells in row["differences"].items():
-            parts = []
-            for key in ("per_start_normalised", "coverage_auc"):
-                cell = cells[key]
-                parts += [f"{cell['mean']:+.3f} {_interval(cell['ci95'])} (n={cell['episodes']})", _verdict(cell)]
-            lines.append(f"| {scene} | {utility} | {row['best_baseline']} | " + " | ".join(parts) + " |")
+            lines.append(f"| {scene} | {utility} | {row['best_baseline']} | " + " | ".join(_difference_cells(cells))
+                         + " |")
     return lines
+
+
+def _difference(cell: dict) -> str:
+    return f"{cell['mean']:+.3f} {_interval(cell['ci95'])} (n={cell['episodes']})"
+
+
+def _difference_cells(cells: dict) -> list[str]:
+    """A paired-difference row's cells: per metric, mean [CI] (n) and the verdict."""
+    return [text for key in aggregate.PAIRED_METRICS for text in (_difference(cells[key]), _verdict(cells[key]))]
 
 
 def against_lines(results: dict, utility: str) -> list[str]:
@@ -229,8 +231,7 @@ def against_lines(results: dict, utility: str) -> list[str]:
              "scenes: mean [95 % paired bootstrap CI] (n)",
              "vs".ljust(28) + "per-start normalised efficiency".ljust(44) + "coverage AUC"]
     for other, cells in pooled.items():
-        parts = [f"{cells[key]['mean']:+.3f} {_interval(cells[key]['ci95'])} (n={cells[key]['episodes']}) "
-                 f"{_verdict(cells[key]).replace('*', '')}" for key in ("per_start_normalised", "coverage_auc")]
+        parts = [f"{_difference(cells[key])} {_verdict(cells[key]).replace('*', '')}" for key in aggregate.PAIRED_METRICS]
         lines.append(other.ljust(28) + parts[0].ljust(44) + parts[1])
     return lines
 
@@ -245,11 +246,7 @@ def _against_section(results: dict) -> list[str]:
         rows = [(scene, row) for scene, row in table["scenes"].items()] + [("all scenes", table["pooled"])]
         for scene, row in rows:
             for other, cells in row.items():
-                parts = []
-                for key in ("per_start_normalised", "coverage_auc"):
-                    cell = cells[key]
-                    parts += [f"{cell['mean']:+.3f} {_interval(cell['ci95'])} (n={cell['episodes']})", _verdict(cell)]
-                lines.append(f"| {scene} | {other} | " + " | ".join(parts) + " |")
+                lines.append(f"| {scene} | {other} | " + " | ".join(_difference_cells(cells)) + " |")
     return lines
 
 

@@ -35,10 +35,8 @@ import io
 import json
 import math
 import os
-import platform
 import sys
 import time
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -49,12 +47,12 @@ from tqdm import tqdm
 
 from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
 from l2s_mj.errors import L2SError, check_float, check_int
-from l2s_mj.executor import Executor
+from l2s_mj.executor import Executor, cpu_model
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.io import atomic_write_bytes, atomic_write_text
+from l2s_mj.io import atomic_write_bytes, atomic_write_text, file_sha256, read_toml
 from l2s_mj.learning.cities import EVALUATION_SCENES, PROCEDURAL_NAMES, TRAINING_STYLES, build_city, city_seed
 from l2s_mj.learning.datagen import DatagenConfig, episode_seed, generate_episode, map_configuration
-from l2s_mj.learning.dataset import EpisodeSamples, file_digest
+from l2s_mj.learning.dataset import EpisodeSamples
 from l2s_mj.learning.ranking import mirror_inputs, pairwise_loss, step_groups, within_step_metrics
 from l2s_mj.learning.train import code_version, weight_penalty
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic
@@ -189,10 +187,7 @@ class CampaignConfig:
     def from_toml(cls, path) -> "CampaignConfig":
         """Read a campaign file; unknown sections or keys are one L2SError line."""
         path = Path(path)
-        try:
-            raw = tomllib.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
-            raise L2SError(f"campaign {path}: unreadable ({error})") from None
+        raw = read_toml(path, f"campaign {path}", "a campaign file is TOML, see campaigns/scorenet.toml")
         sections = {f.name: f.default_factory for f in fields(cls) if f.name not in ("seed", "init")}
         unknown = sorted(set(raw) - {"campaign", *sections})
         if unknown:
@@ -279,14 +274,8 @@ def parse_budget(text: str) -> float:
 
 def machine() -> dict:
     """The CPU, core count and torch version a slice ran on."""
-    cpu = platform.machine()
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
-    return {"cpu": cpu, "cores": os.cpu_count(), "gpu": gpu, "torch": torch.__version__}
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "gpu": gpu, "torch": torch.__version__}
 
 
 class Ledger:
@@ -318,7 +307,7 @@ class Ledger:
             raise L2SError(f"learn: ledger {path}: made with another campaign file (its settings are in the ledger's "
                            "'config'); use the same file or a new --state")
         for name, digest in data.get("files", {}).items():
-            if not (state / name).is_file() or file_digest(state / name) != digest:
+            if not (state / name).is_file() or file_sha256(state / name) != digest:
                 raise L2SError(f"learn: {state / name} does not match the ledger (missing or changed since the "
                                "ledger was written); restore the state folder from git")
         return cls(data)
@@ -643,7 +632,7 @@ def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict) 
     else:
         slices.append(dict(slice_row))
     names = [MODEL, OPTIMISER, *(name for name in (BEST, POLICY, METRICS) if (state / name).is_file())]
-    ledger.data["files"] = {name: file_digest(state / name) for name in names}
+    ledger.data["files"] = {name: file_sha256(state / name) for name in names}
     atomic_write_text(state / LEDGER, json.dumps(ledger.data, indent=1, sort_keys=True) + "\n")
 
 
@@ -666,8 +655,8 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
         init = _resolve_init(config.init, config_path)
         model, meta = load_checkpoint(init, device=device)
         check_input_layout(meta, layout)
-        meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_digest(init)}}
-        init_sha = file_digest(init)
+        meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_sha256(init)}}
+        init_sha = file_sha256(init)
     else:
         torch.manual_seed(config.seed)
         model = ScoreNet(NetConfig()).to(device)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import sys
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import numpy as np
 from l2s_mj.episode import MAX_SEED, MAX_STEPS
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.io import atomic_write_text, output_dir, relative_path
+from l2s_mj.io import atomic_write_text, output_dir, read_toml, relative_path
 from l2s_mj.learning.datagen import DatagenConfig, run_datagen, scene_identity
 from l2s_mj.scenes import SCENES_ROOT, load_scene, read_scene
 from l2s_mj.scenes.build import MIN_SCENE_SIZE, build_recipe
@@ -128,15 +127,7 @@ class CitiesConfig:
     @classmethod
     def from_toml(cls, path, **overrides) -> "CitiesConfig":
         path = Path(path)
-        try:
-            raw = tomllib.loads(path.read_text())
-        except UnicodeDecodeError:
-            raise L2SError(f"cities config {path}: not a text file (a cities config is TOML, see "
-                           "eval/configs/cities_small.toml)") from None
-        except OSError as error:
-            raise L2SError(f"cities config {path}: cannot read ({error.strerror})") from None
-        except tomllib.TOMLDecodeError as error:
-            raise L2SError(f"cities config {path}: not valid TOML ({error})") from None
+        raw = read_toml(path, f"cities config {path}", "a cities config is TOML, see eval/configs/cities_small.toml")
         if not isinstance(raw.get("cities"), dict):
             raise L2SError(f"cities config {path}: no [cities] table (is it a bench config? datagen-cities reads "
                            "files like eval/configs/cities_small.toml)")

@@ -14,7 +14,6 @@ same seeds give the same samples.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import sys
 import time
@@ -29,7 +28,7 @@ from l2s_mj.episode.config import PLANNER_SETTINGS
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.executor import Executor, probe_ray_address
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.io import output_dir, relative_path
+from l2s_mj.io import file_sha256, output_dir, relative_path
 from l2s_mj.learning.dataset import MANIFEST, SHARD_DIR, DatasetManifest, EpisodeSamples, shard_name, write_shard
 from l2s_mj.mapping import (
     DEFAULT_RAY_BIN_DEG,
@@ -63,10 +62,10 @@ def scene_identity(scene) -> dict:
             "hull_libraries": scene.meta.get("hull_libraries")}
 
 
-def file_sha256(path) -> str:
-    """Hex digest of a file (a policy checkpoint's identity in the manifest)."""
+def checkpoint_sha256(path) -> str:
+    """Hex digest of a policy checkpoint (its identity in the manifest)."""
     try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return file_sha256(path)
     except OSError as error:
         raise L2SError(f"datagen: checkpoint {path}: cannot read ({error.strerror})") from None
 
@@ -153,7 +152,7 @@ class DatagenConfig:
             "utility_stride": self.utility_stride,
             "render_backend": self.render_backend,
             "starts": self.starts,
-        } | ({"checkpoint_sha256": file_sha256(self.checkpoint)} if self.checkpoint else {}) \
+        } | ({"checkpoint_sha256": checkpoint_sha256(self.checkpoint)} if self.checkpoint else {}) \
             | ({"planner": dict(sorted(self.planner.items()))} if self.planner else {}) \
             | self._policy_precision()
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError
-from l2s_mj.io import atomic_write_text
+from l2s_mj.io import atomic_write_text, file_sha256
 
 MANIFEST = "manifest.json"
 SHARD_DIR = "shards"
@@ -112,7 +112,7 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
             handle.attrs["samples"] = count
             handle.attrs["complete"] = True
         os.chmod(tmp, 0o644)
-        digest = file_digest(tmp)
+        digest = file_sha256(tmp)
         os.replace(tmp, shard_dir / name)
     except BaseException as error:
         if os.path.exists(tmp):
@@ -131,15 +131,6 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
     }
 
 
-def file_digest(path) -> str:
-    """SHA-256 (hex) of a file's bytes, read in blocks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def shard_damage(path: Path, entry: dict) -> str | None:
     """Why the shard file at ``path`` is not the one the manifest ``entry`` lists (None: it is)."""
     try:
@@ -150,7 +141,7 @@ def shard_damage(path: Path, entry: dict) -> str | None:
         return f"unreadable ({error.strerror})"
     if size != int(entry["bytes"]):
         return f"{size} bytes where the manifest lists {entry['bytes']} (truncated or replaced)"
-    if "sha256" in entry and file_digest(path) != entry["sha256"]:
+    if "sha256" in entry and file_sha256(path) != entry["sha256"]:
         return "changed after it was written (its SHA-256 is not the manifest's)"
     return None
 
@@ -256,7 +247,7 @@ class DatasetManifest:
                 if not path.is_file():
                     continue
                 try:
-                    manifest.shards[name] = read_shard_header(path) | {"sha256": file_digest(path)}
+                    manifest.shards[name] = read_shard_header(path) | {"sha256": file_sha256(path)}
                 except (OSError, ValueError, KeyError) as error:
                     print(f"dataset {root}: removing incomplete shard {name} ({error})", file=sys.stderr)
                     path.unlink()

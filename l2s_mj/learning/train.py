@@ -18,7 +18,6 @@ import io
 import json
 import math
 import os
-import platform
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ from tqdm import tqdm
 
 import l2s_mj
 from l2s_mj.errors import L2SError
+from l2s_mj.executor import cpu_model
 from l2s_mj.io import atomic_write_bytes, atomic_write_text, relative_path
 from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_datasets, cities_command, cities_run
 from l2s_mj.learning.datagen import datagen_command
@@ -213,14 +213,8 @@ def train_command(data_dirs, out, config: TrainConfig) -> str:
 
 def hardware() -> str:
     """CPU model and cores, the torch device's name, torch version and threads."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
-    return f"{cpu} ({os.cpu_count()} cores){gpu}; torch {torch.__version__}, {torch.get_num_threads()} threads"
+    return f"{cpu_model()} ({os.cpu_count()} cores){gpu}; torch {torch.__version__}, {torch.get_num_threads()} threads"
 
 
 def checkpoint_readme(out: Path, dataset: ShardedDataset, config: TrainConfig, history: list[dict],

@@ -11,7 +11,6 @@ utility's code came from (distribution, version, module file and its SHA-256) fo
 from __future__ import annotations
 
 import functools
-import hashlib
 import importlib
 import importlib.metadata
 import inspect
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError
+from l2s_mj.io import file_sha256
 from l2s_mj.plugin_classes import ClassRegistry, ResolvedClass, entry_point_distribution, entry_points_of, resolve_class
 from l2s_mj.plugin_classes import is_plugin_spec as is_plugin_class_spec
 from l2s_mj.plugin_classes import known_names as known_class_names
@@ -65,7 +65,7 @@ def _packages_distributions() -> dict[str, list[str]]:
 
 @functools.lru_cache(maxsize=64)
 def _file_sha256(path: str, mtime_ns: int) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return file_sha256(path)
 
 
 def provenance(resolved: ResolvedUtility) -> dict:
