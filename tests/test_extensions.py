@@ -1,9 +1,13 @@
 """A new utility, scene source or planner is one file plus one registry line (the noise kind's
-test is ``test_sensor_camera.test_a_new_noise_kind_is_one_registry_entry``)."""
+test is ``test_sensor_camera.test_a_new_noise_kind_is_one_registry_entry``); the ray utility
+template of docs/EXTENDING.md is such a file."""
 
+import re
 import textwrap
+from pathlib import Path
 
 import numpy as np
+from test_utilities_scores import FOUR_PARALLEL_RAYS, LOOK_BACK, LOOK_X, ONE_RAY, corridor_map
 
 from l2s_mj.cli import main
 from l2s_mj.episode import EpisodeConfig, run_episode
@@ -15,6 +19,7 @@ from l2s_mj.utilities import UTILITIES, make_utility
 from l2s_mj.utilities.plugins import resolve_utility
 
 CAMERA = CameraSpec(64, 48)
+EXTENDING = Path(__file__).resolve().parents[1] / "docs" / "EXTENDING.md"
 
 SCENE_SOURCE = '''
 import numpy as np
@@ -76,3 +81,17 @@ def test_a_planner_is_one_file_and_one_registry_line(monkeypatch):
     greedy = run_episode(EpisodeConfig(**values))
     assert len(first.poses) == len(greedy.poses) == 5
     assert np.array_equal(first.poses[0], greedy.poses[0]) and not np.array_equal(first.poses, greedy.poses)
+
+
+def test_the_ray_utility_template_of_extending_is_one_file_and_one_registry_line(tmp_path, monkeypatch):
+    blocks = re.findall(r"^```python\n(.*?)^```", EXTENDING.read_text(), flags=re.S | re.M)
+    template = next(block for block in blocks if "(RayUtility)" in block)
+    _module(tmp_path, monkeypatch, "unknown_along_rays", template)
+    monkeypatch.setitem(UTILITIES, "unknown_along_rays", "unknown_along_rays:UnknownAlongRays")
+
+    def score(spec, poses):
+        return make_utility("unknown_along_rays", camera_spec=spec, stride=1).score(corridor_map(), poses).tolist()
+
+    # the corridor's unknown voxels 0-6 up to the occupied voxel 7; looking back, only the ray's own voxel
+    assert score(ONE_RAY, LOOK_X) == [7.0] and score(ONE_RAY, LOOK_BACK) == [1.0]
+    assert score(FOUR_PARALLEL_RAYS, LOOK_X) == [28.0]  # every ray counts its own (frontier: distinct, 7)
