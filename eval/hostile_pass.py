@@ -249,7 +249,7 @@ def cases() -> list[Case]:
         Case("a binary file as a bench config", ["bench", "--config", "binary.toml", "--out", "out"],
              lambda f: write(f / "binary.toml", np.random.default_rng(1).bytes(2048))),
         Case("a bench config given to datagen-cities", ["datagen-cities", "--config",
-                                                        str(ROOT / "eval/configs/quick.toml"), "--out", "out"]),
+                                                        str(ROOT / "l2s_mj/benchmark/configs/quick.toml"), "--out", "out"]),
         Case("a mesh with 1e30 coordinates", ["scenes", "import", "huge.obj", "--name", "huge", "--out", "s"],
              lambda f: write(f / "huge.obj", "v 0 0 0\nv 1e30 0 0\nv 0 1e30 0\nv 0 0 1e30\nf 1 2 3\nf 1 2 4\n"
                              "f 1 3 4\nf 2 3 4\n")),
