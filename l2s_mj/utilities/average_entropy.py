@@ -9,39 +9,29 @@ occupied voxel. H is the binary entropy of p_occ in nats.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from l2s_mj.utilities.base import RayUtility
-from l2s_mj.utilities.raycast import (
-    cast,
-    chunk_count,
-    chunk_rays,
-    entropy_along,
-    per_pose_sum,
-    ray_count,
-)
+from l2s_mj.utilities.raycast import entropy_along, per_pose_sum, ray_count, ray_values
+
+
+@njit(inline="always")  # compiled into the kernel below
+def _ray_sum(args, voxels, count, ended_on_occupied, sums, ray, extra):
+    if not ended_on_occupied:
+        return
+    total = 0.0
+    last, p, h = np.nan, 0.0, 0.0
+    for i in range(count):
+        last, p, h = entropy_along(args.logodds[voxels[i]], last, p, h)
+        total += h
+    sums[ray, 0] = total
+    sums[ray, 1] = count
 
 
 @njit(cache=True, parallel=True)
 def _ray_sums(args, steps):
     """Per ray: (entropy sum, voxel count) of rays ending on an occupied voxel, else (0, 0)."""
-    logodds = args.logodds
-    sums = np.zeros((ray_count(args), 2))
-    for chunk in prange(chunk_count(args)):
-        voxels = np.empty(steps, np.int64)
-        start, stop = chunk_rays(args, chunk)
-        for ray in range(start, stop):
-            count, ended_on_occupied = cast(args, ray, voxels)
-            if not ended_on_occupied:
-                continue
-            total = 0.0
-            last, p, h = np.nan, 0.0, 0.0
-            for i in range(count):
-                last, p, h = entropy_along(logodds[voxels[i]], last, p, h)
-                total += h
-            sums[ray, 0] = total
-            sums[ray, 1] = count
-    return sums
+    return ray_values(args, steps, _ray_sum, np.zeros((ray_count(args), 2)), ())
 
 
 class AverageEntropyUtility(RayUtility):

@@ -13,36 +13,26 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from l2s_mj.utilities.base import RayUtility
-from l2s_mj.utilities.raycast import (
-    UNKNOWN,
-    cast,
-    chunk_count,
-    chunk_rays,
-    classify,
-    occlusion_distances,
-    per_pose_sum,
-    ray_count,
-)
+from l2s_mj.utilities.raycast import UNKNOWN, classify, occlusion_distances, per_pose_sum, ray_count, ray_values
+
+
+@njit(inline="always")  # compiled into the kernel below
+def _ray_gain(args, voxels, count, ended_on_occupied, gains, ray, extra):
+    occlusion_distance, max_distance = extra
+    gain = 0.0
+    for i in range(count):
+        distance = occlusion_distance[voxels[i]]
+        if math.isfinite(distance) and classify(args, voxels[i]) == UNKNOWN:
+            gain += max(0.0, max_distance - distance)
+    gains[ray] = gain
 
 
 @njit(cache=True, parallel=True)
 def _ray_gains(args, steps, occlusion_distance, max_distance):
-    gains = np.zeros(ray_count(args))
-    for chunk in prange(chunk_count(args)):
-        voxels = np.empty(steps, np.int64)
-        start, stop = chunk_rays(args, chunk)
-        for ray in range(start, stop):
-            count, _ = cast(args, ray, voxels)
-            gain = 0.0
-            for i in range(count):
-                distance = occlusion_distance[voxels[i]]
-                if math.isfinite(distance) and classify(args, voxels[i]) == UNKNOWN:
-                    gain += max(0.0, max_distance - distance)
-            gains[ray] = gain
-    return gains
+    return ray_values(args, steps, _ray_gain, np.zeros(ray_count(args)), (occlusion_distance, max_distance))
 
 
 class ProximityCountUtility(RayUtility):

@@ -16,17 +16,17 @@ never measured (p = 0.5). These deliberately differ from the map's own state thr
 log-odds directly (thresholds converted to log-odds; p and H(p) only for visited voxels), so
 no whole-grid array is computed per call.
 
-A utility kernel (numba, ``prange`` over chunks of poses x rays) reads its ``KernelArgs`` by name
-(``args.logodds``, ``args.free_below``, ...) and calls ``cast`` for each ray into a per-chunk
-scratch buffer and reduces the traversed flat voxel indices; results are
-written per ray and summed per pose in a fixed order, so scores are deterministic. Each metric
-keeps its own short ``prange`` loop around ``cast``: a shared driver taking the per-ray gain as a
-jitted-function argument would be recompiled in every process (numba's cache cannot key such a
-specialisation), seconds per utility at each worker's start. These per-metric loops, and the DDA
-step written out once per axis (x, y and z branches of the same shape) in the casters
-(``trace_ray`` here, ``mapping.kernels``' integration and ``mapping.traversal``), are the
-repetitions that ``duplicates`` lists on purpose: a per-axis helper would pass and return the
-whole traversal state at every voxel of the innermost loop. Counting
+A utility kernel reads its ``KernelArgs`` by name (``args.logodds``, ``args.free_below``, ...):
+a per-ray function (the metric: the ray's traversed flat voxel indices -> its values) run over
+every ray by ``ray_values``, the one loop around ``cast`` (``prange`` over chunks of poses x rays,
+a scratch buffer per chunk). ``ray_values`` and the per-ray function are inlined (numba IR) into
+each metric's two-line kernel, so the kernel is compiled and cached with both and costs no call
+per ray (a driver compiled on its own with the function as an argument would be recompiled in
+every process: numba's cache cannot key that specialisation). Results are written per ray and summed per pose in a fixed order, so scores are
+deterministic. The DDA step is written out once per axis (x, y and z branches of the same shape)
+in the casters (``trace_ray`` here, ``mapping.kernels``' integration and ``mapping.traversal``):
+a per-axis helper would pass and return the whole traversal state at every voxel of the
+innermost loop, so ``duplicates`` lists these on purpose. Counting
 distinct voxels (``count_distinct``) runs in parallel over groups of poses instead, each group
 with its own bit set.
 """
@@ -341,9 +341,40 @@ def cast(args, ray, voxels):
                      args.logodds, args.occupied_above, voxels)
 
 
+@njit(inline="always")  # compiled into each metric's kernel (an @njit(parallel=True) one)
+def ray_values(args, steps, ray_value, values, extra):
+    """Fill ``values`` (zeros, one row per ray of ``args``) ray by ray: ``ray_value(args, voxels, count,
+    ended_on_occupied, values, ray, extra)`` sees the ray's traversed voxels ``voxels[:count]`` (up
+    to the first occupied one) and writes ``values[ray]``; ``extra`` is a tuple of what it reads
+    beside the map. The rays run in chunks of ``RAYS_PER_CHUNK`` over ``prange``, a scratch of
+    ``steps`` voxels per chunk. Returns ``values``."""
+    for chunk in prange(chunk_count(args)):
+        voxels = np.empty(steps, np.int64)
+        start, stop = chunk_rays(args, chunk)
+        for ray in range(start, stop):
+            count, ended_on_occupied = cast(args, ray, voxels)
+            ray_value(args, voxels, count, ended_on_occupied, values, ray, extra)
+    return values
+
+
 def per_pose_sum(per_ray: np.ndarray, rays: CandidateRays) -> np.ndarray:
     """Sum per-ray values [K * R, ...] over each pose's rays -> [K, ...] (fixed order)."""
     return per_ray.reshape(rays.poses, rays.per_pose, *per_ray.shape[1:]).sum(axis=1)
+
+
+@njit(inline="always")  # compiled into visible_entropy
+def _visible_entropy(args, voxels, count, ended_on_occupied, gains, ray, extra):
+    (unknown_only,) = extra
+    logodds = args.logodds
+    visibility = 1.0
+    gain = 0.0
+    last, p, h = np.nan, 0.0, 0.0
+    for i in range(count):
+        last, p, h = entropy_along(logodds[voxels[i]], last, p, h)
+        if not unknown_only or classify(args, voxels[i]) == UNKNOWN:
+            gain += visibility * h
+        visibility *= 1.0 - p
+    gains[ray] = gain
 
 
 @njit(cache=True, parallel=True)
@@ -351,20 +382,4 @@ def visible_entropy(args, steps, unknown_only):
     """Per ray: the sum over its traversed voxels x_n (only the unknown ones with ``unknown_only``)
     of V(x_n) H(x_n), the visibility V(x_n) = prod_{j<n} (1 - p(x_j)) over every voxel before x_n
     (the OcclusionAware and UnobservedVoxel gains, Isler et al. 2016)."""
-    logodds = args.logodds
-    gains = np.zeros(ray_count(args))
-    for chunk in prange(chunk_count(args)):
-        voxels = np.empty(steps, np.int64)
-        start, stop = chunk_rays(args, chunk)
-        for ray in range(start, stop):
-            count, _ = cast(args, ray, voxels)
-            visibility = 1.0
-            gain = 0.0
-            last, p, h = np.nan, 0.0, 0.0
-            for i in range(count):
-                last, p, h = entropy_along(logodds[voxels[i]], last, p, h)
-                if not unknown_only or classify(args, voxels[i]) == UNKNOWN:
-                    gain += visibility * h
-                visibility *= 1.0 - p
-            gains[ray] = gain
-    return gains
+    return ray_values(args, steps, _visible_entropy, np.zeros(ray_count(args)), (unknown_only,))

@@ -9,44 +9,32 @@ definition, REFERENCE.md). Rays that end in free space or at the range contribut
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from l2s_mj.utilities.base import RayUtility
-from l2s_mj.utilities.raycast import (
-    UNKNOWN,
-    cast,
-    chunk_count,
-    chunk_rays,
-    classify,
-    entropy_along,
-    per_pose_sum,
-    ray_count,
-)
+from l2s_mj.utilities.raycast import UNKNOWN, classify, entropy_along, per_pose_sum, ray_count, ray_values
+
+
+@njit(inline="always")  # compiled into the kernel below
+def _ray_gain(args, voxels, count, ended_on_occupied, gains, ray, extra):
+    if not ended_on_occupied:
+        return
+    visibility = 1.0
+    run = 0.0
+    last, p, h = np.nan, 0.0, 0.0
+    for i in range(count - 1):
+        last, p, h = entropy_along(args.logodds[voxels[i]], last, p, h)
+        if classify(args, voxels[i]) == UNKNOWN:
+            run += visibility * h
+        else:
+            run = 0.0
+        visibility *= 1.0 - p
+    gains[ray] = run
 
 
 @njit(cache=True, parallel=True)
 def _ray_gains(args, steps):
-    logodds = args.logodds
-    gains = np.zeros(ray_count(args))
-    for chunk in prange(chunk_count(args)):
-        voxels = np.empty(steps, np.int64)
-        start, stop = chunk_rays(args, chunk)
-        for ray in range(start, stop):
-            count, ended_on_occupied = cast(args, ray, voxels)
-            if not ended_on_occupied:
-                continue
-            visibility = 1.0
-            run = 0.0
-            last, p, h = np.nan, 0.0, 0.0
-            for i in range(count - 1):
-                last, p, h = entropy_along(logodds[voxels[i]], last, p, h)
-                if classify(args, voxels[i]) == UNKNOWN:
-                    run += visibility * h
-                else:
-                    run = 0.0
-                visibility *= 1.0 - p
-            gains[ray] = run
-    return gains
+    return ray_values(args, steps, _ray_gain, np.zeros(ray_count(args)), ())
 
 
 class RearSideEntropyUtility(RayUtility):

@@ -8,32 +8,21 @@ unknown space in front of them is likely to hold new surface.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from l2s_mj.utilities.base import RayUtility
-from l2s_mj.utilities.raycast import (
-    UNKNOWN,
-    cast,
-    chunk_count,
-    chunk_rays,
-    classify,
-    per_pose_sum,
-    ray_count,
-)
+from l2s_mj.utilities.raycast import UNKNOWN, classify, per_pose_sum, ray_count, ray_values
+
+
+@njit(inline="always")  # compiled into the kernel below
+def _ray_gain(args, voxels, count, ended_on_occupied, gains, ray, extra):
+    if ended_on_occupied and count >= 2 and classify(args, voxels[count - 2]) == UNKNOWN:
+        gains[ray] = 1.0
 
 
 @njit(cache=True, parallel=True)
 def _ray_gains(args, steps):
-    gains = np.zeros(ray_count(args))
-    for chunk in prange(chunk_count(args)):
-        voxels = np.empty(steps, np.int64)
-        start, stop = chunk_rays(args, chunk)
-        for ray in range(start, stop):
-            count, ended_on_occupied = cast(args, ray, voxels)
-            if ended_on_occupied and count >= 2:
-                if classify(args, voxels[count - 2]) == UNKNOWN:
-                    gains[ray] = 1.0
-    return gains
+    return ray_values(args, steps, _ray_gain, np.zeros(ray_count(args)), ())
 
 
 class RearSideVoxelUtility(RayUtility):

@@ -20,20 +20,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from l2s_mj.utilities.base import RayUtility
 from l2s_mj.utilities.raycast import (
     FREE,
     OCCUPIED,
     UNKNOWN,
-    cast,
-    chunk_count,
-    chunk_rays,
     classify,
     occlusion_distances,
     per_pose_sum,
     ray_count,
+    ray_values,
 )
 
 ALPHA_OCCUPIED = 0.2
@@ -41,29 +39,28 @@ ALPHA_OCCPLANE = 0.8
 UNCOUNTED, RAY_OCCUPIED, RAY_OCCPLANE, RAY_UNOBSERVED = 0, 1, 2, 3
 
 
+@njit(inline="always")  # compiled into the kernel below
+def _ray_class(args, voxels, count, ended_on_occupied, classes, ray, extra):
+    (occlusion_distance,) = extra
+    result = RAY_UNOBSERVED
+    previous = FREE
+    for i in range(count):
+        state = classify(args, voxels[i])
+        if state == UNKNOWN and math.isfinite(occlusion_distance[voxels[i]]):
+            result = RAY_OCCPLANE
+            break
+        if state == OCCUPIED:
+            result = RAY_OCCUPIED if previous != UNKNOWN else UNCOUNTED
+            break
+        previous = state
+    if result != UNCOUNTED:
+        classes[ray, result - 1] = 1.0
+
+
 @njit(cache=True, parallel=True)
 def _ray_classes(args, steps, occlusion_distance):
     """One-hot ray classes [rays, 3]: occupied, occplane, unobserved (all 0: not counted)."""
-    classes = np.zeros((ray_count(args), 3))
-    for chunk in prange(chunk_count(args)):
-        voxels = np.empty(steps, np.int64)
-        start, stop = chunk_rays(args, chunk)
-        for ray in range(start, stop):
-            count, _ = cast(args, ray, voxels)
-            result = RAY_UNOBSERVED
-            previous = FREE
-            for i in range(count):
-                state = classify(args, voxels[i])
-                if state == UNKNOWN and math.isfinite(occlusion_distance[voxels[i]]):
-                    result = RAY_OCCPLANE
-                    break
-                if state == OCCUPIED:
-                    result = RAY_OCCUPIED if previous != UNKNOWN else UNCOUNTED
-                    break
-                previous = state
-            if result != UNCOUNTED:
-                classes[ray, result - 1] = 1.0
-    return classes
+    return ray_values(args, steps, _ray_class, np.zeros((ray_count(args), 3)), (occlusion_distance,))
 
 
 def area_factor(x: np.ndarray, alpha: float) -> np.ndarray:
