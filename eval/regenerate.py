@@ -26,7 +26,9 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
+from l2s_mj.executor import cpu_model
 from l2s_mj.io import atomic_write_text
+from l2s_mj.utilities.learned import cpu_supports_bfloat16
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "eval" / "results"
@@ -96,11 +98,6 @@ def commit() -> str:
     return done.stdout.strip() + ("+dirty" if dirty else "")
 
 
-def cpu_name() -> str:
-    text = Path("/proc/cpuinfo").read_text()
-    return next(line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name"))
-
-
 def _load(path: Path) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
@@ -147,14 +144,12 @@ def main(argv=None) -> int:
     if args.list:
         print(json.dumps([{"name": e.name, "command": " ".join(e.command(work, args.workers))} for e in ENTRIES], indent=1))
         return 0
-    from l2s_mj.utilities.learned import cpu_supports_bfloat16
-
     (ROOT / work).mkdir(parents=True, exist_ok=True)
     version = commit()
     done_path = ROOT / work / "done.json"
     done = _load(done_path)
     record = _load(RECORD) if _load(RECORD).get("commit") == version else {"commit": version, "entries": {}}
-    record["cpu"] = cpu_name()
+    record["cpu"] = cpu_model()
     for entry in ENTRIES:
         if args.only and entry.name not in args.only:
             continue
