@@ -101,11 +101,6 @@ def run_arm(tree: Path, data: Path, precision: str, threads: int, epochs: int, o
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def cpu_name() -> str:
-    text = Path("/proc/cpuinfo").read_text()
-    return next(line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name"))
-
-
 RUNS = {"old_default": ("old", "float32"), "old_bfloat16": ("old", "bfloat16"),
         "new_default": ("new", "auto"), "new_float32": ("new", "float32"), "new_bfloat16": ("new", "bfloat16")}
 PAIRS = {"default": ("new_default", "old_default"), "float32": ("new_float32", "old_default"),
@@ -139,10 +134,11 @@ def main() -> None:
                     precision_used[run] = "bfloat16" if row["bfloat16"] else "float32"
                     losses.setdefault(run, row["losses"])
     medians = {rate: {run: statistics.median(values) for run, values in runs.items()} for rate, runs in rates.items()}
+    from l2s_mj.executor import cpu_model
     from l2s_mj.utilities.learned import cpu_supports_bfloat16
 
     result = {"benchmark": "train", "command": "python eval/bench_train.py " + " ".join(sys.argv[1:]),
-              "cpu": cpu_name(), "native_bfloat16": cpu_supports_bfloat16(), "threads": args.threads,
+              "cpu": cpu_model(), "native_bfloat16": cpu_supports_bfloat16(), "threads": args.threads,
               "baseline": args.baseline, "epochs": args.epochs, "samples_trained_per_run": trained,
               "repeats": args.repeats, "precision": precision_used,
               "samples_per_cpu_second": {rate: {run: [round(v, 2) for v in values] for run, values in runs.items()}

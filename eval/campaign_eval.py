@@ -63,7 +63,7 @@ def development_rows(args, checkpoints: list[Path], autocast: bool) -> dict:
         development_set,
         predict_scores,
     )
-    from l2s_mj.learning.model import load_checkpoint
+    from l2s_mj.scorenet import load_checkpoint
 
     config = CampaignConfig.from_toml(args.campaign)
     _, work = default_folders(Path(args.campaign))

@@ -1,7 +1,7 @@
 """How many core-hours `l2s bench --config paper` needs, old code vs new in one run: CPU seconds of
 one episode per job kind.
 
-    python eval/paper_sizing.py [--scene washington2] [--steps 100] [--repeats 1] [--baseline COMMIT]
+    python eval/paper_sizing.py [--scene washington2] [--steps 100] [--repeats 1] --baseline COMMIT
                                 [--out eval/results/paper_sizing.json]
 
 The old path is the ``l2s_mj`` package of ``--baseline`` unpacked with ``git archive`` into a
@@ -34,7 +34,6 @@ from pathlib import Path
 from bench_datagen import cpu_name, unpack_baseline
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE = "40f6e1c"  # main before issue 28's speed-ups
 CHILD = """
 import json, os, resource, sys
 from l2s_mj.executor import WORKER_ENV
@@ -97,12 +96,13 @@ def main(argv=None) -> int:
     parser.add_argument("--scene", default="washington2")
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=1, help="runs per path and kind (alternating order)")
-    parser.add_argument("--baseline", default=BASELINE, help=f"commit of the old path (default {BASELINE})")
+    parser.add_argument("--baseline", required=True, help="commit of the old path (the code without the change measured)")
     parser.add_argument("--out", type=Path, default=Path("eval/results/paper_sizing.json"))
     args = parser.parse_args(argv)
     if args.steps < 1 or args.repeats < 1:
         raise SystemExit("paper_sizing: --steps and --repeats must be at least 1")
     config = load_config("paper")
+    camera = config.settings.camera
     jobs = plan_jobs(config)
     kinds = [(utility, NOISE_FREE) for utility in config.utilities] + [("frontier", noise) for noise in config.noise_levels]
     scene_dir = str(Path(load_scene(args.scene).dir).resolve())
@@ -113,7 +113,7 @@ def main(argv=None) -> int:
         for index, (utility, noise) in enumerate(kinds):
             key = f"{utility}.{noise}"
             settings = {"scene": scene_dir, "utility": utility, "noise": noise, "steps": args.steps,
-                        "width": config.width, "height": config.height}
+                        "width": camera.width, "height": camera.height}
             for repeat in range(args.repeats):
                 order = ("old", "new") if (index + repeat) % 2 == 0 else ("new", "old")
                 for name in order:
@@ -128,15 +128,15 @@ def main(argv=None) -> int:
 
     def per_episode(rows: list) -> float:
         """The config's episode, from the median set-up and the median per-step cost."""
-        return statistics.median(r["setup_cpu_seconds"] for r in rows) + per_step(rows) * config.steps
+        return statistics.median(r["setup_cpu_seconds"] for r in rows) + per_step(rows) * config.settings.steps
 
     seconds = {name: {key: per_episode(rows) for key, rows in by_kind.items()} for name, by_kind in runs.items()}
     steps = {name: {key: round(per_step(rows), 5) for key, rows in by_kind.items()} for name, by_kind in runs.items()}
     hours = {name: core_hours(seconds[name], config, jobs) for name in runs}
     report = {
         "command": "python " + " ".join([Path(__file__).relative_to(ROOT).as_posix(), *(argv or sys.argv[1:])]),
-        "config": "paper", "scene_measured": args.scene, "steps_measured": args.steps, "steps": config.steps,
-        "repeats": args.repeats, "baseline": args.baseline, "camera": [config.width, config.height],
+        "config": "paper", "scene_measured": args.scene, "steps_measured": args.steps, "steps": config.settings.steps,
+        "repeats": args.repeats, "baseline": args.baseline, "camera": [camera.width, camera.height],
         "cpu_seconds_per_episode": {name: {k: round(v, 3) for k, v in s.items()} for name, s in seconds.items()},
         "cpu_seconds_per_step": steps,
         "per_step_ratio": {key: steps["old"][key] / steps["new"][key] for key in steps["new"] if steps["new"][key] > 0},

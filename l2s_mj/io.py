@@ -21,6 +21,7 @@ earlier output or the user passes ``--force``.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
 import fcntl
 import hashlib
@@ -32,6 +33,7 @@ import signal
 import socket
 import sys
 import tempfile
+import tomllib
 from pathlib import Path
 
 from l2s_mj.errors import L2SError
@@ -90,11 +92,25 @@ def publish_file(tmp, path) -> None:
 
 
 def file_sha256(path) -> str:
+    """SHA-256 (hex) of a file's bytes, read in blocks."""
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def read_toml(path, what: str, example: str) -> dict:
+    """A TOML file's tables; a file that cannot be read, is not text (``example`` says what it should
+    be) or is not valid TOML is one L2SError line that starts with ``what``."""
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except UnicodeDecodeError:
+        raise L2SError(f"{what}: not a text file ({example})") from None
+    except OSError as error:
+        raise L2SError(f"{what}: cannot read ({error.strerror})") from None
+    except tomllib.TOMLDecodeError as error:
+        raise L2SError(f"{what}: not valid TOML ({error})") from None
 
 
 def disk_error_line(error: OSError) -> str | None:
@@ -514,8 +530,6 @@ def die_with_parent(parent_pid: int) -> None:
     Without it, the workers of a parent killed with SIGKILL keep writing into its output folder.
     """
     if sys.platform.startswith("linux"):
-        import ctypes
-
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     if os.getppid() != parent_pid:

@@ -11,6 +11,7 @@ chosen candidate. Reward: the ObsSurf gain. The episode ends after ``steps`` mov
 from __future__ import annotations
 
 import collections
+import dataclasses
 
 import numpy as np
 from dm_control import mujoco
@@ -23,8 +24,10 @@ from l2s_mj.errors import L2SError, check_bool, check_int
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.mapping import MultiScaleConfig, multiscale_input
 from l2s_mj.planning import NEIGHBOUR_NAMES
+from l2s_mj.scenes import load_scene
 from l2s_mj.scenes.rig import RIG_JOINT
 from l2s_mj.sensor.noises import NOISE_FREE
+from l2s_mj.utilities.plugins import utility_class
 from l2s_mj.utilities.registry import ORACLE
 
 INPUT_SHAPE = MultiScaleConfig().input_shape
@@ -178,17 +181,12 @@ def make(scene: str, utility: str = ORACLE, noise: str = NOISE_FREE, steps: int 
          seed: int = EpisodeConfig.seed, start_index: int = EpisodeConfig.start_index, camera: CameraSpec | None = None, max_candidates: int | None = None,
          multiscale: bool = True, scores: bool = True, lazy: bool = True, **episode) -> control.Environment:
     """The exploration environment of ``scene`` (episode settings as ``EpisodeConfig``)."""
-    import dataclasses
-
     known = {f.name for f in dataclasses.fields(EpisodeConfig)} - {"scene", "utility", "steps", "seed", "noise"}
     unknown = sorted(set(episode) - known)
     if unknown:
         raise L2SError(f"explore task: unknown argument {unknown[0]!r}")
     config = EpisodeConfig(scene=scene, utility=utility, steps=steps, seed=seed, noise=noise,
                            camera=camera or CameraSpec(), start_index=start_index, lazy=lazy, **episode)
-    from l2s_mj.scenes import load_scene
-    from l2s_mj.utilities.registry import utility_class
-
     utility_class(config.utility)
 
     physics = Physics.from_scene(load_scene(config.scene))

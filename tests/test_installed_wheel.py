@@ -12,13 +12,14 @@ import sysconfig
 from pathlib import Path
 
 import pytest
+from bench_toml import config_toml
 
 from l2s_mj.benchmark import run_benchmark
 from l2s_mj.benchmark.config import parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = {"name": "tiny_wheel", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2, "steps": 3,
-        "width": 80, "height": 60, "rerun": False}
+TINY = {"name": "tiny_wheel", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2, "rerun": False,
+        "episode": {"steps": 3, "camera": {"width": 80, "height": 60}}}
 
 pytestmark = pytest.mark.installed
 
@@ -28,11 +29,6 @@ def _run(command, cwd, env, timeout=600):
                           timeout=timeout)
     assert done.returncode == 0, f"{command}: {done.stderr[-2000:]}"
     return done.stdout
-
-
-def _toml(values: dict) -> str:
-    return "".join(f"{key} = {json.dumps(value).lower() if isinstance(value, bool) else json.dumps(value)}\n"
-                   for key, value in values.items())
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +71,7 @@ def test_the_wheel_works_from_an_empty_folder_with_the_checkouts_numbers(venv, t
     assert (home_scene / "scene.xml").is_file()
     assert (home_scene / "starts.json").read_bytes() == (ROOT / "scenes_mjcf" / "default" / "starts.json").read_bytes()
 
-    (work / "tiny.toml").write_text(_toml(TINY))
+    (work / "tiny.toml").write_text(config_toml(TINY))
     _run([l2s, "bench", "--config", "tiny.toml", "--out", "installed", "--workers", "1", "--quiet"], work, env)
     checkout = run_benchmark(parse_config(dict(TINY)), tmp_path / "checkout", show_progress=False)["episodes"]
     installed = json.loads((work / "installed" / "results.json").read_text())["episodes"]

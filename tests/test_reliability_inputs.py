@@ -81,7 +81,7 @@ def test_configs_datasets_checkpoints_and_meshes_are_checked_at_the_door(tmp_pat
     from l2s_mj.benchmark import load_config
     from l2s_mj.learning.cities import CitiesConfig
     from l2s_mj.learning.dataset import DatasetManifest
-    from l2s_mj.learning.model import load_checkpoint
+    from l2s_mj.scorenet import load_checkpoint
 
     binary = tmp_path / "binary.toml"
     binary.write_bytes(bytes(range(256)))
@@ -104,7 +104,8 @@ def test_configs_datasets_checkpoints_and_meshes_are_checked_at_the_door(tmp_pat
 
 
 def test_options_are_checked_before_any_work():
-    from l2s_mj.scenes.scene import build_scene, scene_recipe
+    from l2s_mj.scenes.catalogue import scene_recipe
+    from l2s_mj.scenes.scene import build_scene
     from l2s_mj.utilities.learned import check_device
 
     with pytest.raises(L2SError, match="--hull-time-limit must be > 0"):

@@ -15,7 +15,7 @@ from l2s_mj.errors import L2SError
 from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
 
 TINY_BENCH = {"name": "tiny", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 1,
-              "steps": 1, "width": 32, "height": 24, "rerun": False}
+              "rerun": False, "episode": {"steps": 1, "camera": {"width": 32, "height": 24}}}
 EXPLORE = ["explore", "--utility", "frontier", "--no-mesh", "--scene", "default", "--steps", "1", "--width", "32",
            "--height", "24"]
 
@@ -38,7 +38,9 @@ def user(tmp_path, monkeypatch):
                        ("manifest.json", '{"my": "manifest"}')):
         (folder / name).parent.mkdir(parents=True, exist_ok=True)
         (folder / name).write_text(text)
-    (tmp_path / "tiny.toml").write_text("".join(f"{k} = {json.dumps(v)}\n" for k, v in TINY_BENCH.items()))
+    episode = "episode = {steps = 1, camera = {width = 32, height = 24}}\n"
+    (tmp_path / "tiny.toml").write_text("".join(f"{k} = {json.dumps(v)}\n" for k, v in TINY_BENCH.items()
+                                                if k != "episode") + episode)
     monkeypatch.chdir(tmp_path)
     return folder
 

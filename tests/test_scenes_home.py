@@ -8,7 +8,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-from l2s_mj.scenes import scene as scene_module
+from l2s_mj.scenes import folders
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,14 +26,14 @@ BUILD_ONCE = textwrap.dedent("""
 
 
 def test_the_scene_folder_is_the_checkouts_unless_the_home_variable_names_one(monkeypatch, tmp_path):
-    monkeypatch.delenv(scene_module.HOME_VARIABLE, raising=False)
-    assert scene_module.scenes_root() == ROOT / "scenes_mjcf" == scene_module.CHECKOUT_SCENES
-    assert scene_module.catalogue_source() == ROOT / "scenes_mjcf"
-    monkeypatch.setenv(scene_module.HOME_VARIABLE, str(tmp_path / "home"))
-    assert scene_module.scenes_root() == tmp_path / "home" / "scenes"
-    monkeypatch.delenv(scene_module.HOME_VARIABLE)
+    monkeypatch.delenv(folders.HOME_VARIABLE, raising=False)
+    assert folders.scenes_root() == ROOT / "scenes_mjcf" == folders.CHECKOUT_SCENES
+    assert folders.catalogue_source() == ROOT / "scenes_mjcf"
+    monkeypatch.setenv(folders.HOME_VARIABLE, str(tmp_path / "home"))
+    assert folders.scenes_root() == tmp_path / "home" / "scenes"
+    monkeypatch.delenv(folders.HOME_VARIABLE)
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
-    assert scene_module.data_home() == tmp_path / "data" / "l2s-mj"
+    assert folders.data_home() == tmp_path / "data" / "l2s-mj"
 
 
 def test_two_processes_build_a_catalogue_scene_once_with_its_committed_manifest(tmp_path):
@@ -46,7 +46,7 @@ def test_two_processes_build_a_catalogue_scene_once_with_its_committed_manifest(
     folder = tmp_path / "home" / "scenes" / "default"
     assert {out.strip() for out, _ in outputs} == {str(folder)}
     assert log.read_text() == "build\n"
-    for name in scene_module.CATALOGUE_FILES:
+    for name in folders.CATALOGUE_FILES:
         assert (folder / name).read_bytes() == (ROOT / "scenes_mjcf" / "default" / name).read_bytes()
     assert json.loads((folder / "scene.json").read_text())["name"] == "default"
     assert not [path.name for path in folder.parent.iterdir() if path.name.endswith((".tmp", ".old"))]

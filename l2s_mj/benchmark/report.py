@@ -1,18 +1,25 @@
-"""Benchmark outputs: results.json (every number), report.md (the paper's tables), PNG plots, a summary."""
+"""Benchmark outputs, rendering only: results.json (every number), report.md (the paper's tables), PNG
+plots and a summary, from the episodes' results and Table 1's rows (computed by ``runner`` and ``heldout``)."""
 
 from __future__ import annotations
 
+import importlib.metadata
+import io
 import json
 import os
 import platform
 import subprocess
 from pathlib import Path
 
+import mujoco
+import numpy
+import numpy as np
+
+import l2s_mj
 from l2s_mj.benchmark import aggregate
 from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
-from l2s_mj.benchmark.reuse import key_inputs
+from l2s_mj.executor import cpu_model
 from l2s_mj.io import atomic_write_bytes, atomic_write_text
-from l2s_mj.utilities.learned import BFLOAT16, DEFAULT_CHECKPOINT, FLOAT32, resolve_inference_dtype
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
 PAPER_NORMALISED = {"frontier": "0.09-0.57", "average_entropy": "0.26-0.50", "proximity_count": "0.23-0.60",
@@ -30,40 +37,14 @@ def _git_commit() -> str | None:
 
 
 def _environment() -> dict:
-    import mujoco
-    import numpy
-    import torch
-
-    import l2s_mj
-
-    cpu = platform.processor()
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_model()
     return {
         "versions": {"l2s_mj": l2s_mj.__version__, "python": platform.python_version(), "mujoco": mujoco.__version__,
-                     "numpy": numpy.__version__, "torch": torch.__version__},
+                     "numpy": numpy.__version__, "torch": importlib.metadata.version("torch")},
         "machine": {"platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(),
                     "mujoco_gl": os.environ.get("MUJOCO_GL")},
         "git_commit": _git_commit(),
     }
-
-
-def _spearman(config: BenchConfig, heldout: list[Path]) -> list[dict]:
-    """Table 1: the learned checkpoint's Spearman's rho on ``spearman_data`` and the generated held-out sets,
-    in the run's inference dtype."""
-    datasets = list(config.spearman_data) + [str(folder) for folder in heldout]
-    if not datasets:
-        return []
-    import torch
-
-    from l2s_mj.learning.evaluate import evaluate_checkpoint
-
-    dtype = torch.bfloat16 if resolve_inference_dtype(config.inference_dtype) == BFLOAT16 else None
-    result = evaluate_checkpoint(config.checkpoint or DEFAULT_CHECKPOINT, datasets, autocast_dtype=dtype)
-    return [row for row in result["rows"] if row["samples"]]
 
 
 def _fmt(value, digits=3):
@@ -78,10 +59,11 @@ def _rho(row: dict) -> str:
 
 def render_report(results: dict) -> str:
     config = results["config"]
+    episode = config["episode"]
     lines = [f"# Benchmark `{config['name']}`", "",
              f"{len(config['scenes'])} scenes x {len(config['utilities'])} utilities x {config['episodes']} episodes "
-             f"of {config['steps']} steps, camera {config['width']}x{config['height']}, seed {config['seed']}, "
-             f"starts from the {config.get('starts', 'uniform')} policy, learned utility in "
+             f"of {episode['steps']} steps, camera {episode['camera']['width']}x{episode['camera']['height']}, "
+             f"seed {episode['seed']}, starts from the {episode['starts']} policy, learned utility in "
              f"{inference_dtype(results)}; "
              f"wall time {results['wall_time_s']:.0f} s on {results['machine']['cores']} cores "
              f"({results['machine']['cpu']}){_episode_time(results)}, commit {results['git_commit']}.", ""]
@@ -158,8 +140,8 @@ def render_report(results: dict) -> str:
 
 
 def inference_dtype(results: dict) -> str:
-    """The learned utility's precision in a run (results written before the setting ran float32)."""
-    return results["config"].get("inference_dtype", FLOAT32)
+    """The learned utility's precision in a run (resolved when the run began)."""
+    return results["config"]["episode"]["inference_dtype"]
 
 
 def _episode_time(results: dict) -> str:
@@ -228,12 +210,18 @@ def _paired_section(results: dict) -> list[str]:
     lines += ["| scene | utility | vs | per-start normalised efficiency | | coverage AUC | |", "| --- " * 7 + "|"]
     for scene, row in results["paired"].items():
         for utility, cells in row["differences"].items():
-            parts = []
-            for key in ("per_start_normalised", "coverage_auc"):
-                cell = cells[key]
-                parts += [f"{cell['mean']:+.3f} {_interval(cell['ci95'])} (n={cell['episodes']})", _verdict(cell)]
-            lines.append(f"| {scene} | {utility} | {row['best_baseline']} | " + " | ".join(parts) + " |")
+            lines.append(f"| {scene} | {utility} | {row['best_baseline']} | " + " | ".join(_difference_cells(cells))
+                         + " |")
     return lines
+
+
+def _difference(cell: dict) -> str:
+    return f"{cell['mean']:+.3f} {_interval(cell['ci95'])} (n={cell['episodes']})"
+
+
+def _difference_cells(cells: dict) -> list[str]:
+    """A paired-difference row's cells: per metric, mean [CI] (n) and the verdict."""
+    return [text for key in aggregate.PAIRED_METRICS for text in (_difference(cells[key]), _verdict(cells[key]))]
 
 
 def against_lines(results: dict, utility: str) -> list[str]:
@@ -243,8 +231,7 @@ def against_lines(results: dict, utility: str) -> list[str]:
              "scenes: mean [95 % paired bootstrap CI] (n)",
              "vs".ljust(28) + "per-start normalised efficiency".ljust(44) + "coverage AUC"]
     for other, cells in pooled.items():
-        parts = [f"{cells[key]['mean']:+.3f} {_interval(cells[key]['ci95'])} (n={cells[key]['episodes']}) "
-                 f"{_verdict(cells[key]).replace('*', '')}" for key in ("per_start_normalised", "coverage_auc")]
+        parts = [f"{_difference(cells[key])} {_verdict(cells[key]).replace('*', '')}" for key in aggregate.PAIRED_METRICS]
         lines.append(other.ljust(28) + parts[0].ljust(44) + parts[1])
     return lines
 
@@ -259,11 +246,7 @@ def _against_section(results: dict) -> list[str]:
         rows = [(scene, row) for scene, row in table["scenes"].items()] + [("all scenes", table["pooled"])]
         for scene, row in rows:
             for other, cells in row.items():
-                parts = []
-                for key in ("per_start_normalised", "coverage_auc"):
-                    cell = cells[key]
-                    parts += [f"{cell['mean']:+.3f} {_interval(cell['ci95'])} (n={cell['episodes']})", _verdict(cell)]
-                lines.append(f"| {scene} | {other} | " + " | ".join(parts) + " |")
+                lines.append(f"| {scene} | {other} | " + " | ".join(_difference_cells(cells)) + " |")
     return lines
 
 
@@ -373,11 +356,10 @@ def _discussion(results: dict) -> list[str]:
 
 
 def _plots(results: dict, out_dir: Path) -> list[str]:
-    import matplotlib
+    import matplotlib  # matplotlib: only when a plot is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    import matplotlib.pyplot as plt  # matplotlib: only when a plot is drawn
 
     written = []
     for scene, curves in results["curves"].items():
@@ -428,9 +410,7 @@ def _plots(results: dict, out_dir: Path) -> list[str]:
 
 def _save_figure(figure, path: Path) -> str:
     """Write a figure as PNG atomically and close it; returns the file name."""
-    import io
-
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: only when a plot is drawn
 
     buffer = io.BytesIO()
     figure.tight_layout()
@@ -460,10 +440,11 @@ def _utility_provenance(episode_results: list[dict]) -> dict:
     return {r["utility"]: r["utility_provenance"] for r in episode_results if "utility_provenance" in r}
 
 
-def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict], wall_time: float,
-                  episodes_run: int, heldout: list[Path] = (), added: tuple[str, ...] = ()) -> dict:
-    """results.json, report.md and the plots of a run; ``added`` utilities (``l2s bench --add``) also
-    get their paired differences against each other utility (``against``)."""
+def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict], spearman: list[dict],
+                  wall_time: float, episodes_run: int, key_inputs: dict, added: tuple[str, ...] = ()) -> dict:
+    """Aggregate the episodes into the tables and write results.json (with ``key_inputs``, what the job
+    keys hash), report.md and the plots; ``added`` utilities (``l2s bench --add``) also get their
+    paired differences against each other utility (``against``)."""
     failed = [result for result in episode_results if "failed" in result]
     every_result = [result for result in episode_results if "failed" not in result]
     episode_results = [result for result in every_result if aggregate.is_paper_run(result)]
@@ -473,7 +454,7 @@ def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict
         "wall_time_s": wall_time,
         "episodes_run": episodes_run,
         "episodes_total": len(every_result),
-        "spearman": _spearman(config, list(heldout)),
+        "spearman": spearman,
         "efficiency": aggregate.efficiency_table(episode_results),
         "coverage": aggregate.coverage_table(episode_results),
         "timing": aggregate.timing_table(episode_results),
@@ -488,7 +469,7 @@ def write_outputs(config: BenchConfig, out_dir: Path, episode_results: list[dict
         results["against"] = {utility: aggregate.against_each(episode_results, utility) for utility in added}
     results["oracle_check"] = aggregate.oracle_check(episode_results)
     results["across_scenes"] = aggregate.across_scenes(episode_results)
-    results["key_inputs"] = key_inputs(config)
+    results["key_inputs"] = key_inputs
     if config.variants:
         results["beyond"] = aggregate.beyond_table(every_result)
         results["beyond_pooled"] = aggregate.beyond_pooled(every_result)

@@ -1,30 +1,35 @@
-"""Runs a benchmark's episodes (``l2s_mj.executor``: process pool or Ray) and its held-out datagen, resumable
-from disk."""
+"""Runs a benchmark in stages, resumable from disk: plan, episodes (``l2s_mj.executor``: process pool
+or Ray), Table 1 (``heldout``), report (``report``)."""
 
 from __future__ import annotations
 
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from l2s_mj.benchmark.config import (
-    NUMBER_SETTINGS,
     BenchConfig,
     number_settings,
     resolved,
     settings_difference,
     settings_digest,
-    split_variant,
 )
-from l2s_mj.benchmark.heldout import HELDOUT_DIR
-from l2s_mj.benchmark.jobs import EPISODES_DIR, EpisodeJob, plan_jobs, utility_provenance
+from l2s_mj.benchmark.digests import utility_provenance
+from l2s_mj.benchmark.heldout import HELDOUT_DIR, table_1
+from l2s_mj.benchmark.jobs import EPISODES_DIR, EpisodeJob, key_inputs, plan_jobs
+from l2s_mj.benchmark.report import write_outputs
+from l2s_mj.episode import replay_efficiency, run_episode
 from l2s_mj.errors import L2SError
 from l2s_mj.executor import Executor, probe_ray_address
 from l2s_mj.io import atomic_write_text, clean_stale_temps, output_dir
+from l2s_mj.scenes import load_scene
 from l2s_mj.sensor.noises import NOISE_FREE
+from l2s_mj.starts import MANIFEST, scene_manifest
 
 RESULT_FILE = "result.json"
 RESULTS_FILE = "results.json"
@@ -46,31 +51,10 @@ def finished_result(job: EpisodeJob, config: BenchConfig, out_dir: Path) -> dict
 
 def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
     """Run one episode (and its ground-truth replay for a noise case); write trace, rerun log, result."""
-    from l2s_mj.episode import EpisodeConfig, replay_efficiency, run_episode
-    from l2s_mj.geometry import CameraSpec
-
     folder = job.folder(Path(out_dir))
     folder.mkdir(parents=True, exist_ok=True)
-    planner, motion = split_variant(job.variant)
     clean_stale_temps(folder, EPISODE_FILES)
-    episode_config = EpisodeConfig(
-        scene=job.scene,
-        utility=job.utility,
-        steps=config.steps,
-        seed=config.seed,
-        noise=job.noise,
-        camera=CameraSpec(config.width, config.height, config.hfov_deg),
-        lazy=config.lazy,
-        checkpoint=config.checkpoint,
-        start_index=job.start_index,
-        starts=config.starts,
-        rerun_path=str(folder / "run.rrd") if config.rerun else None,
-        actors=config.actors,
-        mask_dynamic=config.mask_dynamic,
-        planner=planner, motion=motion, travel_lambda=config.travel_lambda, lookahead_depth=config.lookahead_depth,
-        lookahead_beam=config.lookahead_beam, lookahead_budget=config.lookahead_budget,
-        inference_dtype=config.inference_dtype,
-    )
+    episode_config = job.episode_config(config, Path(out_dir))
     identity = {"key": job.key(config), "scene": job.scene, "utility": job.utility, "noise": job.noise,
                 "variant": job.variant,
                 "start_index": job.start_index, "utility_provenance": utility_provenance(job.utility)}
@@ -105,19 +89,14 @@ def execute_job(job: EpisodeJob, config: BenchConfig, out_dir: str) -> dict:
 
 def _stored_settings(out_dir: Path) -> tuple[str | None, dict | None]:
     """(config name, number-changing settings) of the results already in ``out_dir`` (None: none)."""
-    for name in (SETTINGS_FILE, RESULTS_FILE):
-        path = out_dir / name
-        if not path.is_file():
-            continue
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):
-            raise L2SError(f"results folder {out_dir}: {name} is corrupt; remove it or choose another --out") from None
-        if name == SETTINGS_FILE:
-            return data.get("config"), data.get("settings")
-        previous = data.get("config", {})
-        return previous.get("name"), {key: previous.get(key) for key in NUMBER_SETTINGS if key != "checkpoint"}
-    return None, None
+    path = out_dir / SETTINGS_FILE
+    if not path.is_file():
+        return None, None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        raise L2SError(f"results folder {out_dir}: {SETTINGS_FILE} is corrupt; remove it or choose another --out") from None
+    return data.get("config"), data.get("settings")
 
 
 def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
@@ -129,7 +108,7 @@ def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
             f"results folder {out_dir}: holds results of config {name!r}, not {config.name!r}; "
             "choose another --out"
         )
-    differences = settings_difference(stored or {}, settings)
+    differences = settings_difference(stored, settings) if stored is not None else []
     if differences:
         raise L2SError(f"results folder {out_dir}: holds results of other settings "
                        f"({', '.join(differences)}); choose another --out")
@@ -140,12 +119,8 @@ def _claim_settings(config: BenchConfig, out_dir: Path) -> dict:
 
 def _prepare_starts(config: BenchConfig) -> None:
     """Check (or make, on first use) each scene's start manifest before the job keys hash it."""
-    from l2s_mj.starts import MANIFEST, scene_manifest
-
-    if config.starts != MANIFEST:
+    if config.settings.starts != MANIFEST:
         return
-    from l2s_mj.scenes import load_scene
-
     for scene in config.scenes:
         manifest = scene_manifest(load_scene(scene))
         if len(manifest) < config.episodes:
@@ -160,10 +135,11 @@ def run_benchmark(
     """Run every job of ``config`` not already finished in ``out_dir``; write and return the results.
 
     ``out_dir`` must be missing, empty or this config's results folder (``force``: any folder; its
-    files are kept); the number-changing settings of its results must be the config's. The run uses
-    (and records) the inference dtype resolved on this machine. ``reuse`` ({job: result}, from
-    ``reuse.reusable``) gives stored results of jobs whose key matches; ``added`` names the
-    utilities scored against each other one (``l2s bench --add``).
+    files are kept); the number-changing settings of its results must be the config's. The stages:
+    plan (settings resolved on this machine, start manifests, the jobs and which are finished),
+    episodes, Table 1 (held-out datagen and the checkpoint's evaluation), report (rendering only).
+    ``reuse`` ({job: result}, from ``reuse.reusable``) gives stored results of jobs whose key matches;
+    ``added`` names the utilities scored against each other one (``l2s bench --add``).
     """
     out_dir = Path(out_dir)
     config = resolved(config)
@@ -172,33 +148,45 @@ def run_benchmark(
         _claim_settings(config, out_dir)
         for name in OUTPUT_FOLDERS:
             claim.own_folder(name)
-        return _run(config, out_dir, workers, ray_address, show_progress, reuse or {}, added)
+        plan = plan_run(config, out_dir, reuse or {})
+        started = time.perf_counter()
+        results = run_episodes(config, plan, out_dir, workers, ray_address, show_progress)
+        spearman = table_1(config, out_dir, workers=workers, ray_address=ray_address, progress=show_progress)
+        return write_outputs(config, out_dir, results, spearman, wall_time=time.perf_counter() - started,
+                             episodes_run=len(plan.todo), key_inputs=plan.key_inputs, added=added)
 
 
-def _run(config: BenchConfig, out_dir: Path, workers: int, ray_address: str | None, show_progress: bool,
-         reuse: dict, added: tuple[str, ...]) -> dict:
-    from tqdm import tqdm
+@dataclass(frozen=True)
+class Plan:
+    """A run's jobs, the stored results of those finished under the same key, and the jobs to run."""
 
-    from l2s_mj.benchmark.heldout import generate_heldout
-    from l2s_mj.benchmark.report import write_outputs
+    jobs: list[EpisodeJob]
+    finished: dict
+    todo: list[EpisodeJob]
+    key_inputs: dict  # what the keys hash besides the settings (``jobs.key_inputs``)
 
+
+def plan_run(config: BenchConfig, out_dir: Path, reuse: dict) -> Plan:
+    """Stage 1: the start manifests checked (made on first use), every job, which of them are finished
+    (in ``out_dir``, else among the stored results ``reuse`` of ``l2s bench --add``)."""
     _prepare_starts(config)
     jobs = plan_jobs(config)
-    results = {job: finished_result(job, config, out_dir) or reuse.get(job) for job in jobs}
-    todo = [job for job, result in results.items() if result is None]
-    started = time.perf_counter()
-    progress = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep",
+    finished = {job: result for job in jobs
+                if (result := finished_result(job, config, out_dir) or reuse.get(job)) is not None}
+    return Plan(jobs, finished, [job for job in jobs if job not in finished], key_inputs(config))
+
+
+def run_episodes(config: BenchConfig, plan: Plan, out_dir: Path, workers: int, ray_address: str | None,
+                 show_progress: bool) -> list[dict]:
+    """Stage 2: the episodes still to run, through the executor; every job's result in plan order."""
+    progress = tqdm(total=len(plan.jobs), initial=len(plan.finished), desc="episodes", unit="ep",
                     disable=not show_progress, file=sys.stderr)
-    fresh = []
+    results = dict(plan.finished)
     with Executor(execute_job, workers, ray_address, label="bench", config=config, out_dir=str(out_dir)) as executor:
-        for result in executor.results((job,) for job in todo):
-            fresh.append(result)
+        for result in executor.results((job,) for job in plan.todo):
+            job = EpisodeJob(result["scene"], result["utility"], result["start_index"], result["noise"],
+                             result["variant"])
+            results[job] = result
             progress.update()
     progress.close()
-    for result in fresh:
-        job = EpisodeJob(result["scene"], result["utility"], result["start_index"], result["noise"], result["variant"])
-        results[job] = result
-    heldout = generate_heldout(config, out_dir, workers=workers, ray_address=ray_address, progress=show_progress)
-    wall_time = time.perf_counter() - started
-    return write_outputs(config, out_dir, list(results.values()), wall_time=wall_time, episodes_run=len(todo),
-                         heldout=heldout, added=added)
+    return [results[job] for job in plan.jobs]

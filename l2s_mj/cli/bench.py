@@ -3,6 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
+
+from l2s_mj.benchmark import load_config, run_benchmark
+from l2s_mj.benchmark.config import resolved
+from l2s_mj.benchmark.report import against_lines, summary_table
+from l2s_mj.benchmark.reuse import read_baselines, reusable, with_added
+from l2s_mj.errors import L2SError
 
 
 def register(subparsers) -> None:
@@ -32,12 +40,6 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    import os
-
-    from l2s_mj.benchmark import load_config, run_benchmark
-    from l2s_mj.benchmark.report import against_lines, summary_table
-    from l2s_mj.errors import L2SError
-
     config = load_config(args.config, episodes=args.episodes, steps=args.steps, checkpoint=args.checkpoint,
                          inference_dtype=args.inference_dtype)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
@@ -70,11 +72,6 @@ def run(args) -> int:
 def _with_baselines(config, added: list[str], baselines: str):
     """The config with the added utilities and the stored results it reuses; the stored episodes
     whose key no longer matches are named, with the reason, on stderr (they run again)."""
-    import sys
-
-    from l2s_mj.benchmark.config import resolved
-    from l2s_mj.benchmark.reuse import read_baselines, reusable, with_added
-
     stored = read_baselines(baselines)
     config = resolved(with_added(config, added, stored))
     reuse, stale = reusable(config, stored)

@@ -29,6 +29,7 @@ is best on them by the file's ``[selection]`` metric is kept as ``best.pt``.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import io
 import json
@@ -36,18 +37,37 @@ import math
 import os
 import sys
 import time
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
+import torch
+from scipy.stats import spearmanr
+from tqdm import tqdm
 
+from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
 from l2s_mj.errors import L2SError, check_float, check_int
+from l2s_mj.executor import Executor, cpu_model
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.io import atomic_write_bytes, atomic_write_text
-from l2s_mj.learning.cities import EVALUATION_SCENES, TRAINING_STYLES, build_city, city_seed
-from l2s_mj.learning.dataset import file_digest
-from l2s_mj.learning.ranking import mirror_inputs, step_groups, within_step_metrics
+from l2s_mj.io import atomic_write_bytes, atomic_write_text, file_sha256, read_toml
+from l2s_mj.learning.cities import EVALUATION_SCENES, PROCEDURAL_NAMES, TRAINING_STYLES, build_city, city_seed
+from l2s_mj.learning.datagen import DatagenConfig, episode_seed, generate_episode, map_configuration
+from l2s_mj.learning.dataset import EpisodeSamples
+from l2s_mj.learning.ranking import mirror_inputs, pairwise_loss, step_groups, within_step_metrics
+from l2s_mj.learning.train import code_version, weight_penalty
+from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic
+from l2s_mj.scenes.build import VOXEL_SIZE
+from l2s_mj.scenes.osm import OSM_SCENES
+from l2s_mj.scorenet import (
+    CheckpointMeta,
+    NetConfig,
+    ScoreNet,
+    check_input_layout,
+    load_checkpoint,
+    load_tagged,
+    save_checkpoint,
+)
+from l2s_mj.utilities.learned import BFLOAT16, DEFAULT_CHECKPOINT, resolve_inference_dtype
 
 LEDGER = "ledger.json"
 LEDGER_FORMAT = "l2s-campaign-ledger"
@@ -122,9 +142,6 @@ class CampaignConfig:
     selection: SelectionSection = field(default_factory=SelectionSection)
 
     def __post_init__(self):
-        from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
-        from l2s_mj.scenes.scene import OSM_NAMES, PROCEDURAL_NAMES
-
         check_int(self.seed, "campaign: seed", 0, MAX_SEED)
         c, d, t, v = self.cities, self.datagen, self.train, self.development
         for style in (*c.styles, *v.styles):
@@ -134,7 +151,7 @@ class CampaignConfig:
             if name in EVALUATION_SCENES:
                 raise L2SError(f"campaign: cities.fixed {name!r} is an evaluation scene; evaluation scenes "
                                f"({', '.join(EVALUATION_SCENES)}) never enter training")
-            if name not in (*PROCEDURAL_NAMES, *OSM_NAMES):
+            if name not in (*PROCEDURAL_NAMES, *OSM_SCENES):
                 raise L2SError(f"campaign: cities.fixed {name!r} is not a catalogue scene")
         if not c.styles and not c.fixed:
             raise L2SError("campaign: no training city (cities.styles and cities.fixed are empty)")
@@ -170,10 +187,7 @@ class CampaignConfig:
     def from_toml(cls, path) -> "CampaignConfig":
         """Read a campaign file; unknown sections or keys are one L2SError line."""
         path = Path(path)
-        try:
-            raw = tomllib.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
-            raise L2SError(f"campaign {path}: unreadable ({error})") from None
+        raw = read_toml(path, f"campaign {path}", "a campaign file is TOML, see campaigns/scorenet.toml")
         sections = {f.name: f.default_factory for f in fields(cls) if f.name not in ("seed", "init")}
         unknown = sorted(set(raw) - {"campaign", *sections})
         if unknown:
@@ -207,8 +221,6 @@ class CampaignConfig:
 
 def episode_plan(config: CampaignConfig, episode: int) -> dict:
     """City, episode seed and policy slot of global training episode ``episode`` (pure function)."""
-    from l2s_mj.learning.datagen import episode_seed
-
     layout = episode // config.cities.episodes_per_layout
     pool = [*config.cities.styles, *config.cities.fixed]
     kind = pool[layout % len(pool)]
@@ -224,8 +236,6 @@ def episode_plan(config: CampaignConfig, episode: int) -> dict:
 
 def development_plan(config: CampaignConfig) -> list[dict]:
     """The development episodes: one per new layout of a seed stream apart from training's."""
-    from l2s_mj.learning.datagen import episode_seed
-
     plans = []
     for style in config.development.styles:
         for index in range(config.development.layouts_per_style):
@@ -239,10 +249,6 @@ def development_plan(config: CampaignConfig) -> list[dict]:
 
 def campaign_episode(plan: dict, settings: dict, scenes_dir: str, policy: str | None):
     """Worker: build the plan's city when new (under a lock), run its datagen episode, return its samples."""
-    import fcntl
-
-    from l2s_mj.learning.datagen import DatagenConfig, generate_episode
-
     scenes = Path(scenes_dir)
     scenes.mkdir(parents=True, exist_ok=True)
     with open(scenes / ".build.lock", "w") as lock:
@@ -268,18 +274,8 @@ def parse_budget(text: str) -> float:
 
 def machine() -> dict:
     """The CPU, core count and torch version a slice ran on."""
-    import platform
-
-    import torch
-
-    cpu = platform.machine()
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
-    return {"cpu": cpu, "cores": os.cpu_count(), "gpu": gpu, "torch": torch.__version__}
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "gpu": gpu, "torch": torch.__version__}
 
 
 class Ledger:
@@ -311,7 +307,7 @@ class Ledger:
             raise L2SError(f"learn: ledger {path}: made with another campaign file (its settings are in the ledger's "
                            "'config'); use the same file or a new --state")
         for name, digest in data.get("files", {}).items():
-            if not (state / name).is_file() or file_digest(state / name) != digest:
+            if not (state / name).is_file() or file_sha256(state / name) != digest:
                 raise L2SError(f"learn: {state / name} does not match the ledger (missing or changed since the "
                                "ledger was written); restore the state folder from git")
         return cls(data)
@@ -340,11 +336,6 @@ class Trainer:
 
     def train_round(self, round_index: int, samples: list) -> dict:
         """``passes`` passes over one round's samples, whole steps per batch; returns the mean losses."""
-        import torch
-
-        from l2s_mj.learning.ranking import pairwise_loss
-        from l2s_mj.learning.train import weight_penalty
-
         train = self.config.train
         inputs, targets, groups = _stack(samples)
         rng = np.random.default_rng([self.config.seed, round_index, 0x5452])
@@ -384,8 +375,6 @@ class Trainer:
 
 def predict_scores(model, meta, inputs: np.ndarray, device: str = "cpu", autocast: bool = False) -> np.ndarray:
     """A ScoreNet's scores of ``inputs`` [N, C, D, H, W] in oracle units (eval mode, BatchNorm folded)."""
-    import torch
-
     folded = model.folded()
     out = []
     with torch.no_grad():
@@ -425,8 +414,6 @@ def _group_batches(groups: np.ndarray, batch_size: int, rng) -> list[np.ndarray]
 def development_metrics(predict, development: list) -> dict:
     """Global and within-step metrics of ``predict`` (inputs -> oracle-unit scores) on the development
     episodes, pooled and per city."""
-    from scipy.stats import spearmanr
-
     rows = {}
     by_city: dict[str, list] = {}
     for samples in development:
@@ -472,10 +459,6 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
               progress: bool = True) -> SliceResult:
     """One slice of the campaign in ``config_path``: resume its state, run rounds within ``budget``
     seconds (at most ``max_rounds``), leave the state ready to commit."""
-    import torch
-
-    from l2s_mj.learning.train import code_version
-
     config_path = Path(config_path)
     config = CampaignConfig.from_toml(config_path)
     state, work = default_folders(config_path, state, work)
@@ -491,9 +474,6 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
                  "workers": workers, "ray": bool(ray_address), "device": device,
                  "first_round": start_rounds}
     metrics = None
-    from tqdm import tqdm
-
-    from l2s_mj.executor import Executor
 
     runner = Executor(campaign_episode, workers, ray_address, label="learn", always_pool=True,
                       settings=_episode_settings(config), scenes_dir=str(work / "scenes"))
@@ -602,9 +582,6 @@ def _episode_settings(config: CampaignConfig) -> dict:
 
 def development_set(config: CampaignConfig, work: Path, workers: int = 1, ray_address=None, progress=True) -> list:
     """The development episodes' samples: read from the work folder, or generated there (once a machine)."""
-    from l2s_mj.executor import Executor
-    from l2s_mj.learning.dataset import EpisodeSamples
-
     plans = development_plan(config)
     cache = work / f"development-{config.digest()[:16]}.npz"
     if cache.is_file():
@@ -635,8 +612,6 @@ def development_set(config: CampaignConfig, work: Path, workers: int = 1, ray_ad
 
 
 def _save_checkpoint(path: Path, trainer: Trainer) -> None:
-    from l2s_mj.learning.model import save_checkpoint
-
     save_checkpoint(path, trainer.model, trainer.meta)
 
 
@@ -647,8 +622,6 @@ def _append_metrics(path: Path, line: dict) -> None:
 
 def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict) -> None:
     """Write model, optimiser and ledger (with the digests of every state file), atomically each."""
-    import torch
-
     _save_checkpoint(state / MODEL, trainer)
     buffer = io.BytesIO()
     torch.save({"format": OPTIMISER_FORMAT, "optimiser": trainer.optimiser.state_dict()}, buffer)
@@ -659,25 +632,12 @@ def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict) 
     else:
         slices.append(dict(slice_row))
     names = [MODEL, OPTIMISER, *(name for name in (BEST, POLICY, METRICS) if (state / name).is_file())]
-    ledger.data["files"] = {name: file_digest(state / name) for name in names}
+    ledger.data["files"] = {name: file_sha256(state / name) for name in names}
     atomic_write_text(state / LEDGER, json.dumps(ledger.data, indent=1, sort_keys=True) + "\n")
 
 
 def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: str):
     """The ledger and trainer of ``state``: resumed when it holds a ledger, else started from the init."""
-    import torch
-
-    from l2s_mj.learning.model import (
-        CheckpointMeta,
-        NetConfig,
-        ScoreNet,
-        check_input_layout,
-        load_checkpoint,
-        load_tagged,
-    )
-    from l2s_mj.learning.train import code_version
-    from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
-
     autocast = resolve_inference_dtype(config.train.precision, device) == BFLOAT16
     layout = _input_layout()
     if (state / LEDGER).is_file():
@@ -695,8 +655,8 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
         init = _resolve_init(config.init, config_path)
         model, meta = load_checkpoint(init, device=device)
         check_input_layout(meta, layout)
-        meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_digest(init)}}
-        init_sha = file_digest(init)
+        meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_sha256(init)}}
+        init_sha = file_sha256(init)
     else:
         torch.manual_seed(config.seed)
         model = ScoreNet(NetConfig()).to(device)
@@ -709,17 +669,11 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
 
 def _input_layout() -> dict:
     """The input layout of the samples datagen makes on the catalogue's voxel size."""
-    from l2s_mj.learning.datagen import map_configuration
-    from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic
-    from l2s_mj.scenes.build import VOXEL_SIZE
-
     return map_configuration(VOXEL_SIZE, DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic(None))["input_layout"]
 
 
 def _resolve_init(init: str, config_path: Path) -> Path:
     """The init checkpoint: a path relative to the campaign file, the working folder, or a shipped name."""
-    from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
-
     for candidate in (config_path.parent / init, Path(init), Path(DEFAULT_CHECKPOINT).parent / init):
         if candidate.is_file():
             return candidate

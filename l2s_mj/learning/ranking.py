@@ -63,7 +63,7 @@ def within_step_metrics(prediction, target, groups) -> dict:
 def pairwise_loss(prediction, target, groups, temperature: float = 1.0):
     """RankNet loss: mean softplus(-(p_i - p_j) / temperature) over the pairs of one group with
     target_i > target_j (torch tensors; 0 when the batch holds no such pair)."""
-    import torch
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
     same = groups[:, None] == groups[None, :]
     ordered = same & (target[:, None] > target[None, :])

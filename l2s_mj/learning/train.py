@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -24,12 +25,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.stats import spearmanr
+from tqdm import tqdm
 
+import l2s_mj
 from l2s_mj.errors import L2SError
+from l2s_mj.executor import cpu_model
 from l2s_mj.io import atomic_write_bytes, atomic_write_text, relative_path
 from l2s_mj.learning.cities import EVALUATION_SCENES, check_training_datasets, cities_command, cities_run
+from l2s_mj.learning.datagen import datagen_command
 from l2s_mj.learning.dataset import ShardedDataset, episode_key
-from l2s_mj.learning.model import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, load_tagged, save_checkpoint
+from l2s_mj.scorenet import CheckpointMeta, NetConfig, ScoreNet, load_checkpoint, load_tagged, save_checkpoint
 
 STATE_FORMAT = "l2s-train-state"
 
@@ -70,8 +76,6 @@ class TrainResult:
 
 def code_version() -> str:
     """Package version plus the git commit of the source tree when there is one."""
-    import l2s_mj
-
     version = l2s_mj.__version__
     try:
         commit = subprocess.run(
@@ -209,24 +213,13 @@ def train_command(data_dirs, out, config: TrainConfig) -> str:
 
 def hardware() -> str:
     """CPU model and cores, the torch device's name, torch version and threads."""
-    import os
-    import platform
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
-    return f"{cpu} ({os.cpu_count()} cores){gpu}; torch {torch.__version__}, {torch.get_num_threads()} threads"
+    return f"{cpu_model()} ({os.cpu_count()} cores){gpu}; torch {torch.__version__}, {torch.get_num_threads()} threads"
 
 
 def checkpoint_readme(out: Path, dataset: ShardedDataset, config: TrainConfig, history: list[dict],
                       best_epoch: int) -> str:
     """The README beside a checkpoint: what it learned from, the commands that regenerate it, time, hardware."""
-    from l2s_mj.learning.datagen import datagen_command
-
     best = next((row for row in history if row["epoch"] == best_epoch), None)
     lines = [f"# Checkpoint {out.name}", "",
              f"- Best epoch {best_epoch}" + (f": validation loss {best['val_loss']:.4f}, Spearman rho "
@@ -283,8 +276,6 @@ def train_output_paths(out) -> dict[str, Path]:
 
 
 def _train_epoch(model, optimiser, train_set, meta, config, epoch, device, progress) -> tuple[float, float]:
-    from tqdm import tqdm
-
     model.train()
     total_loss = total_mse = 0.0
     batches = 0
@@ -313,8 +304,6 @@ def _train_epoch(model, optimiser, train_set, meta, config, epoch, device, progr
 
 @torch.no_grad()
 def _validate(model, subset, meta, config, device) -> dict:
-    from scipy.stats import spearmanr
-
     model.eval()
     predictions, targets = [], []
     for batch in subset.batches(max(config.batch_size, 512), shuffle=False, buffer_samples=config.buffer_samples):
@@ -363,10 +352,10 @@ def _load_state(path: Path, meta: CheckpointMeta, config: TrainConfig) -> dict:
 
 
 def _plot(history: list[dict], path: Path) -> None:
-    import matplotlib
+    import matplotlib  # matplotlib: only when a plot is drawn
 
     matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
+    from matplotlib import pyplot as plt  # after use("Agg"): no display needed
 
     epochs = [row["epoch"] for row in history]
     figure, axis = plt.subplots(figsize=(6, 4))
