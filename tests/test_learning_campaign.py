@@ -79,6 +79,19 @@ def test_a_resumed_campaign_equals_an_uninterrupted_one(tmp_path):
     lines = (tmp_path / "sliced" / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 3 and "development" in json.loads(lines[1])
     assert "Rounds: 3" in (tmp_path / "sliced" / "README.md").read_text()
+    exported = tmp_path / "shipped" / "campaign.pt"
+    exported.parent.mkdir()
+    export = ["learn", str(campaign), "--state", str(tmp_path / "sliced"), "--export", str(exported)]
+    assert main(export) == 0
+    assert exported.read_bytes() == (tmp_path / "sliced" / "best.pt").read_bytes()
+    readme = (tmp_path / "shipped" / "campaign.README.md").read_text()
+    best = ledger_sliced["best"]
+    assert f"highest {best['metric']}" in readme and f"round {best['round']}" in readme
+    assert "Rounds: 3, fresh samples consumed" in readme and "| 1 |" in readme and "--rounds 3" in readme
+    users = tmp_path / "shipped" / "users.pt"
+    users.write_bytes(b"a user's file")
+    assert main(export[:-1] + [str(users)]) == 2 and users.read_bytes() == b"a user's file"
+    assert main(export) == 0  # its own earlier output is replaced
 
 
 def test_the_state_is_refused_when_it_does_not_match_its_ledger(tmp_path):

@@ -104,6 +104,9 @@ def register(subparsers) -> None:
     learn.add_argument("--threads", type=int, default=None, help="torch CPU threads of the trainer")
     learn.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
     learn.add_argument("--quiet", action="store_true", help="no progress bar")
+    learn.add_argument("--export", default=None, metavar="OUT.pt", help="run nothing: write the state's best "
+                       "development checkpoint to OUT.pt with OUT.README.md beside it (ledger, selection, hardware)")
+    learn.add_argument("--force", action="store_true", help="with --export: replace existing files of those names")
     learn.set_defaults(func=run_learn_command)
 
     evaluate = subparsers.add_parser("eval-model", help="Spearman's rho and loss of a checkpoint per dataset")
@@ -185,8 +188,16 @@ def run_train_command(args) -> int:
 
 
 def run_learn_command(args) -> int:
-    from l2s_mj.learning.campaign import parse_budget, run_slice  # imports torch: only where a network runs
+    from l2s_mj.learning.campaign import (  # imports torch: only where a network runs
+        export_best,
+        parse_budget,
+        run_slice,
+    )
 
+    if args.export:
+        checkpoint, readme = export_best(args.campaign, args.export, state=args.state, force=args.force)
+        print(json.dumps({"checkpoint": str(checkpoint), "readme": str(readme)}))
+        return 0
     budget = parse_budget(args.budget)
     if args.rounds is not None:
         check_int(args.rounds, "learn: --rounds", 1, 10**9)

@@ -49,7 +49,7 @@ from l2s_mj.episode import MAX_IMAGE_SIDE, MAX_SEED, MAX_STEPS
 from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.executor import Executor, cpu_model
 from l2s_mj.geometry import CameraSpec
-from l2s_mj.io import atomic_write_bytes, atomic_write_text, file_sha256, read_toml
+from l2s_mj.io import atomic_write_bytes, atomic_write_text, file_sha256, output_file, read_toml
 from l2s_mj.learning.cities import EVALUATION_SCENES, PROCEDURAL_NAMES, TRAINING_STYLES, build_city, city_seed
 from l2s_mj.learning.datagen import DatagenConfig, episode_seed, generate_episode, map_configuration
 from l2s_mj.learning.dataset import EpisodeSamples
@@ -680,25 +680,73 @@ def _resolve_init(init: str, config_path: Path) -> Path:
     raise L2SError(f"campaign {config_path}: init checkpoint {init!r} not found")
 
 
-def campaign_readme(config_path: Path, state: Path, ledger: Ledger) -> str:
-    """The state folder's README: what was consumed, how to continue and replay, where it ran."""
+def _consumed(ledger: Ledger) -> str:
     data = ledger.data
-    cities = sorted({e["city"]["name"] for row in data["rounds"] for e in row["episodes"]})
-    lines = [f"# Campaign state of {config_path.name}", "",
-             f"- Rounds: {ledger.rounds}, fresh samples consumed: {ledger.samples()}, "
-             f"episodes: {sum(len(r['episodes']) for r in data['rounds'])}, cities: {len(cities)}",
-             f"- Best development checkpoint (`{BEST}`): "
-             + (f"round {data['best']['round']}, {data['best']['metric']} {data['best']['value']:.4f}"
-                if data["best"] else "none yet"),
-             f"- Campaign code version {CAMPAIGN_VERSION}; settings digest {data['config_digest'][:16]}", "",
-             "## Slices", "", "| slice | started (UTC) | rounds | samples | seconds | CPU | threads | workers | code |",
+    episodes = [e for row in data["rounds"] for e in row["episodes"]]
+    cities = {e["city"]["name"] for e in episodes}
+    return (f"- Rounds: {ledger.rounds}, fresh samples consumed: {ledger.samples()}, episodes: {len(episodes)} "
+            f"({sum(e['on_policy'] for e in episodes)} on-policy), cities: {len(cities)}")
+
+
+def _slice_lines(ledger: Ledger, config_path: Path) -> list[str]:
+    """The slices table and the commands that continue and replay the lineage."""
+    lines = ["## Slices", "", "| slice | started (UTC) | rounds | samples | seconds | CPU | threads | workers | code |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for row in data["slices"]:
+    for row in ledger.data["slices"]:
         lines.append(f"| {row['slice']} | {row['started_utc']} | {row.get('rounds', 0)} | {row.get('samples', 0)} | "
                      f"{row.get('seconds', 0)} | {row['cpu']} ({row['cores']} cores) | {row['threads']} | "
                      f"{row['workers']} | {row['code_version']} |")
-    lines += ["", "## Continue, replay", "", "```bash",
-              f"l2s learn {config_path} --budget 2h          # the next slice, from this state",
-              f"l2s learn {config_path} --state NEW --rounds {ledger.rounds} --workers N   # replay the lineage",
-              "```", ""]
-    return "\n".join(lines)
+    return lines + ["", "## Continue, replay", "", "```bash",
+                    f"l2s learn {config_path} --budget 2h          # the next slice, from this state",
+                    f"l2s learn {config_path} --state NEW --rounds {ledger.rounds} --workers N   # replay the lineage",
+                    "```", ""]
+
+
+def campaign_readme(config_path: Path, state: Path, ledger: Ledger) -> str:
+    """The state folder's README: what was consumed, how to continue and replay, where it ran."""
+    data = ledger.data
+    lines = [f"# Campaign state of {config_path.name}", "", _consumed(ledger),
+             f"- Best development checkpoint (`{BEST}`): "
+             + (f"round {data['best']['round']}, {data['best']['metric']} {data['best']['value']:.4f}"
+                if data["best"] else "none yet"),
+             f"- Campaign code version {CAMPAIGN_VERSION}; settings digest {data['config_digest'][:16]}", ""]
+    return "\n".join(lines + _slice_lines(ledger, config_path))
+
+
+def export_best(config_path, out, state=None, force: bool = False) -> tuple[Path, Path]:
+    """Write the campaign's best development checkpoint to ``out`` and its README (``NAME.README.md``
+    beside it: what it learned from, how it was chosen, where and how long it ran, the commands)."""
+    config_path = Path(config_path)
+    config = CampaignConfig.from_toml(config_path)
+    state, _ = default_folders(config_path, state, None)
+    if not (state / LEDGER).is_file():
+        raise L2SError(f"learn --export: {state} holds no campaign state ({LEDGER}); run a slice first")
+    ledger = Ledger.load(state, config)
+    best = ledger.data["best"]
+    if best is None:
+        raise L2SError(f"learn --export: {state} has no best checkpoint yet (no development evaluation has run)")
+    out = Path(out)
+    readme = out.with_name(out.stem + ".README.md")
+    for path, what in ((out, "learn --export"), (readme, "learn --export: README")):
+        output_file(path, what, "learn", force)
+    payload = (state / BEST).read_bytes()
+    _, meta = load_checkpoint(state / BEST)
+    metrics = best["development"]
+    lines = [f"# `{out.name}`: the ScoreNet of the campaign `{config_path.name}`", "",
+             f"- Network: {meta.net.blocks} blocks of {meta.net.units} units, {meta.net.features} features, hidden "
+             f"{list(meta.net.hidden)}; SHA-256 {hashlib.sha256(payload).hexdigest()}",
+             f"- Started from `{config.init or 'random weights'}` (SHA-256 {ledger.data.get('init_sha256') or '-'}); "
+             f"fine-tuned on fresh oracle samples only, each used once", _consumed(ledger),
+             f"- Chosen by the campaign file's rule, written before it ran: the highest {best['metric']} on the "
+             f"development layouts (new layouts of the styles {', '.join(config.development.styles)}, never a "
+             f"training city, never an evaluation scene); round {best['round']}",
+             f"- Development layouts at that round: rho {_shown(metrics['spearman'])}, within-step rho "
+             f"{_shown(metrics['within_step_spearman'])}, top-1 regret {_shown(metrics['top1_regret'])}",
+             f"- Campaign settings digest {ledger.data['config_digest'][:16]}; the ledger `{state / LEDGER}` lists "
+             "every episode (city, generator seed, episode seed, policy, samples)", "",
+             *_slice_lines(ledger, config_path),
+             "## Evaluate", "", "```bash",
+             f"python eval/campaign_eval.py --checkpoints {out} --campaign {config_path}", "```", ""]
+    atomic_write_bytes(out, payload)
+    atomic_write_text(readme, "\n".join(lines))
+    return out, readme
