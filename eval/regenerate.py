@@ -66,6 +66,8 @@ ENTRIES = (
     Entry("medium", "medium"),
     Entry("catalogue", "catalogue"),
     Entry("terrain", "terrain"),
+    Entry("catalogue_100", "catalogue", bench_options=("--steps", "100")),  # issue 25's targets are read at 100 steps
+    Entry("terrain_100", "terrain", bench_options=("--steps", "100")),
     Entry("dynamics_static", "dynamics_static"),
     Entry("dynamics_actors", "dynamics_actors"),
     Entry("dynamics_masked", "dynamics_masked"),
