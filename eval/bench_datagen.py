@@ -1,9 +1,9 @@
 """Datagen throughput, old path vs new, in one run: samples/s per core and whether the samples agree.
 
     python eval/bench_datagen.py [--scene washington2] [--width 640 --height 480] [--episodes 2]
-                                 [--steps 100] [--baseline COMMIT] [--repeats 2] [--out JSON]
+                                 [--steps 100] --baseline COMMIT [--repeats 2] [--out JSON]
 
-The old path is the ``l2s_mj`` package of ``--baseline`` (default: main before issue 28),
+The old path is the ``l2s_mj`` package of ``--baseline`` (e.g. main before the change measured),
 unpacked with ``git archive`` into a temporary folder; the new one is this tree's. Each path first
 runs a 2-step warm-up (numba compiles into its own cache), then the runs alternate old, new, new,
 old, old, new ... (so that neither path always runs first) on one worker (``run_datagen(..., workers=1)``) in the environment of that path's pool workers
@@ -39,7 +39,6 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE = "40f6e1c"  # main before issue 28's speed-ups (issue 16's baseline was d56318e)
 CHILD = """
 import json, os, sys, time
 try:
@@ -157,7 +156,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2)
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--baseline", default=BASELINE, help=f"commit of the old path (default {BASELINE})")
+    parser.add_argument("--baseline", required=True, help="commit of the old path (the code without the change measured)")
     parser.add_argument("--repeats", type=int, default=2, help="runs per path (alternating)")
     parser.add_argument("--out", default=None, help="write the JSON here too")
     args = parser.parse_args()

@@ -29,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--steps", "1", "--width", "32", "--height", "24"]
 TINY_BENCH = {"name": "tiny", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 1,
-              "steps": 1, "width": 32, "height": 24, "rerun": False}
+              "rerun": False, "episode": {"steps": 1, "camera": {"width": 32, "height": 24}}}
 NOWHERE = "127.0.0.1:9"  # the discard port: nothing listens there
 
 
@@ -59,8 +59,14 @@ def write(path: Path, data) -> None:
     path.write_bytes(data if isinstance(data, bytes) else data.encode())
 
 
+def toml_value(value) -> str:
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{key} = {toml_value(item)}" for key, item in value.items()) + "}"
+    return json.dumps(value)
+
+
 def toml(values: dict) -> str:
-    return "".join(f"{key} = {json.dumps(value)}\n" for key, value in values.items())
+    return "".join(f"{key} = {toml_value(value)}\n" for key, value in values.items())
 
 
 def user_bench_folder(folder: Path) -> None:
@@ -243,7 +249,7 @@ def cases() -> list[Case]:
         Case("a binary file as a bench config", ["bench", "--config", "binary.toml", "--out", "out"],
              lambda f: write(f / "binary.toml", np.random.default_rng(1).bytes(2048))),
         Case("a bench config given to datagen-cities", ["datagen-cities", "--config",
-                                                        str(ROOT / "eval/configs/quick.toml"), "--out", "out"]),
+                                                        str(ROOT / "l2s_mj/benchmark/configs/quick.toml"), "--out", "out"]),
         Case("a mesh with 1e30 coordinates", ["scenes", "import", "huge.obj", "--name", "huge", "--out", "s"],
              lambda f: write(f / "huge.obj", "v 0 0 0\nv 1e30 0 0\nv 0 1e30 0\nv 0 0 1e30\nf 1 2 3\nf 1 2 4\n"
                              "f 1 3 4\nf 2 3 4\n")),

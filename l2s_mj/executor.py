@@ -11,10 +11,15 @@ the pool's workers or cancels the Ray tasks, so none goes on writing into an out
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import platform
 import socket
 import sys
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 
 from l2s_mj.errors import L2SError
 from l2s_mj.io import die_with_parent
@@ -25,6 +30,15 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1", "LP_NUM_THREADS"
 LOCAL_RAY = "local"
 LOCAL_RAY_CPUS = os.cpu_count() or 1
 RAY_CONNECT_TIMEOUT_S = 10.0  # a cluster address is probed for this long before Ray is asked to join it
+
+
+def cpu_model() -> str:
+    """This machine's CPU model (``model name`` in /proc/cpuinfo, else the platform's processor string)."""
+    try:
+        return next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                    if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
 
 
 def local_cores() -> int:
@@ -98,14 +112,11 @@ class Executor:
         if ray_address:
             self._start_ray(ray_address)
         elif self.workers > 1 or always_pool:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
                                              initializer=_worker_setup, initargs=(os.getpid(),))
 
     def _start_ray(self, address: str) -> None:
-        import ray
+        import ray  # ray: only with a Ray address
 
         self._ray = ray
         if not ray.is_initialized():
@@ -151,8 +162,6 @@ class Executor:
         if self._pool is None:
             args, kwargs = self._inline.pop(0)
             return self.function(*args, **kwargs)
-        from concurrent.futures import FIRST_COMPLETED, wait
-        from concurrent.futures.process import BrokenProcessPool
 
         done, _ = wait(list(self.pending), return_when=FIRST_COMPLETED)
         future = min(done, key=self.pending.get)

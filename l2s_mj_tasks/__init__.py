@@ -8,6 +8,9 @@ Installed as ``l2s_mj_tasks`` so that the distribution claims no generic top-lev
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
+
 from l2s_mj.errors import L2SError
 
 GYM_ID = "l2s_mj/Explore-v0"  # the Gymnasium id of the explore task (l2s_mj_tasks.gym)
@@ -19,8 +22,6 @@ TASKS = {
 def load(scene: str, task: str = "explore", **kwargs):
     """Build task ``task`` on ``scene``; kwargs go to the task's ``make`` (noise, steps, seed, utility,
     camera, ...; each one left out keeps the task's default)."""
-    import importlib
-
     if task not in TASKS:
         raise L2SError(f"task: unknown name {task!r} (known: {', '.join(TASKS)})")
     module_name, function = TASKS[task].split(":")
@@ -30,11 +31,9 @@ def load(scene: str, task: str = "explore", **kwargs):
 
 def _register_gymnasium() -> None:
     """Register ``GYM_ID`` (``l2s_mj_tasks.gym``) with Gymnasium when it is installed."""
-    import importlib.util
-
     if importlib.util.find_spec("gymnasium") is None:
         return
-    from gymnasium.envs.registration import register, registry
+    from gymnasium.envs.registration import register, registry  # optional: the [gym] extra
 
     if GYM_ID not in registry:
         register(id=GYM_ID, entry_point="l2s_mj_tasks.gym:ExploreEnv")

@@ -4,22 +4,19 @@ its paired differences against each utility are printed; a key that moved is nam
 import json
 
 import pytest
+from bench_toml import config_toml
 
+from l2s_mj.benchmark.digests import KEY_VERSION
 from l2s_mj.cli import main
 
-TINY = {"name": "tiny_add", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2, "steps": 2,
-        "width": 80, "height": 60, "rerun": False}
-
-
-def _toml(values: dict) -> str:
-    return "".join(f"{key} = {json.dumps(value).lower() if isinstance(value, bool) else json.dumps(value)}\n"
-                   for key, value in values.items())
+TINY = {"name": "tiny_add", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 2, "rerun": False,
+        "episode": {"steps": 2, "camera": {"width": 80, "height": 60}}}
 
 
 @pytest.fixture(scope="module")
 def baselines(tmp_path_factory):
     home = tmp_path_factory.mktemp("add")
-    (home / "tiny.toml").write_text(_toml(TINY))
+    (home / "tiny.toml").write_text(config_toml(TINY))
     assert main(["bench", "--config", str(home / "tiny.toml"), "--out", str(home / "base"), "--workers", "1",
                  "--quiet"]) == 0
     return home
@@ -56,6 +53,23 @@ def test_a_stored_key_that_moved_is_named_with_its_reason_and_runs_again(baselin
     assert "3 stored episodes" in err
     assert "default/frontier starts 1: key no longer matches: scene.xml 000000000000 -> " in err
     assert json.loads((tmp_path / "added" / "results.json").read_text())["episodes_run"] == 3
+
+
+@pytest.mark.parametrize("recorded", [None, 1])
+def test_stored_results_of_another_key_version_are_refused_in_one_line(baselines, tmp_path, capsys, recorded):
+    stored = json.loads((baselines / "base" / "results.json").read_text())
+    if recorded is None:  # results written before the key version was recorded
+        del stored["key_inputs"]
+    else:
+        stored["key_inputs"]["key_version"] = recorded
+    (tmp_path / "results.json").write_text(json.dumps(stored))
+    code = main(["bench", "--config", str(baselines / "tiny.toml"), "--add", "random", "--baselines",
+                 str(tmp_path / "results.json"), "--out", str(tmp_path / "added"), "--workers", "1", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"made with job key version 1 and this l2s_mj makes version {KEY_VERSION}" in err
+    assert "l2s bench --config tiny_add --out DIR" in err
+    assert not (tmp_path / "added").exists()
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -2,23 +2,28 @@
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import l2s_mj
-from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig, split_variant
-from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC
-from l2s_mj.planning.registry import settings_read
+from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig
+from l2s_mj.benchmark.digests import (
+    KEY_VERSION,
+    checkpoint_digest,
+    manifest_digest,
+    scene_digest,
+    scene_voxel_size,
+    utility_provenance,
+)
+from l2s_mj.episode import EpisodeConfig
 from l2s_mj.sensor.noises import NOISE_FREE
 from l2s_mj.starts import MANIFEST
-from l2s_mj.utilities.learned import FLOAT32, resolve_inference_dtype
-from l2s_mj.utilities.registry import LEARNED, UTILITIES
+from l2s_mj.utilities.registry import UTILITIES
 
 EPISODES_DIR = "episodes"
-EPISODE_KEYS = ("steps", "seed", "width", "height", "hfov_deg", "lazy", "starts")
+RERUN_FILE = "run.rrd"
 
 
 @dataclass(frozen=True)
@@ -37,70 +42,39 @@ class EpisodeJob:
     def folder(self, out_dir: Path) -> Path:
         return Path(out_dir) / EPISODES_DIR / Path(self.scene).name / self.label / str(self.start_index)
 
+    def episode_config(self, config: BenchConfig, out_dir: Path | None = None) -> EpisodeConfig:
+        """This job's episode: the config's episode settings, the job's fields, its rerun log in ``out_dir``."""
+        rerun = str(self.folder(out_dir) / RERUN_FILE) if config.rerun and out_dir is not None else None
+        return config.episode_config(self.scene, self.utility, self.start_index, self.noise, self.variant, rerun)
+
     def key(self, config: BenchConfig) -> str:
-        """Hash of everything that changes this episode's result; a finished job with it is reused."""
-        settings = {name: getattr(config, name) for name in EPISODE_KEYS}
-        settings["scene_xml_sha256"] = scene_digest(self.scene)
-        settings["ray_reduction"] = [DEFAULT_RAY_BIN_DEG, DEFAULT_RAY_BIN_STATISTIC]
-        if config.actors is not None:  # only then: the keys of static benchmarks stay as they were
-            settings["dynamics"] = [config.actors, config.mask_dynamic]
-        if config.starts == MANIFEST:
-            settings["start_manifest_sha256"] = manifest_digest(self.scene)
-        if self.utility == LEARNED:
-            settings["checkpoint_sha256"] = checkpoint_digest(config.checkpoint)
-            dtype = resolve_inference_dtype(config.inference_dtype)
-            if dtype != FLOAT32:  # only then: float32 episodes keep the keys they had before the setting
-                settings["inference_dtype"] = dtype
+        """Digest of everything that changes this episode's result, a finished job with it is reused: the
+        episode's resolved number settings (a checkpoint by content) and the digests of what it reads."""
+        settings = self.episode_config(config).number_settings()
+        if "checkpoint" in settings:
+            settings["checkpoint"] = checkpoint_digest(settings["checkpoint"])
+        digests = {"scene_xml_sha256": scene_digest(self.scene), "voxel_size": scene_voxel_size(self.scene)}
+        if settings["starts"] == MANIFEST:
+            digests["start_manifest_sha256"] = manifest_digest(self.scene)
         if self.utility not in UTILITIES:  # a plugin: a change to its module file reruns its episodes
-            settings["utility_module_sha256"] = utility_provenance(self.utility)["module_sha256"]
-        job = asdict(self)
-        if self.variant == DEFAULT_VARIANT:  # the paper's planner keeps the keys it had before variants
-            del job["variant"]
-        else:
-            settings.update({name: getattr(config, name) for name in settings_read(*split_variant(self.variant))})
-        payload = {"job": job, "settings": settings, "version": l2s_mj.__version__}
+            digests["utility_module_sha256"] = utility_provenance(self.utility)["module_sha256"]
+        payload = {"key_version": KEY_VERSION, "package": l2s_mj.__version__, "settings": settings, "digests": digests}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def checkpoint_digest(checkpoint: str | None) -> str | None:
-    """Content hash of the learned utility's checkpoint (the shipped one when None)."""
-    from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
-
-    path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
-    if not path.is_file():
-        return None
-    return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
-
-
-def utility_provenance(utility: str) -> dict:
-    """Where a utility's code comes from: distribution, version, module file and its SHA-256."""
-    from l2s_mj.utilities.plugins import provenance, resolve_utility
-
-    return provenance(resolve_utility(utility))
-
-
-def scene_digest(scene: str) -> str:
-    """Content hash of the scene's built ``scene.xml`` (a rebuilt scene invalidates its episodes)."""
-    from l2s_mj.scenes import scene_directory
-
-    path = scene_directory(scene) / "scene.xml"
-    return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
-
-
-def manifest_digest(scene: str) -> str | None:
-    """Content hash of the scene's start manifest (None before its first use makes it)."""
-    from l2s_mj.scenes import scene_directory
-    from l2s_mj.starts import MANIFEST_FILE
-
-    path = scene_directory(scene) / MANIFEST_FILE
-    if not path.is_file():
-        return None
-    return _file_digest(str(path.resolve()), path.stat().st_mtime_ns)
-
-
-@functools.lru_cache(maxsize=32)
-def _file_digest(path: str, mtime_ns: int) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+def key_inputs(config: BenchConfig) -> dict:
+    """What the config's job keys hash besides their settings, recorded in results.json so that
+    ``l2s bench --add`` can say which input moved: the key version, the l2s_mj version, each scene's
+    ``scene.xml`` and start-manifest digests and voxel size, and the checkpoint's digest."""
+    reads_checkpoint = any("checkpoint" in config.episode_config(config.scenes[0], utility).number_settings()
+                           for utility in config.utilities)
+    return {
+        "key_version": KEY_VERSION,
+        "version": l2s_mj.__version__,
+        "scenes": {scene: {"scene_xml_sha256": scene_digest(scene), "start_manifest_sha256": manifest_digest(scene),
+                           "voxel_size": scene_voxel_size(scene)} for scene in config.scenes},
+        "checkpoint_sha256": checkpoint_digest(config.settings.checkpoint) if reads_checkpoint else None,
+    }
 
 
 def plan_jobs(config: BenchConfig) -> list[EpisodeJob]:

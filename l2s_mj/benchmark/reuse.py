@@ -1,10 +1,11 @@
 """Scoring added utilities against stored baselines (``l2s bench --add``): the stored episodes whose
 job key still matches are reused, the others say why they no longer match and run again.
 
-A results folder records what its keys were made of (``key_inputs``: the l2s_mj version, each
-scene's ``scene.xml`` and start-manifest digests, the checkpoint's), so that a key that no longer
-matches is explained by the input that moved; results written before this record fall back to
-the settings of their config and a list of what else a key covers.
+A results folder records what its keys were made of (``jobs.key_inputs``: the key version, the
+l2s_mj version, each scene's ``scene.xml`` and start-manifest digests and voxel size, the
+checkpoint's), so that a key that no longer matches is explained by the input that moved. A run
+made with another key version (results written before the version was recorded are version 1)
+shares no key with this one: it is refused whole, naming the command that makes new baselines.
 """
 
 from __future__ import annotations
@@ -13,29 +14,20 @@ import dataclasses
 import json
 from pathlib import Path
 
-import l2s_mj
-from l2s_mj.benchmark.config import DEFAULT_VARIANT, NUMBER_SETTINGS, BenchConfig, number_settings, settings_difference
-from l2s_mj.benchmark.jobs import EpisodeJob, checkpoint_digest, manifest_digest, plan_jobs, scene_digest
+from l2s_mj.benchmark.config import DEFAULT_VARIANT, JOB_FIELDS, BenchConfig, settings_difference
+from l2s_mj.benchmark.digests import KEY_VERSION, utility_provenance
+from l2s_mj.benchmark.jobs import EpisodeJob, key_inputs, plan_jobs
 from l2s_mj.errors import L2SError
-from l2s_mj.utilities.learned import FLOAT32
 from l2s_mj.utilities.plugins import resolve_utility
-from l2s_mj.utilities.registry import LEARNED
+from l2s_mj.utilities.registry import UTILITIES
 
 RESULTS_FILE = "results.json"
-
-
-def key_inputs(config: BenchConfig) -> dict:
-    """What the config's job keys hash besides its settings (through the key's own digest functions)."""
-    return {
-        "version": l2s_mj.__version__,
-        "scenes": {scene: {"scene_xml_sha256": scene_digest(scene), "start_manifest_sha256": manifest_digest(scene)}
-                   for scene in config.scenes},
-        "checkpoint_sha256": checkpoint_digest(config.checkpoint) if LEARNED in config.utilities else None,
-    }
+FIRST_KEY_VERSION = 1  # the key version of results that record none
 
 
 def read_baselines(path) -> dict:
-    """A results folder's (or results.json file's) contents; an L2SError names a missing or corrupt one."""
+    """A results folder's (or results.json file's) contents; an L2SError names a missing or corrupt
+    one, or one made with another key version."""
     path = Path(path)
     file = path / RESULTS_FILE if path.is_dir() else path
     try:
@@ -46,7 +38,18 @@ def read_baselines(path) -> dict:
         raise L2SError(f"bench --add: {file}: not readable results ({error})") from None
     if not isinstance(data, dict) or not isinstance(data.get("episodes"), list) or "config" not in data:
         raise L2SError(f"bench --add: {file}: not the results.json of a benchmark run")
+    version = stored_key_version(data)
+    if version != KEY_VERSION:
+        name = data["config"].get("name", "NAME")
+        raise L2SError(f"bench --add: {file} was made with job key version {version} and this l2s_mj makes version "
+                       f"{KEY_VERSION}, so none of its episodes can be reused; make new baselines with "
+                       f"`l2s bench --config {name} --out DIR` and pass --baselines DIR")
     return data
+
+
+def stored_key_version(stored: dict) -> int:
+    """The job key version a stored run was made with."""
+    return stored.get("key_inputs", {}).get("key_version", FIRST_KEY_VERSION)
 
 
 def with_added(config: BenchConfig, added: list[str], stored: dict) -> BenchConfig:
@@ -65,33 +68,32 @@ def _identity(result: dict) -> tuple:
     return result["scene"], result["utility"], result["start_index"], result["noise"], result.get("variant", DEFAULT_VARIANT)
 
 
-def _why(job: EpisodeJob, config: BenchConfig, stored: dict, current_inputs: dict) -> str:
-    """The input that moved between the stored run and this one, for ``job``."""
-    stored_config = stored["config"]
-    differences = settings_difference({key: stored_config[key] for key in NUMBER_SETTINGS
-                                       if key != "checkpoint" and key in stored_config}, number_settings(config))
-    if job.utility == LEARNED and stored_config.get("inference_dtype", FLOAT32) != config.inference_dtype:
-        differences.append(f"inference_dtype {stored_config.get('inference_dtype', FLOAT32)!r} -> "
-                           f"{config.inference_dtype!r} (--inference-dtype pins it)")
+def _why(job: EpisodeJob, config: BenchConfig, stored: dict, result: dict, current: dict) -> str:
+    """The input that moved between the stored run and this one, for ``job`` (``result``: its stored one)."""
+    settings = {key: value for key, value in job.episode_config(config).number_settings().items()
+                if key not in (*JOB_FIELDS, "checkpoint")}
+    before = stored["config"].get("episode", {})
+    differences = settings_difference({key: before.get(key) for key in settings}, settings)
     if differences:
         return f"settings differ ({', '.join(differences)})"
-    recorded = stored.get("key_inputs")
-    if recorded is None:
-        if stored.get("versions", {}).get("l2s_mj") != current_inputs["version"]:
-            return f"l2s_mj {stored.get('versions', {}).get('l2s_mj')} -> {current_inputs['version']}"
-        return ("the settings match, so another input of the key moved: the scene's scene.xml, its start manifest, "
-                "the checkpoint, the ray reduction or a plugin's module (the stored results record no key inputs)")
-    reasons = []
-    if recorded.get("version") != current_inputs["version"]:
-        reasons.append(f"l2s_mj {recorded.get('version')} -> {current_inputs['version']}")
-    before, now = recorded.get("scenes", {}).get(job.scene, {}), current_inputs["scenes"][job.scene]
-    for name, label in (("scene_xml_sha256", "scene.xml"), ("start_manifest_sha256", "start manifest")):
-        if before.get(name) != now[name]:
-            reasons.append(f"{label} {str(before.get(name))[:12]} -> {str(now[name])[:12]}")
-    if job.utility == LEARNED and recorded.get("checkpoint_sha256") != current_inputs["checkpoint_sha256"]:
+    recorded, reasons = stored["key_inputs"], []
+    if recorded.get("version") != current["version"]:
+        reasons.append(f"l2s_mj {recorded.get('version')} -> {current['version']}")
+    scene_before, scene_now = recorded.get("scenes", {}).get(job.scene, {}), current["scenes"][job.scene]
+    for name, label in (("scene_xml_sha256", "scene.xml"), ("start_manifest_sha256", "start manifest"),
+                        ("voxel_size", "voxel size")):
+        if scene_before.get(name) != scene_now[name]:
+            reasons.append(f"{label} {str(scene_before.get(name))[:12]} -> {str(scene_now[name])[:12]}")
+    if "checkpoint" in job.episode_config(config).number_settings() and \
+            recorded.get("checkpoint_sha256") != current["checkpoint_sha256"]:
         reasons.append(f"checkpoint {str(recorded.get('checkpoint_sha256'))[:12]} -> "
-                       f"{str(current_inputs['checkpoint_sha256'])[:12]}")
-    return "; ".join(reasons) or "the utility's module or the ray reduction changed"
+                       f"{str(current['checkpoint_sha256'])[:12]}")
+    if job.utility not in UTILITIES:  # a plugin's key holds its module's digest
+        module_before = result.get("utility_provenance", {}).get("module_sha256")
+        module_now = utility_provenance(job.utility)["module_sha256"]
+        if module_before != module_now:
+            reasons.append(f"plugin module {str(module_before)[:12]} -> {str(module_now)[:12]}")
+    return "; ".join(reasons) or "no recorded input of the key moved"
 
 
 def reusable(config: BenchConfig, stored: dict) -> tuple[dict, list[str]]:
@@ -107,7 +109,8 @@ def reusable(config: BenchConfig, stored: dict) -> tuple[dict, list[str]]:
         if result.get("key") == job.key(config):
             reused[job] = result
         else:
-            stale.setdefault((job.scene, job.label, _why(job, config, stored, current)), []).append(job.start_index)
+            stale.setdefault((job.scene, job.label, _why(job, config, stored, result, current)), []).append(
+                job.start_index)
     lines = [f"{scene}/{label} starts {','.join(map(str, starts))}: key no longer matches: {why}"
              for (scene, label, why), starts in stale.items()]
     return reused, lines

@@ -1,10 +1,10 @@
 """The ``l2s`` command line: one module per room registers its subcommands.
 
 Each module in ``COMMAND_MODULES`` defines ``register(subparsers)``, adding its parsers with
-``set_defaults(func=...)``; ``func(args)`` returns an exit code. Heavy imports stay inside the
-command functions so that ``l2s --help`` is fast. Bad input raises ``L2SError``: one line on
-stderr, exit code 2; so does a full, read-only or forbidden file system; a malformed command line
-gets one line too. SIGTERM unwinds like Ctrl-C, so
+``set_defaults(func=...)``; ``func(args)`` returns an exit code (torch loads only in the commands
+that run a network). Bad input raises ``L2SError``: one line on stderr, exit code 2; so does a
+full, read-only or forbidden file system; a malformed command line gets one line too. SIGTERM
+unwinds like Ctrl-C, so
 that temporary files are removed on the way out.
 """
 
@@ -16,6 +16,7 @@ import signal
 import sys
 
 from l2s_mj.errors import L2SError
+from l2s_mj.io import disk_error_line
 
 COMMAND_MODULES = (
     "l2s_mj.cli.scenes",
@@ -67,8 +68,6 @@ def main(argv=None) -> int:
         print(f"l2s {args.command}: error: {' '.join(str(error).split())}", file=sys.stderr)
         return 2
     except OSError as error:
-        from l2s_mj.io import disk_error_line
-
         line = disk_error_line(error)
         if line is None:
             raise

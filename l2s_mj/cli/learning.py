@@ -6,8 +6,13 @@ import json
 import sys
 
 from l2s_mj.cli.planner_options import add_planner_arguments, changed_planner_options
+from l2s_mj.episode import MAX_SEED
 from l2s_mj.errors import L2SError, check_float, check_int
+from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import output_file
+from l2s_mj.learning.cities import CitiesConfig, run_cities
+from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+from l2s_mj.utilities.learned import BFLOAT16, check_device, resolve_inference_dtype
 
 
 def register(subparsers) -> None:
@@ -99,6 +104,9 @@ def register(subparsers) -> None:
     learn.add_argument("--threads", type=int, default=None, help="torch CPU threads of the trainer")
     learn.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
     learn.add_argument("--quiet", action="store_true", help="no progress bar")
+    learn.add_argument("--export", default=None, metavar="OUT.pt", help="run nothing: write the state's best "
+                       "development checkpoint to OUT.pt with OUT.README.md beside it (ledger, selection, hardware)")
+    learn.add_argument("--force", action="store_true", help="with --export: replace existing files of those names")
     learn.set_defaults(func=run_learn_command)
 
     evaluate = subparsers.add_parser("eval-model", help="Spearman's rho and loss of a checkpoint per dataset")
@@ -115,9 +123,6 @@ def register(subparsers) -> None:
 
 
 def run_datagen_command(args) -> int:
-    from l2s_mj.geometry import CameraSpec
-    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
-
     if args.workers is not None and args.workers < 1:
         raise L2SError(f"datagen: --workers must be >= 1, got {args.workers}")
     camera = {key: value for key, value in (("width", args.width), ("height", args.height), ("hfov_deg", args.hfov))
@@ -142,8 +147,6 @@ def run_datagen_command(args) -> int:
 
 
 def run_cities_command(args) -> int:
-    from l2s_mj.learning.cities import CitiesConfig, run_cities
-
     if args.workers is not None and args.workers < 1:
         raise L2SError(f"datagen-cities: --workers must be >= 1, got {args.workers}")
     config = CitiesConfig.from_toml(args.config, samples=args.samples)
@@ -153,11 +156,10 @@ def run_cities_command(args) -> int:
 
 
 def run_train_command(args) -> int:
-    import torch
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
-    from l2s_mj.episode import MAX_SEED
-    from l2s_mj.learning.model import NetConfig
-    from l2s_mj.learning.train import TrainConfig, train, train_output_paths
+    from l2s_mj.learning.train import TrainConfig, train, train_output_paths  # imports torch: only where a network runs
+    from l2s_mj.scorenet import NetConfig  # imports torch: only where a network runs
 
     for name, low, high in (("blocks", 1, 4), ("units", 1, 16), ("features", 1, 256), ("epochs", 1, 100_000),
                             ("patience", 1, 100_000), ("batch_size", 1, 65_536), ("seed", 0, MAX_SEED)):
@@ -186,8 +188,16 @@ def run_train_command(args) -> int:
 
 
 def run_learn_command(args) -> int:
-    from l2s_mj.learning.campaign import parse_budget, run_slice
+    from l2s_mj.learning.campaign import (  # imports torch: only where a network runs
+        export_best,
+        parse_budget,
+        run_slice,
+    )
 
+    if args.export:
+        checkpoint, readme = export_best(args.campaign, args.export, state=args.state, force=args.force)
+        print(json.dumps({"checkpoint": str(checkpoint), "readme": str(readme)}))
+        return 0
     budget = parse_budget(args.budget)
     if args.rounds is not None:
         check_int(args.rounds, "learn: --rounds", 1, 10**9)
@@ -205,10 +215,14 @@ def run_learn_command(args) -> int:
 
 
 def run_eval_command(args) -> int:
-    import torch
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
-    from l2s_mj.learning.evaluate import check_report_paths, evaluate_checkpoint, markdown_table, write_report
-    from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
+    from l2s_mj.learning.evaluate import (  # imports torch: only where a network runs
+        check_report_paths,
+        evaluate_checkpoint,
+        markdown_table,
+        write_report,
+    )
 
     device = _check_device(args.device)
     check_report_paths(args.json, args.markdown, force=args.force)
@@ -223,8 +237,6 @@ def run_eval_command(args) -> int:
 
 def _training_bfloat16(precision: str, device: str) -> bool:
     """Whether training runs under bfloat16 autocast for ``--precision`` on ``device``."""
-    from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
-
     try:
         resolved = resolve_inference_dtype(precision, device)
     except L2SError as error:
@@ -239,7 +251,6 @@ def _given(args, **fields) -> dict:
 
 def _check_device(device: str) -> str:
     """The torch device named by ``--device`` (auto: cuda when present, else cpu)."""
-    from l2s_mj.utilities.learned import check_device
 
     try:
         return str(check_device(device))

@@ -2,16 +2,28 @@
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from l2s_mj.errors import L2SError
+from l2s_mj.errors import L2SError, check_bool, check_float, check_int, check_str
 from l2s_mj.geometry import CameraSpec
+from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic
+from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
 from l2s_mj.planning.motion import DEFAULT_TRAVEL_LAMBDA
-from l2s_mj.planning.registry import DEFAULT_LOOKAHEAD_BEAM, DEFAULT_LOOKAHEAD_BUDGET, DEFAULT_LOOKAHEAD_DEPTH
+from l2s_mj.planning.registry import (
+    DEFAULT_LOOKAHEAD_BEAM,
+    DEFAULT_LOOKAHEAD_BUDGET,
+    DEFAULT_LOOKAHEAD_DEPTH,
+    LOOKAHEAD_SETTINGS,
+    settings_read,
+)
+from l2s_mj.scenes.actors import ActorSettings
 from l2s_mj.sensor.noises import NOISE_FREE, noise_kind
-from l2s_mj.starts import DEFAULT_START_POLICY
+from l2s_mj.starts import DEFAULT_START_POLICY, START_POLICIES
+from l2s_mj.utilities.learned import resolve_inference_dtype
+from l2s_mj.utilities.plugins import utility_class
 
 MAX_STEPS = 100_000  # episode length t_e; far above the paper's 200, far below what exhausts memory
 MAX_SEED = 2**32 - 1  # numpy's and dm_control's RandomState bound
@@ -21,8 +33,6 @@ MAX_START_INDEX = 10_000
 
 def _check_episode_values(config: "EpisodeConfig") -> None:
     """Types and ranges of every EpisodeConfig value (one L2SError line naming the value)."""
-    from l2s_mj.errors import check_bool, check_float, check_int, check_str
-
     if isinstance(config.scene, Path):
         config.scene = str(config.scene)
     config.scene = check_str(config.scene, "episode: scene")
@@ -54,28 +64,29 @@ def _check_episode_values(config: "EpisodeConfig") -> None:
     for name in ("lookahead_depth", "lookahead_beam", "lookahead_budget"):
         setattr(config, name, check_int(getattr(config, name), f"episode: {name}", 1))
     config.device = check_str(config.device, "episode: device", max_length=100)
-    from l2s_mj.utilities.learned import resolve_inference_dtype
 
     try:
-        resolve_inference_dtype(config.inference_dtype, config.device)
+        config.inference_dtype = resolve_inference_dtype(config.inference_dtype, config.device)
     except L2SError as error:
         raise L2SError(f"episode: {error}") from None
+    if config.starts not in START_POLICIES:
+        raise L2SError(f"episode: unknown start policy {config.starts!r} (known: {', '.join(START_POLICIES)})")
     config.render_backend = check_str(config.render_backend, "episode: render_backend", max_length=100)
     config.mask_dynamic = check_bool(config.mask_dynamic, "episode: mask_dynamic")
-    from l2s_mj.scenes.actors import ActorSettings
 
     config.actors = ActorSettings.from_value(config.actors)
     if config.actors is not None and config.actors.count and config.render_backend == "raycast":
         raise L2SError("episode: actors need render_backend 'render' (the ray caster's copy of the scene does not move)")
 
 
-PLANNER_SETTINGS = ("planner", "motion", "travel_lambda", "lookahead_depth", "lookahead_beam", "lookahead_budget")
+PLANNER_OPTIONS = ("travel_lambda", *LOOKAHEAD_SETTINGS)  # read by some planners and motion modes
+PLANNER_SETTINGS = ("planner", "motion", *PLANNER_OPTIONS)
+LOGGING_SETTINGS = ("rerun_path", "rerun_every", "rerun_mesh", "rerun_oracle")  # what is logged, never a number
+UTILITY_SETTINGS = ("checkpoint", "device", "inference_dtype")  # read only by a utility that names them
 
 
 def check_planner_settings(config) -> None:
     """A known planner and motion mode, lambda >= 0, and a lookahead that can be met (one L2SError line)."""
-    from l2s_mj.planning import MOTION_MODES, check_lookahead, planner_class
-
     planner_class(config.planner)
     if config.motion not in MOTION_MODES:
         raise L2SError(f"motion mode {config.motion!r}: unknown (choose from {', '.join(MOTION_MODES)})")
@@ -101,7 +112,7 @@ class EpisodeConfig:
     rerun_every: int = 1  # log the map at most every k steps (1: whenever it changes)
     checkpoint: str | None = None
     device: str = "cpu"
-    inference_dtype: str = "auto"  # the learned utility's precision: auto, float32 or bfloat16 (utilities.learned)
+    inference_dtype: str = "auto"  # the learned utility's precision: auto, float32 or bfloat16; resolved here
     start_index: int = 0
     starts: str = DEFAULT_START_POLICY  # start policy: "manifest", "informative" or "uniform" (l2s_mj.starts)
     clear_box_m: float = 6.0
@@ -123,11 +134,8 @@ class EpisodeConfig:
         if isinstance(self.camera, dict):
             self.camera = CameraSpec(**self.camera)
         if self.ray_bin_deg is None:
-            from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG
-
             self.ray_bin_deg = DEFAULT_RAY_BIN_DEG
         _check_episode_values(self)
-        from l2s_mj.mapping import resolve_ray_bin_statistic
 
         self.ray_bin_statistic = resolve_ray_bin_statistic(self.ray_bin_statistic)
         if self.utility_stride < 1 or self.rerun_every < 1:
@@ -140,3 +148,13 @@ class EpisodeConfig:
         values["camera"] = asdict(self.camera)
         values["actors"] = self.actors.to_dict() if self.actors is not None else None
         return values
+
+    def number_settings(self) -> dict:
+        """The resolved settings that change this episode's numbers: every field but the logging ones,
+        the utility settings (checkpoint path, device, precision) only when the utility's constructor
+        names them, the planner settings only those its planner and motion mode read."""
+        accepted = inspect.signature(utility_class(self.utility).__init__).parameters
+        read = set(settings_read(self.planner, self.motion))
+        left_out = {*LOGGING_SETTINGS, *(name for name in UTILITY_SETTINGS if name not in accepted),
+                    *(name for name in PLANNER_OPTIONS if name not in read)}
+        return {name: value for name, value in self.to_dict().items() if name not in left_out}

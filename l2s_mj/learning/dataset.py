@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from l2s_mj.errors import L2SError
-from l2s_mj.io import atomic_write_text
+from l2s_mj.io import atomic_write_text, file_sha256
 
 MANIFEST = "manifest.json"
 SHARD_DIR = "shards"
@@ -77,7 +77,7 @@ def shard_bytes_bound(samples: EpisodeSamples) -> int:
 
 def write_shard(out_dir, samples: EpisodeSamples) -> dict:
     """Write ``samples`` to ``out_dir/shards/`` atomically; returns the shard's manifest entry."""
-    import h5py
+    import h5py  # h5py: only where dataset shards are read or written
 
     shard_dir = Path(out_dir) / SHARD_DIR
     shard_dir.mkdir(parents=True, exist_ok=True)
@@ -112,7 +112,7 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
             handle.attrs["samples"] = count
             handle.attrs["complete"] = True
         os.chmod(tmp, 0o644)
-        digest = file_digest(tmp)
+        digest = file_sha256(tmp)
         os.replace(tmp, shard_dir / name)
     except BaseException as error:
         if os.path.exists(tmp):
@@ -131,15 +131,6 @@ def write_shard(out_dir, samples: EpisodeSamples) -> dict:
     }
 
 
-def file_digest(path) -> str:
-    """SHA-256 (hex) of a file's bytes, read in blocks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def shard_damage(path: Path, entry: dict) -> str | None:
     """Why the shard file at ``path`` is not the one the manifest ``entry`` lists (None: it is)."""
     try:
@@ -150,14 +141,14 @@ def shard_damage(path: Path, entry: dict) -> str | None:
         return f"unreadable ({error.strerror})"
     if size != int(entry["bytes"]):
         return f"{size} bytes where the manifest lists {entry['bytes']} (truncated or replaced)"
-    if "sha256" in entry and file_digest(path) != entry["sha256"]:
+    if "sha256" in entry and file_sha256(path) != entry["sha256"]:
         return "changed after it was written (its SHA-256 is not the manifest's)"
     return None
 
 
 def read_shard_header(path) -> dict:
     """Check a shard's structure; returns its manifest-style entry or raises ValueError/OSError."""
-    import h5py
+    import h5py  # h5py: only where dataset shards are read or written
 
     path = Path(path)
     with h5py.File(path, "r") as handle:
@@ -173,7 +164,7 @@ def read_shard_header(path) -> dict:
 
 def read_shard(path, with_inputs: bool = True) -> dict:
     """All arrays of a shard (inputs as float16)."""
-    import h5py
+    import h5py  # h5py: only where dataset shards are read or written
 
     with h5py.File(path, "r") as handle:
         names = SAMPLE_FIELDS if with_inputs else tuple(n for n in SAMPLE_FIELDS if n != "inputs")
@@ -256,7 +247,7 @@ class DatasetManifest:
                 if not path.is_file():
                     continue
                 try:
-                    manifest.shards[name] = read_shard_header(path) | {"sha256": file_digest(path)}
+                    manifest.shards[name] = read_shard_header(path) | {"sha256": file_sha256(path)}
                 except (OSError, ValueError, KeyError) as error:
                     print(f"dataset {root}: removing incomplete shard {name} ({error})", file=sys.stderr)
                     path.unlink()

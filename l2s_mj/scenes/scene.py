@@ -4,59 +4,24 @@ from __future__ import annotations
 
 import json
 import os
+import xml.etree.ElementTree as ElementTree
+import zipfile
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
-from l2s_mj.errors import L2SError, check_int
+from l2s_mj.errors import L2SError
 from l2s_mj.io import atomic_write_bytes
+from l2s_mj.scenes import folders, voxels
+from l2s_mj.scenes.build import BUILDER_VERSION, BuildOptions, build_recipe
+from l2s_mj.scenes.catalogue import SOURCES, scene_recipe
+from l2s_mj.scenes.folders import folder_lock
+from l2s_mj.scenes.hulls import hull_library_versions
+from l2s_mj.scenes.importer import read_obj_triangles
 
-HOME_VARIABLE = "L2S_MJ_HOME"  # the data folder (scenes in its scenes/), for installed use
-CHECKOUT_SCENES = Path(__file__).resolve().parents[2] / "scenes_mjcf"  # a source checkout's scene folder
-PACKAGED_CATALOGUE = Path(__file__).resolve().parents[1] / "data" / "catalogue"  # the wheel's copy of its files
-CATALOGUE_FILES = ("README.md", "recipe.json", "starts.json")  # committed per catalogue scene (scenes_mjcf/NAME/)
-
-
-def data_home() -> Path:
-    """Where built scenes live outside a checkout: ``$L2S_MJ_HOME``, else the per-user data folder
-    (``$XDG_DATA_HOME/l2s-mj``, default ``~/.local/share/l2s-mj``)."""
-    if os.environ.get(HOME_VARIABLE):
-        return Path(os.environ[HOME_VARIABLE]).expanduser()
-    return Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share") / "l2s-mj"
-
-
-def scenes_root() -> Path:
-    """The folder of named scenes: ``$L2S_MJ_HOME/scenes`` when set, else a source checkout's
-    ``scenes_mjcf/``, else the per-user data folder's ``scenes/``."""
-    if not os.environ.get(HOME_VARIABLE) and (CHECKOUT_SCENES / "README.md").is_file():
-        return CHECKOUT_SCENES
-    return data_home() / "scenes"
-
-
-def catalogue_source() -> Path:
-    """The committed files of the catalogue scenes (``CATALOGUE_FILES`` in NAME/): the checkout's
-    ``scenes_mjcf/``, or the copy an installed wheel carries."""
-    return PACKAGED_CATALOGUE if PACKAGED_CATALOGUE.is_dir() else CHECKOUT_SCENES
-
-
-SCENES_ROOT = scenes_root()
-# The catalogue. Each procedural name is its generator function: cities in ``procedural``,
-# natural terrain in ``terrain``.
-CITY_NAMES = ("default", "paris_small", "washington2", "washington1", "paris", "sanfrancisco", "neighborhood")
-TERRAIN_NAMES = ("terrain_small", "terrain_medium")
-PROCEDURAL_NAMES = CITY_NAMES + TERRAIN_NAMES
-# OpenStreetMap crops (``osm``): name -> (city of the sionna-rt mesh set, place).
-OSM_SCENES = {
-    "osm_munich": ("munich", "Munich (Germany), old town around the Marienplatz"),
-    "osm_paris": ("etoile", "Paris (France), around the Place Charles-de-Gaulle (Etoile)"),
-    "osm_sanfrancisco": ("san_francisco", "San Francisco (USA), hilly streets with terrain"),
-}
-OSM_NAMES = tuple(OSM_SCENES)
-SCENE_NAMES = PROCEDURAL_NAMES + OSM_NAMES
-MIN_SIZE_M, MAX_SIZE_M = 20.0, 5000.0  # side of a procedural scene's square area
-MAX_GENERATOR_SEED = 2**32 - 1
 MODELS_KEPT = 2  # scene models a process shares (the latest scene files it loaded)
 _MODELS: OrderedDict = OrderedDict()
 
@@ -100,9 +65,6 @@ class Scene:
 
     def surface_voxels_at(self, voxel_size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Surface voxels at another resolution over the same region: (indices, origin, shape)."""
-        from l2s_mj.scenes import voxels
-        from l2s_mj.scenes.importer import read_obj_triangles
-
         if not np.isfinite(voxel_size) or voxel_size <= 0:
             raise L2SError(f"scene {self.name}: voxel size must be positive, got {voxel_size}")
         extent = self.grid_shape * self.voxel_size
@@ -124,10 +86,10 @@ def rebuild_hint(directory: Path, meta: dict | None = None) -> str:
     """The command that rebuilds the scene folder ``directory`` (from its scene.json where it is readable)."""
     options = (meta or {}).get("options") if isinstance((meta or {}).get("options"), dict) else {}
     name = (meta or {}).get("name") if isinstance((meta or {}).get("name"), str) else directory.name
-    out = "" if directory.resolve() == (SCENES_ROOT / name).resolve() else f" --out {directory}"
+    out = "" if directory.resolve() == (folders.SCENES_ROOT / name).resolve() else f" --out {directory}"
     if options.get("generator") == "import":
         return f"`l2s scenes import {options.get('source_path', 'MESH')} --name {name}{out} --force`"
-    if name in SCENE_NAMES:
+    if name in SOURCES:
         return f"`l2s scenes build {name}{out} --force`"
     return f"`l2s scenes build NAME --out {directory} --force` or `l2s scenes import MESH --name {name}{out} --force`"
 
@@ -152,8 +114,6 @@ def _read_meta(directory: Path) -> dict:
 def _check_xml(directory: Path, xml_path: Path, meta: dict) -> None:
     """scene.xml parses as MJCF and every mesh and texture file it names exists (MuJoCo would say
     so only when an episode loads it)."""
-    import xml.etree.ElementTree as ElementTree
-
     if xml_path.stat().st_size == 0:
         raise _broken(directory, "scene.xml is empty", meta)
     try:
@@ -176,8 +136,6 @@ def read_scene(directory) -> Scene:
     """Load a built scene folder, checked at the door: a missing, truncated or foreign scene.json,
     surface_voxels.npz or scene.xml, or a missing mesh or texture, is one L2SError naming the file
     and the command that rebuilds the folder."""
-    import zipfile
-
     directory = Path(directory)
     meta_path, npz_path, xml_path = directory / "scene.json", directory / "surface_voxels.npz", directory / "scene.xml"
     for path in (meta_path, npz_path, xml_path):
@@ -215,8 +173,6 @@ def scene_model(scene: Scene):
     ``MODELS_KEPT`` scene files (loaded again when the file changes), so that the episodes of one
     worker share it and its renderer. A user sets what it changes (the rig cameras' field of view)
     before each use and changes nothing else."""
-    import mujoco
-
     stat = scene.xml_path.stat()
     key = (str(scene.xml_path.resolve()), stat.st_mtime_ns, stat.st_size)
     model = _MODELS.get(key)
@@ -237,41 +193,17 @@ def build_scene(name: str, out_dir=None, seed: int | None = None, size: float | 
                 cache_dir=None, force: bool = False, progress=None) -> Path:
     """Build a catalogue scene (procedural or OSM) into ``out_dir`` (default scenes_mjcf/NAME), which
     must be absent or this scene's own earlier output unless ``force``."""
-    from l2s_mj.scenes.build import BuildOptions, build_recipe
-
-    out_dir = Path(out_dir) if out_dir is not None else SCENES_ROOT / name
+    out_dir = Path(out_dir) if out_dir is not None else folders.SCENES_ROOT / name
     if size is not None and np.isfinite(size):
         (options or BuildOptions()).check_area(name, float(size))
     recipe = scene_recipe(name, seed=seed, size=size)
-    cache = cache_dir if cache_dir is not None else SCENES_ROOT / ".cache" / "hulls"
+    cache = cache_dir if cache_dir is not None else folders.SCENES_ROOT / ".cache" / "hulls"
     return build_recipe(recipe, out_dir, options, cache, force=force, progress=progress)
-
-
-def scene_recipe(name: str, seed: int | None = None, size: float | None = None):
-    """The recipe of a catalogue scene (its generator's defaults unless seed/size are given)."""
-    if name in PROCEDURAL_NAMES:
-        from l2s_mj.scenes.procedural import GENERATORS
-        from l2s_mj.scenes.terrain import TERRAIN_GENERATORS
-
-        kwargs = {k: v for k, v in (("seed", seed), ("size", size)) if v is not None}
-        if size is not None and not (np.isfinite(size) and MIN_SIZE_M <= size <= MAX_SIZE_M):
-            raise L2SError(f"scene {name}: --size must be between {MIN_SIZE_M:g} and {MAX_SIZE_M:g} m, got {size}")
-        if seed is not None:
-            check_int(seed, f"scene {name}: --seed", 0, MAX_GENERATOR_SEED)
-        return (GENERATORS | TERRAIN_GENERATORS)[name](**kwargs)
-    if name in OSM_NAMES:
-        from l2s_mj.scenes.osm import osm_recipe
-
-        return osm_recipe(name, size=size)
-    raise L2SError(f"unknown scene {name!r}; known scenes: {', '.join(SCENE_NAMES)}")
 
 
 def _is_current(directory: Path) -> bool:
     """A built catalogue scene made by this builder version with the installed versions of the
     hull libraries (other builds are rebuilt on load: their collision hulls may differ)."""
-    from l2s_mj.scenes.build import BUILDER_VERSION
-    from l2s_mj.scenes.hulls import hull_library_versions
-
     path = directory / "scene.json"
     if not path.is_file():
         return False
@@ -290,9 +222,9 @@ def load_scene(name_or_dir) -> Scene:
 
 def imported_names() -> list[str]:
     """Names of the built scenes under scenes_mjcf/ that are not catalogue scenes (imports)."""
-    if not SCENES_ROOT.is_dir():
+    if not folders.SCENES_ROOT.is_dir():
         return []
-    return sorted(p.parent.name for p in SCENES_ROOT.glob("*/scene.json") if p.parent.name not in SCENE_NAMES)
+    return sorted(p.parent.name for p in folders.SCENES_ROOT.glob("*/scene.json") if p.parent.name not in SOURCES)
 
 
 def _is_path(text: str) -> bool:
@@ -310,11 +242,11 @@ def resolve_scene(name_or_dir) -> tuple[str, Path]:
         if (path / "scene.json").is_file():
             return "folder", path
         raise L2SError(f"scene folder {path}: no scene.json (not a built scene)")
-    stored = SCENES_ROOT / text
+    stored = folders.SCENES_ROOT / text
     found = {}
-    if text in SCENE_NAMES:
+    if text in SOURCES:
         found["catalogue"] = f"the catalogue scene {text!r}"
-    if (stored / "scene.json").is_file() and (text not in SCENE_NAMES or _stored_generator(stored) == "import"):
+    if (stored / "scene.json").is_file() and (text not in SOURCES or _stored_generator(stored) == "import"):
         found["imported"] = f"the imported scene in {stored}"
     if (path / "scene.json").is_file() and path.resolve() != stored.resolve():
         found["folder"] = f"the folder ./{text}"
@@ -326,7 +258,7 @@ def resolve_scene(name_or_dir) -> tuple[str, Path]:
         return kind, path if kind == "folder" else stored
     if path.exists():
         raise L2SError(f"scene folder {path}: no scene.json (not a built scene)")
-    raise L2SError(f"unknown scene {text!r}; known scenes: {', '.join(SCENE_NAMES + tuple(imported_names()))}")
+    raise L2SError(f"unknown scene {text!r}; known scenes: {', '.join(list(SOURCES) + imported_names())}")
 
 
 def scene_directory(name_or_dir) -> Path:
@@ -334,8 +266,6 @@ def scene_directory(name_or_dir) -> Path:
     rebuilt, when an older builder made it) there first, one process at a time."""
     kind, directory = resolve_scene(name_or_dir)
     if kind == "catalogue" and not (_is_current(directory) and not _missing_committed(directory)):
-        from l2s_mj.scenes.folders import folder_lock
-
         with folder_lock(directory, wait=True):
             _copy_committed(directory)
             if not _is_current(directory):
@@ -346,10 +276,11 @@ def scene_directory(name_or_dir) -> Path:
 def _missing_committed(directory: Path) -> list[Path]:
     """The committed files (``CATALOGUE_FILES``: start manifest, recipe, README) of a catalogue
     scene that its folder outside the checkout lacks."""
-    source = catalogue_source() / directory.name
+    source = folders.catalogue_source() / directory.name
     if source.resolve() == directory.resolve():
         return []
-    return [source / name for name in CATALOGUE_FILES if (source / name).is_file() and not (directory / name).is_file()]
+    return [source / name for name in folders.CATALOGUE_FILES
+            if (source / name).is_file() and not (directory / name).is_file()]
 
 
 def _copy_committed(directory: Path) -> None:
