@@ -85,7 +85,7 @@ def listwise_loss(prediction, target, groups, temperature: float = 1.0):
     """ListNet loss: per group of two or more samples, the cross-entropy of the softmax of the
     predictions against the softmax of the targets (each over its group, scaled by 1 / temperature),
     averaged over those groups (torch tensors; 0 when no group has two samples)."""
-    import torch
+    import torch  # torch loads in ~0.6 s: only where a network runs
 
     _, index, counts = torch.unique(groups, return_inverse=True, return_counts=True)
     if not bool((counts > 1).any()):
