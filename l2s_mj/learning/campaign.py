@@ -53,7 +53,7 @@ from l2s_mj.io import atomic_write_bytes, atomic_write_text, file_sha256, output
 from l2s_mj.learning.cities import EVALUATION_SCENES, PROCEDURAL_NAMES, TRAINING_STYLES, build_city, city_seed
 from l2s_mj.learning.datagen import DatagenConfig, episode_seed, generate_episode, map_configuration
 from l2s_mj.learning.dataset import EpisodeSamples
-from l2s_mj.learning.ranking import mirror_inputs, pairwise_loss, step_groups, within_step_metrics
+from l2s_mj.learning.ranking import listwise_loss, mirror_inputs, pairwise_loss, step_groups, within_step_metrics
 from l2s_mj.learning.train import code_version, weight_penalty
 from l2s_mj.mapping import DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic
 from l2s_mj.scenes.build import VOXEL_SIZE
@@ -75,7 +75,7 @@ CAMPAIGN_VERSION = 1  # bumped when a round's semantics (seeds, sampling, traini
 MODEL, OPTIMISER, BEST, POLICY, METRICS, README = "model.pt", "optimiser.pt", "best.pt", "policy.pt", \
     "metrics.jsonl", "README.md"
 OPTIMISER_FORMAT = "l2s-campaign-optimiser"
-LOSSES = ("l2", "pairwise", "l2+pairwise")
+LOSSES = ("l2", "pairwise", "l2+pairwise", "listwise", "l2+listwise")  # L2, a ranking term, or both
 SELECTION_METRICS = ("within_step_spearman", "spearman", "top1_regret")
 PRECISIONS = ("auto", "float32", "bfloat16")
 DEV_SALT = 0x444556  # the development layouts' seed stream, apart from the training layouts'
@@ -111,7 +111,7 @@ class TrainSection:
     weight_reg: float = 1e-4
     passes: int = 2
     loss: str = "l2"
-    pairwise_weight: float = 1.0
+    pairwise_weight: float = 1.0  # the weight of the ranking term, pairwise or listwise
     mirror: bool = True
     precision: str = "auto"
 
@@ -341,7 +341,9 @@ class Trainer:
         rng = np.random.default_rng([self.config.seed, round_index, 0x5452])
         torch.manual_seed(int(rng.integers(2**62)))
         self.model.train()
-        totals = {"loss": 0.0, "mse": 0.0, "pairwise": 0.0}
+        term = "listwise" if train.loss.endswith("listwise") else "pairwise"
+        ranking_loss = listwise_loss if term == "listwise" else pairwise_loss
+        totals = {"loss": 0.0, "mse": 0.0, term: 0.0}
         batches = 0
         normalised = self.meta.normalise(targets).astype(np.float32)
         for _ in range(train.passes):
@@ -356,15 +358,15 @@ class Trainer:
                     prediction = self.model(x)
                 prediction = prediction.float()
                 mse = torch.mean((prediction - y) ** 2)
-                ranking = pairwise_loss(prediction, y, g) if train.loss != "l2" else prediction.sum() * 0.0
-                loss = (mse if train.loss != "pairwise" else 0.0) + train.pairwise_weight * ranking \
+                ranking = ranking_loss(prediction, y, g) if train.loss != "l2" else prediction.sum() * 0.0
+                loss = (mse if train.loss.startswith("l2") else 0.0) + train.pairwise_weight * ranking \
                     + train.weight_reg * weight_penalty(self.model)
                 self.optimiser.zero_grad(set_to_none=True)
                 loss.backward()
                 self.optimiser.step()
                 totals["loss"] += float(loss.detach())
                 totals["mse"] += float(mse.detach())
-                totals["pairwise"] += float(ranking.detach())
+                totals[term] += float(ranking.detach())
                 batches += 1
         return {key: value / max(batches, 1) for key, value in totals.items()} | {"batches": batches}
 
@@ -467,7 +469,7 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
     started = time.perf_counter()
     ledger, trainer = _open_state(config, config_path, state, device)
     start_rounds, start_samples = ledger.rounds, ledger.samples()
-    initial_policy = str(_resolve_init(config.init, config_path)) if config.init else None
+    initial_policy = str(resolve_init(config.init, config_path)) if config.init else None
     development = development_set(config, work, workers, ray_address, progress)
     slice_row = {"slice": len(ledger.data["slices"]), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                  "code_version": code_version(), **machine(), "threads": torch.get_num_threads(),
@@ -580,10 +582,18 @@ def _episode_settings(config: CampaignConfig) -> dict:
     return {"size": config.cities.size, "steps": config.datagen.steps, "camera": asdict(config.camera)}
 
 
+def development_cache(config: CampaignConfig, work: Path) -> Path:
+    """The development set's samples in ``work``, named by what decides them alone (its episodes' plans,
+    steps, layout size and camera): campaigns that differ elsewhere share it."""
+    decided_by = {"plans": development_plan(config), **_episode_settings(config), "steps": config.development.steps}
+    digest = hashlib.sha256(json.dumps(decided_by, sort_keys=True).encode()).hexdigest()
+    return Path(work) / f"development-{digest[:16]}.npz"
+
+
 def development_set(config: CampaignConfig, work: Path, workers: int = 1, ray_address=None, progress=True) -> list:
     """The development episodes' samples: read from the work folder, or generated there (once a machine)."""
     plans = development_plan(config)
-    cache = work / f"development-{config.digest()[:16]}.npz"
+    cache = development_cache(config, work)
     if cache.is_file():
         with np.load(cache) as data:
             return [EpisodeSamples(str(data[f"scene{i}"]), int(data[f"episode{i}"]), data[f"inputs{i}"],
@@ -652,7 +662,7 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
         raise L2SError(f"learn: state folder {state} holds files but no {LEDGER}; give an empty or new --state")
     state.mkdir(parents=True, exist_ok=True)
     if config.init:
-        init = _resolve_init(config.init, config_path)
+        init = resolve_init(config.init, config_path)
         model, meta = load_checkpoint(init, device=device)
         check_input_layout(meta, layout)
         meta.extra = {"init_checkpoint": {"path": str(config.init), "sha256": file_sha256(init)}}
@@ -672,7 +682,7 @@ def _input_layout() -> dict:
     return map_configuration(VOXEL_SIZE, DEFAULT_RAY_BIN_DEG, resolve_ray_bin_statistic(None))["input_layout"]
 
 
-def _resolve_init(init: str, config_path: Path) -> Path:
+def resolve_init(init: str, config_path: Path) -> Path:
     """The init checkpoint: a path relative to the campaign file, the working folder, or a shipped name."""
     for candidate in (config_path.parent / init, Path(init), Path(DEFAULT_CHECKPOINT).parent / init):
         if candidate.is_file():

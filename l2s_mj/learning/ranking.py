@@ -10,9 +10,10 @@ of samples that share (scene, episode, step):
   over the groups whose best gain is positive (0: the pick is always the oracle's best).
 
 and gives the training pieces that act on those groups: a pairwise (RankNet) loss over the ordered
-pairs of a group, and the mirror augmentation. Reflecting a camera-aligned input grid across the
-camera's vertical plane (the left axis, H) gives the input of the mirrored world, whose oracle
-label is the same, since the frustum is symmetric about that plane: the label is kept.
+pairs of a group, a listwise (ListNet) loss over each group's softmax, and the mirror augmentation.
+Reflecting a camera-aligned input grid across the camera's vertical plane (the left axis, H) gives
+the input of the mirrored world, whose oracle label is the same, since the frustum is symmetric
+about that plane: the label is kept.
 """
 
 from __future__ import annotations
@@ -41,23 +42,30 @@ def _ranks(values: np.ndarray) -> np.ndarray:
     return ranks
 
 
-def within_step_metrics(prediction, target, groups) -> dict:
-    """Mean within-step Spearman and mean top-1 regret over the groups, with the group counts."""
+def step_values(prediction, target, groups) -> tuple[np.ndarray, np.ndarray]:
+    """Per step group, in group-id order: within-step Spearman (NaN where the oracle scores are all
+    equal or the group has one sample) and top-1 regret (NaN where the best oracle gain is not positive)."""
     prediction, target, groups = np.asarray(prediction, float), np.asarray(target, float), np.asarray(groups)
     order = np.argsort(groups, kind="stable")
-    bounds = np.flatnonzero(np.diff(groups[order])) + 1
-    rhos, regrets = [], []
-    for members in np.split(order, bounds):
-        p, t = prediction[members], target[members]
+    members = np.split(order, np.flatnonzero(np.diff(groups[order])) + 1) if len(order) else []
+    rhos, regrets = np.full(len(members), np.nan), np.full(len(members), np.nan)
+    for index, group in enumerate(members):
+        p, t = prediction[group], target[group]
         if len(t) > 1 and np.ptp(t) > 0:
             rp, rt = _ranks(p), _ranks(t)
             spread = np.std(rp) * np.std(rt)
-            rhos.append(float(np.mean((rp - rp.mean()) * (rt - rt.mean())) / spread) if spread > 0 else 0.0)
+            rhos[index] = float(np.mean((rp - rp.mean()) * (rt - rt.mean())) / spread) if spread > 0 else 0.0
         best = t.max()
         if best > 0:
-            regrets.append(float((best - t[int(np.argmax(p))]) / best))
-    return {"within_step_spearman": float(np.mean(rhos)) if rhos else None, "ranked_steps": len(rhos),
-            "top1_regret": float(np.mean(regrets)) if regrets else None, "regret_steps": len(regrets)}
+            regrets[index] = float((best - t[int(np.argmax(p))]) / best)
+    return rhos, regrets
+
+
+def within_step_metrics(prediction, target, groups) -> dict:
+    """Mean within-step Spearman and mean top-1 regret over the groups, with the group counts."""
+    rhos, regrets = (values[~np.isnan(values)] for values in step_values(prediction, target, groups))
+    return {"within_step_spearman": float(np.mean(rhos)) if len(rhos) else None, "ranked_steps": len(rhos),
+            "top1_regret": float(np.mean(regrets)) if len(regrets) else None, "regret_steps": len(regrets)}
 
 
 def pairwise_loss(prediction, target, groups, temperature: float = 1.0):
@@ -71,6 +79,28 @@ def pairwise_loss(prediction, target, groups, temperature: float = 1.0):
         return prediction.sum() * 0.0
     margins = (prediction[:, None] - prediction[None, :])[ordered] / temperature
     return torch.nn.functional.softplus(-margins).mean()
+
+
+def listwise_loss(prediction, target, groups, temperature: float = 1.0):
+    """ListNet loss: per group of two or more samples, the cross-entropy of the softmax of the
+    predictions against the softmax of the targets (each over its group, scaled by 1 / temperature),
+    averaged over those groups (torch tensors; 0 when no group has two samples)."""
+    import torch  # torch loads in ~0.6 s: only where a network runs
+
+    _, index, counts = torch.unique(groups, return_inverse=True, return_counts=True)
+    if not bool((counts > 1).any()):
+        return prediction.sum() * 0.0
+
+    def group_log_softmax(values):
+        peak = torch.full((len(counts),), -torch.inf, dtype=values.dtype, device=values.device)
+        shifted = values - peak.scatter_reduce(0, index, values.detach(), "amax")[index]
+        totals = torch.zeros(len(counts), dtype=values.dtype, device=values.device).index_add(0, index, shifted.exp())
+        return shifted - totals.log()[index]
+
+    weights = group_log_softmax(target / temperature).exp()
+    cross = torch.zeros(len(counts), dtype=prediction.dtype, device=prediction.device)
+    cross = cross.index_add(0, index, -weights * group_log_softmax(prediction / temperature))
+    return cross[counts > 1].mean()
 
 
 def mirror_inputs(inputs: np.ndarray, flip: np.ndarray) -> np.ndarray:
