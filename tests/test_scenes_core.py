@@ -145,3 +145,13 @@ def test_cli_build_and_list(tmp_path, capsys):
     assert main(["scenes", "build"]) == 2
     assert main(["scenes", "list"]) == 0
     assert "osm_munich" in capsys.readouterr().out
+
+
+def test_sanfrancisco_tower_whose_setback_leaves_nothing_rises_to_its_top():
+    """Seed 841592869 (a campaign layout) shrinks one tower's setback to an empty footprint; the level
+    below then carries the tower to its full height instead of the generator failing."""
+    from l2s_mj.scenes.procedural import sanfrancisco
+
+    recipe = sanfrancisco(seed=841592869, size=200.0)
+    towers = [part for part in recipe.parts if part.name.startswith("tower_")]
+    assert towers and all(part.vertices[:, 2].max() == pytest.approx(part.meta["height"], abs=0.01) for part in towers)

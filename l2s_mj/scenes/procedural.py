@@ -190,6 +190,8 @@ def sanfrancisco(seed: int = 4, size: float = 200.0, max_tower: float = 200.0) -
                 stops = [podium_h, *cut_heights, top]
                 for k, z1 in enumerate(stops):
                     upper = lower.buffer(-rng.uniform(2.5, 4.0), join_style="mitre") if k + 1 < len(stops) else None
+                    if upper is not None and upper.is_empty:  # the setback leaves nothing: this level rises to the top
+                        upper, z1 = None, top
                     pieces.append(shapes.prism(lower, z0, z1, roof_exclude=upper))
                     if upper is None:
                         break
