@@ -176,8 +176,8 @@ def heldout_predictions(checkpoints: dict, folders: dict, autocast_dtype) -> dic
     """Per held-out scene: oracle scores, step groups and every checkpoint's scores."""
     from l2s_mj.learning.dataset import ShardedDataset, ShardSubset
     from l2s_mj.learning.evaluate import predict
-    from l2s_mj.scorenet import check_input_layout, load_checkpoint
     from l2s_mj.learning.train import layout_from_map_config
+    from l2s_mj.scorenet import check_input_layout, load_checkpoint
 
     models = {name: load_checkpoint(path) for name, path in checkpoints.items()}
     sets = {}
@@ -198,8 +198,8 @@ def development_predictions(checkpoints: dict, development: list, autocast: bool
     import numpy as np
 
     from l2s_mj.learning.campaign import predict_scores
-    from l2s_mj.scorenet import load_checkpoint
     from l2s_mj.learning.ranking import step_groups
+    from l2s_mj.scorenet import load_checkpoint
 
     inputs = np.concatenate([s.inputs for s in development])
     scene = np.concatenate([np.full(len(s), s.scene) for s in development])
