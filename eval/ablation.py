@@ -30,12 +30,13 @@ import argparse
 import json
 import multiprocessing
 import os
-import platform
 import resource
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+from l2s_mj.executor import cpu_model
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,14 +45,6 @@ ARMS = ("one_city", "procedural", "procedural_osm")
 LAYOUTS = {"centred": 0.0, "forward": 0.375}
 TRAINING_CITY = "washington2"
 HELDOUT_SEED = 100
-
-
-def cpu_name() -> str:
-    try:
-        return next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                    if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
 
 
 def training_folders(arm: str, layout: str, scale: int, args) -> list[Path]:
@@ -236,7 +229,7 @@ def main() -> None:
         "settings": {k: v for k, v in vars(args).items() if k != "camera"},
         "heldout_scenes": scenes, "rows": rows, "table": markdown(rows, scenes),
         "wall_seconds": time.perf_counter() - started, "cpu_seconds": children.ru_utime + children.ru_stime,
-        "cpu": cpu_name(), "cores": os.cpu_count(), "load_average_end": list(os.getloadavg()),
+        "cpu": cpu_model(), "cores": os.cpu_count(), "load_average_end": list(os.getloadavg()),
     }
     if args.json:
         atomic_write_json(args.json, result)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -98,17 +97,6 @@ def shard_arrays(folder: Path) -> dict:
     return {path.name: read_shard(path) for path in sorted((folder / SHARD_DIR).glob("*.h5"))}
 
 
-def cpu_name() -> str:
-    """The CPU's model name (/proc/cpuinfo), else the platform's processor string."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def depth_frame_cpu_ms(scene: str, width: int, height: int, rounds: int = 3, poses: int = 30) -> dict:
     """CPU milliseconds per depth frame of a bare ``mujoco.Renderer`` with the model's multisampling
     and without (offsamples 0), alternating; and whether the two give the same depth."""
@@ -162,6 +150,7 @@ def main() -> None:
     args = parser.parse_args()
 
     sys.path.insert(0, str(ROOT))
+    from l2s_mj.executor import cpu_model
     from l2s_mj.io import atomic_write_json
     from l2s_mj.scenes import load_scene
 
@@ -201,7 +190,7 @@ def main() -> None:
         "identical_samples": bool(identical),
         "depth_frame": depth_frame_cpu_ms(args.scene, args.width, args.height),
         "bytes_per_sample": runs["new"][0]["bytes_per_sample"],
-        "cpu": cpu_name(), "cores": os.cpu_count(),
+        "cpu": cpu_model(), "cores": os.cpu_count(),
         "load_average_before_after": [list(load_before), list(os.getloadavg())],
     }
     if args.out:

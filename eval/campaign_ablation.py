@@ -44,6 +44,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import campaign_eval  # noqa: E402  (eval/campaign_eval.py: the held-out sets)
 
+from l2s_mj.io import atomic_write_json
+
 BASE = "base"
 ARMS = {
     BASE: {},
@@ -356,10 +358,7 @@ def main(argv=None) -> int:
               "arms": summaries, "sets": rows,
               "conclusion": conclusion(rows["development"]["rows"], configs[BASE].selection.metric, arms),
               "seconds": round(time.perf_counter() - started, 1)}
-    text = json.dumps(output, indent=1)
-    if args.json:
-        Path(args.json).write_text(text + "\n")
-    print(text)
+    print(atomic_write_json(args.json, output) if args.json else json.dumps(output, indent=1))
     return 0
 
 

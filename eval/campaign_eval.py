@@ -23,6 +23,8 @@ import sys
 import time
 from pathlib import Path
 
+from l2s_mj.io import atomic_write_json
+
 HELDOUT_SEED = 100
 FRESH_TRAINING_CITY = "washington2"
 
@@ -125,10 +127,7 @@ def main(argv=None) -> int:
               "episodes_per_scene": args.episodes, "steps": args.steps, "camera": [args.width, args.height],
               "seconds": round(time.perf_counter() - started, 1), "checkpoints": results,
               "development": development}
-    text = json.dumps(output, indent=1)
-    if args.json:
-        Path(args.json).write_text(text + "\n")
-    print(text)
+    print(atomic_write_json(args.json, output) if args.json else json.dumps(output, indent=1))
     return 0
 
 

@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from l2s_mj.executor import cpu_model
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--steps", "1", "--width", "32", "--height", "24"]
 TINY_BENCH = {"name": "tiny", "scenes": ["default"], "utilities": ["oracle", "frontier"], "episodes": 1,
@@ -453,8 +455,7 @@ def main() -> int:
               **{key: sum(r[key] for r in rows) for key in ("traceback", "segfault", "hang", "data_loss")},
               "wrong_exit_or_message": sum(any(p.startswith(("exit", "stderr", "0 error", "2 error")) or
                                                "error lines" in p for p in r["problems"]) for r in rows),
-              "cpu": next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                           if line.startswith("model name")), "unknown"),
+              "cpu": cpu_model(),
               "timeout_s": args.timeout}
     report = {"command": "python eval/hostile_pass.py" + (f" --only {args.only!r}" if args.only else ""),
               "totals": totals, "cases": rows}

@@ -15,14 +15,15 @@ import json
 import sys
 from pathlib import Path
 
+from l2s_mj.executor import cpu_model
 from l2s_mj.utilities.learned import BFLOAT16_CPU_FLAGS, DEFAULT_CHECKPOINT, resolve_inference_dtype
 
 RHO_TOLERANCE = 0.005
 
 
-def cpu_model() -> str:
+def cpu_with_flags() -> str:
     text = Path("/proc/cpuinfo").read_text()
-    model = next((line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name")), "?")
+    model = cpu_model()
     flags = [flag for flag in BFLOAT16_CPU_FLAGS if f" {flag}" in text]
     return f"{model} ({', '.join(flags) or 'no bfloat16 flags'})"
 
@@ -51,7 +52,7 @@ def main(argv=None) -> int:
         "command": " ".join(["python eval/inference_dtype.py", *sys.argv[1:]]), "checkpoint": args.checkpoint,
         "rows": rows, "max_abs_difference": largest, "tolerance": RHO_TOLERANCE,
         "within_tolerance": largest <= RHO_TOLERANCE, "auto_resolves_to": resolve_inference_dtype("auto"),
-        "cpu": cpu_model(),
+        "cpu": cpu_with_flags(),
     }, indent=1))
     return 0
 

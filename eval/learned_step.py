@@ -23,7 +23,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from l2s_mj.executor import WORKER_ENV
+from l2s_mj.executor import WORKER_ENV, cpu_model
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 for _name, _value in WORKER_ENV.items():  # one thread per library, as in an l2s bench worker
@@ -105,8 +105,7 @@ def machine() -> dict:
     from l2s_mj.utilities.learned import BFLOAT16_CPU_FLAGS
 
     text = Path("/proc/cpuinfo").read_text()
-    model = next((line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name")), "?")
-    return {"cpu": model, "cores": os.cpu_count(), "bfloat16_flags": [f for f in BFLOAT16_CPU_FLAGS if f" {f}" in text],
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "bfloat16_flags": [f for f in BFLOAT16_CPU_FLAGS if f" {f}" in text],
             "load_average_1_5_15": [round(load, 2) for load in os.getloadavg()]}
 
 

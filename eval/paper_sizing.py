@@ -31,7 +31,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench_datagen import cpu_name, unpack_baseline
+from bench_datagen import unpack_baseline
 
 ROOT = Path(__file__).resolve().parents[1]
 CHILD = """
@@ -88,6 +88,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT))
     from l2s_mj.benchmark import load_config
     from l2s_mj.benchmark.jobs import plan_jobs
+    from l2s_mj.executor import cpu_model
     from l2s_mj.io import atomic_write_json
     from l2s_mj.scenes import load_scene
     from l2s_mj.sensor.noises import NOISE_FREE
@@ -146,7 +147,7 @@ def main(argv=None) -> int:
         "episodes": len(jobs), "core_hours": hours,
         "episodes_per_core_hour": {name: len(jobs) / h for name, h in hours.items()},
         "speedup": hours["old"] / hours["new"],
-        "cpu": cpu_name(), "cores": os.cpu_count(),
+        "cpu": cpu_model(), "cores": os.cpu_count(),
         "load_average_before_after": [list(load_before), list(os.getloadavg())],
         "note": "noise cases scale the frontier noise/clean cost ratio to each utility; Table 1's held-out "
                 "datagen is not included",

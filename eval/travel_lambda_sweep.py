@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -33,7 +32,7 @@ from l2s_mj.benchmark.config import DEFAULT_VARIANT, BenchConfig, parse_config
 from l2s_mj.benchmark.jobs import EpisodeJob
 from l2s_mj.benchmark.runner import execute_job, finished_result
 from l2s_mj.errors import L2SError
-from l2s_mj.executor import Executor
+from l2s_mj.executor import Executor, cpu_model
 from l2s_mj.io import output_dir
 from l2s_mj.utilities.registry import LEARNED, ORACLE
 
@@ -186,14 +185,6 @@ def summarise(results: dict, scenes, utilities, lambdas, steps: int) -> dict:
     return per_lambda
 
 
-def _cpu_model() -> str:
-    try:
-        return next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                    if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.machine()
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--utilities", nargs="+", default=[LEARNED], help="utilities to run (learned is selected on)")
@@ -235,7 +226,7 @@ def main(argv=None) -> int:
         "episodes_run": run["episodes_run"],
         "wall_s": round(run["wall_s"], 1),
         "episode_seconds_summed": round(run["episode_seconds"], 1),  # every episode's own time, resumed ones too
-        "machine": {"cpu": _cpu_model(), "cores": os.cpu_count(), "workers": args.workers},
+        "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "workers": args.workers},
     }
     sys.stdout.write(json.dumps(output, indent=1) + "\n")
     return 0
