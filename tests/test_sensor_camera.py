@@ -9,6 +9,7 @@ import pytest
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose
 from l2s_mj.sensor import DepthCamera, SGBMParameters, StereoDepth
+from l2s_mj.sensor.camera import coarse_planes
 from l2s_mj.sensor.check import pose_problems, sensor_check
 
 SMALL = CameraSpec(160, 120, 90.0)
@@ -98,9 +99,28 @@ def test_rendered_equals_raycast(blocks_model):
             assert np.abs(a.planar[keep].astype(float) - b.planar[keep]).max() <= 1e-3
 
 
+def test_the_coarse_ground_plane_is_within_1_mm_of_ray_casting(blocks_model):
+    """The ground drawn as MuJoCo's default plane (``coarse_planes``) keeps rendered depth within
+    1 mm of ray casting on every ground pixel nearer than 100 m, also at grazing incidence from low
+    camera heights."""
+    spec = CameraSpec(320, 240, 90.0)
+    ground = mujoco.mj_name2id(blocks_model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+    with DepthCamera(blocks_model, spec) as rendered, DepthCamera(blocks_model, spec, "raycast") as cast:
+        pixels = 0
+        for pose in (Pose(0, 0, 1.5, 10), Pose(-100, 50, 1.5, 300, -2), Pose(-5, 3, 12, 340, -20),
+                     Pose(2, -2, 3, 30, -45, 10), Pose(120, -80, 40, 150, -30)):
+            a, b = rendered.render(pose), cast.render(pose)
+            on_ground = (cast.render_geom_ids(pose) == ground) & (rendered.render_geom_ids(pose) == ground)
+            on_ground &= a.valid & b.valid & (b.planar < 100)
+            pixels += int(on_ground.sum())
+            assert np.abs(a.planar[on_ground].astype(float) - b.planar[on_ground]).max() <= 1e-3
+        assert pixels > spec.width * spec.height
+
+
 def test_depth_frame_is_mujoco_renderers_depth_image(blocks_model):
     """The camera's own readback (flip, float64 linearisation, far test) gives mujoco.Renderer's
-    depth image pixel for pixel, on poses with ground, boxes and sky; the renderer's flags are kept."""
+    depth image of the same scene (planes drawn coarse) pixel for pixel, on poses with ground, boxes
+    and sky; the renderer's flags are kept."""
     spec = CameraSpec(160, 120, 90.0)
     samples = blocks_model.vis.quality.offsamples
     blocks_model.vis.quality.offsamples = 0
@@ -113,6 +133,7 @@ def test_depth_frame_is_mujoco_renderers_depth_image(blocks_model):
         for pose in (Pose(0, 0, 2, 10), Pose(-5, 3, 12, 340, -20), Pose(2, -2, 1.5, 30, 5, 10), Pose(0, 0, 3, 200)):
             frame = camera.render(pose)
             reference.update_scene(camera.data, camera.camera_ids[0], camera._option)
+            coarse_planes(reference.scene)
             expected = reference.render()
             sky = ~(expected < 0.99 * camera.far)
             seen |= {"sky"} if sky.any() else set()

@@ -148,6 +148,24 @@ def far_plane(model: mujoco.MjModel) -> float:
     return float(model.vis.map.zfar * model.stat.extent)
 
 
+def coarse_planes(scene: mujoco.MjvScene) -> None:
+    """Draw the plane geoms of ``scene`` (as ``update_scene`` filled it) as MuJoCo's default plane.
+
+    A finite plane's own display list is a grid of quads twice its third size wide (the catalogue
+    grounds: 2 m, so 152 x 152 quads on washington2's 304 m ground), made for per-vertex lighting;
+    a geom without a data id takes the default list instead, ``vis.quality.numquads``^2 quads (16
+    by default) scaled to the same half-sizes. The plane covers the same rectangle, so depth moves
+    only by the rasteriser's float32 rounding (on ground pixels within 0.1 mm of ray casting, where
+    the grid gave 0.25 mm; ``l2s sensor check``), and a software (llvmpipe) frame of washington2
+    costs about half the CPU time. RGB keeps the texture; its per-vertex shading moves by 0.03 grey
+    levels on average (up to 26 on a few pixels).
+    """
+    for index in range(scene.ngeom):
+        geom = scene.geoms[index]
+        if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
+            geom.dataid = -1
+
+
 def configure_cameras(model: mujoco.MjModel, spec: CameraSpec) -> list[int]:
     """Set the rig cameras' ``cam_fovy`` from ``spec`` and check the pixels come out square."""
     ids = [_name_id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
@@ -336,6 +354,7 @@ class DepthCamera:
         """
         renderer = self._renderer
         renderer.update_scene(self._data, self.camera_ids[0], self._option)
+        coarse_planes(renderer.scene)
         flags = renderer.scene.flags
         original = flags.copy()
         try:
@@ -367,6 +386,7 @@ class DepthCamera:
         try:
             for camera in self.camera_ids[1:]:
                 renderer.update_scene(self._data, camera, self._option)
+                coarse_planes(renderer.scene)
                 images.append(renderer.render())
         finally:
             flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
@@ -393,6 +413,7 @@ class DepthCamera:
         renderer = self._colour()
         renderer.enable_segmentation_rendering()
         renderer.update_scene(self._data, self.camera_ids[0], self._option)
+        coarse_planes(renderer.scene)
         segments = renderer.render()
         renderer.disable_segmentation_rendering()
         is_geom = segments[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
