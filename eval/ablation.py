@@ -28,23 +28,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import os
 import resource
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from l2s_mj.executor import cpu_model
+from l2s_mj.executor import Executor, cpu_model
+from l2s_mj.learning.cities import TRAINING_CITY
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parents[1]
 
 ARMS = ("one_city", "procedural", "procedural_osm")
 LAYOUTS = {"centred": 0.0, "forward": 0.375}
-TRAINING_CITY = "washington2"
-HELDOUT_SEED = 100
 
 
 def training_folders(arm: str, layout: str, scale: int, args) -> list[Path]:
@@ -68,18 +65,15 @@ def training_folders(arm: str, layout: str, scale: int, args) -> list[Path]:
 
 def heldout_folders(layout: str, args) -> dict[str, Path]:
     """The held-out sets of one layout, by scene."""
-    from l2s_mj.learning.cities import EVALUATION_SCENES
-    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
+    from l2s_mj.learning.cities import heldout_sets
 
-    folders = {}
-    for scene in (TRAINING_CITY, *EVALUATION_SCENES):
-        folder = Path(args.out) / "heldout" / layout / scene
-        config = DatagenConfig(scene=scene, samples=10**9, steps=args.heldout_steps, seed=HELDOUT_SEED,
-                               max_episodes=args.heldout_episodes, camera=args.camera,
-                               forward_shift=LAYOUTS[layout])
-        run_datagen(config, folder, workers=args.workers, progress=False)
-        folders[scene] = folder
-    return folders
+    return heldout_sets(Path(args.out) / "heldout", args.heldout_episodes, args.heldout_steps, args.camera,
+                        args.workers, forward_shift=LAYOUTS[layout])
+
+
+def call(function, *args):
+    """``function(*args)``: the one task kind of the ablation's executor."""
+    return function(*args)
 
 
 def train_model(folders: list[Path], path: Path, args) -> dict:
@@ -209,17 +203,21 @@ def main() -> None:
 
     started = time.perf_counter()
     rows = []
-    # each step in a fresh process (spawned, one task each), so that no step's maps outlive it
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), max_tasks_per_child=1) as pool:
-        heldout = {layout: pool.submit(heldout_folders, layout, args).result() for layout in args.layouts}
+    # each step in a fresh process, so that no step's maps outlive it
+    with Executor(call, label="ablation", fresh_process_per_task=True) as executor:
+        def in_own_process(function, *arguments):
+            executor.submit(function, *arguments)
+            return executor.next_result()
+
+        heldout = {layout: in_own_process(heldout_folders, layout, args) for layout in args.layouts}
         if args.init:
             for layout in args.layouts:
-                rows.append(pool.submit(init_row, layout, heldout[layout], args).result())
+                rows.append(in_own_process(init_row, layout, heldout[layout], args))
                 print(json.dumps(rows[-1]), file=sys.stderr)
         for scale in sorted(args.scales):
             for layout in args.layouts:
                 for arm in args.arms:
-                    rows.append(pool.submit(run_cell, arm, layout, scale, heldout[layout], args).result())
+                    rows.append(in_own_process(run_cell, arm, layout, scale, heldout[layout], args))
                     print(json.dumps(rows[-1]), file=sys.stderr)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     scenes = list(next(iter(heldout.values())))

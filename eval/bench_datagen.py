@@ -91,7 +91,6 @@ def run_datagen(tree: Path, scene: str, out: Path, args, episodes: int, steps: i
 
 def shard_arrays(folder: Path) -> dict:
     """Every shard's arrays of a dataset folder, by shard name."""
-    sys.path.insert(0, str(ROOT))
     from l2s_mj.learning.dataset import SHARD_DIR, read_shard
 
     return {path.name: read_shard(path) for path in sorted((folder / SHARD_DIR).glob("*.h5"))}
@@ -149,7 +148,6 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="write the JSON here too")
     args = parser.parse_args()
 
-    sys.path.insert(0, str(ROOT))
     from l2s_mj.executor import cpu_model
     from l2s_mj.io import atomic_write_json
     from l2s_mj.scenes import load_scene

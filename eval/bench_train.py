@@ -29,10 +29,10 @@ import json
 import statistics
 import subprocess
 import sys
-import tarfile
 import tempfile
-from io import BytesIO
 from pathlib import Path
+
+from bench_datagen import unpack_baseline  # eval/bench_datagen.py: the baseline commit's package
 
 ROOT = Path(__file__).resolve().parents[1]
 CHILD = """
@@ -65,13 +65,6 @@ cpu = time.process_time() - cpu
 print(json.dumps({"cpu_seconds": cpu, "loop_cpu_seconds": loops[0], "bfloat16": bfloat16,
                   "losses": [[row["train_loss"], row["val_loss"]] for row in result.history]}))
 """
-
-
-def unpack_baseline(commit: str, into: Path) -> Path:
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "l2s_mj"], capture_output=True, check=True)
-    with tarfile.open(fileobj=BytesIO(archive.stdout)) as tar:
-        tar.extractall(into, filter="data")
-    return into
 
 
 def ensure_data(folder: Path) -> Path:

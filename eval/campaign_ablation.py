@@ -38,13 +38,10 @@ import tomllib
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import campaign_eval  # noqa: E402  (eval/campaign_eval.py: the held-out sets)
-
+from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import atomic_write_json
+from l2s_mj.learning.cities import HELDOUT_SEED, heldout_sets
 
 BASE = "base"
 ARMS = {
@@ -327,10 +324,8 @@ def main(argv=None) -> int:
         dtype = resolve_inference_dtype(args.inference_dtype)
         torch.set_num_threads(args.threads)
         development = shared_development(configs, out, args.workers, not args.quiet)
-        folders = campaign_eval.heldout_sets(argparse.Namespace(out=args.heldout_out, episodes=args.episodes,
-                                                                steps=args.steps, width=args.width,
-                                                                height=args.height, workers=args.workers),
-                                             args.heldout_scenes)
+        folders = heldout_sets(Path(args.heldout_out), args.episodes, args.steps, CameraSpec(args.width, args.height),
+                               args.workers, scenes=args.heldout_scenes)
         compute = {}
         for arm in arms:
             if not args.quiet:
@@ -353,7 +348,7 @@ def main(argv=None) -> int:
               "command": "python eval/campaign_ablation.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "machine": machine(), "campaign": str(campaign), "common_overrides": COMMON, "rounds": args.rounds,
               "threads": args.threads, "inference_dtype": dtype, "init": configs[BASE].init,
-              "heldout": {"seed": campaign_eval.HELDOUT_SEED, "episodes_per_scene": args.episodes,
+              "heldout": {"seed": HELDOUT_SEED, "episodes_per_scene": args.episodes,
                           "steps": args.steps, "camera": [args.width, args.height]},
               "arms": summaries, "sets": rows,
               "conclusion": conclusion(rows["development"]["rows"], configs[BASE].selection.metric, arms),

@@ -4,10 +4,10 @@
         [--episodes 2 --steps 100 --width 320 --height 240 --workers 1] [--out build/campaign_eval] \
         [--campaign campaigns/scorenet.toml] [--json eval/results/campaign_eval.json]
 
-The held-out sets are those of ``eval/ablation.py`` (issue 25's "today" column): ``--episodes``
-oracle-driven datagen episodes of ``--steps`` steps at seed 100 on washington2 (a fresh set of the
-training city) and on every scene of ``learning.cities.EVALUATION_SCENES``, generated into
-``--out`` (resumable; same seed, same samples). A bare checkpoint name is looked up among the
+The held-out sets are ``learning.cities.heldout_sets`` (as in ``eval/ablation.py``, issue 25's
+"today" column): ``--episodes`` oracle-driven datagen episodes of ``--steps`` steps at seed 100 on
+washington2 (a fresh set of the training city) and on every scene of
+``learning.cities.EVALUATION_SCENES``, generated into ``--out`` (resumable; same seed, same samples). A bare checkpoint name is looked up among the
 shipped checkpoints. Prints one JSON object: per checkpoint and scene the rows of ``l2s
 eval-model`` (Spearman's rho, loss, within-step Spearman, top-1 regret, samples), the CPU and the
 inference dtype. With ``--campaign``, also each checkpoint's metrics on that campaign's development
@@ -23,43 +23,11 @@ import sys
 import time
 from pathlib import Path
 
+from l2s_mj.errors import L2SError
+from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import atomic_write_json
-
-HELDOUT_SEED = 100
-FRESH_TRAINING_CITY = "washington2"
-
-
-def resolve_checkpoint(name: str) -> Path:
-    """A checkpoint path, or the shipped checkpoint of that file name."""
-    from l2s_mj.errors import L2SError
-    from l2s_mj.utilities.learned import DEFAULT_CHECKPOINT
-
-    for candidate in (Path(name), Path(DEFAULT_CHECKPOINT).parent / name):
-        if candidate.is_file():
-            return candidate
-    raise L2SError(f"campaign_eval: checkpoint {name!r} not found")
-
-
-def heldout_scenes() -> tuple[str, ...]:
-    """The scenes with a held-out set: a fresh set of the training city, then every evaluation scene."""
-    from l2s_mj.learning.cities import EVALUATION_SCENES
-
-    return (FRESH_TRAINING_CITY, *EVALUATION_SCENES)
-
-
-def heldout_sets(args, scenes=None) -> dict[str, Path]:
-    """The held-out dataset folder of each scene (default ``heldout_scenes()``), generated when missing."""
-    from l2s_mj.geometry import CameraSpec
-    from l2s_mj.learning.datagen import DatagenConfig, run_datagen
-
-    folders = {}
-    for scene in scenes or heldout_scenes():
-        folder = Path(args.out) / f"{scene}-s{HELDOUT_SEED}-e{args.episodes}-t{args.steps}-{args.width}x{args.height}"
-        config = DatagenConfig(scene=scene, samples=10**9, steps=args.steps, seed=HELDOUT_SEED,
-                               max_episodes=args.episodes, camera=CameraSpec(args.width, args.height))
-        run_datagen(config, folder, workers=args.workers, progress=False)
-        folders[scene] = folder
-    return folders
+from l2s_mj.learning.cities import HELDOUT_SEED, heldout_sets
+from l2s_mj.utilities.learned import find_checkpoint
 
 
 def development_rows(args, checkpoints: list[Path], autocast: bool) -> dict:
@@ -100,16 +68,19 @@ def main(argv=None) -> int:
 
     import torch
 
-    from l2s_mj.errors import L2SError
     from l2s_mj.learning.campaign import machine
     from l2s_mj.learning.evaluate import evaluate_checkpoint
     from l2s_mj.utilities.learned import BFLOAT16, resolve_inference_dtype
 
     try:
-        checkpoints = [resolve_checkpoint(name) for name in args.checkpoints]
+        checkpoints = [find_checkpoint(name) for name in args.checkpoints]
+        missing = [name for name, path in zip(args.checkpoints, checkpoints) if path is None]
+        if missing:
+            raise L2SError(f"checkpoint {missing[0]!r} not found (a path or a shipped checkpoint's file name)")
         dtype = resolve_inference_dtype(args.inference_dtype)
         started = time.perf_counter()
-        folders = heldout_sets(args)
+        folders = heldout_sets(Path(args.out), args.episodes, args.steps, CameraSpec(args.width, args.height),
+                               args.workers)
         scenes = {str(folder): scene for scene, folder in folders.items()}
         results = {}
         for name, path in zip(args.checkpoints, checkpoints):

@@ -85,7 +85,6 @@ def core_hours(seconds: dict, config, jobs) -> float:
 
 
 def main(argv=None) -> int:
-    sys.path.insert(0, str(ROOT))
     from l2s_mj.benchmark import load_config
     from l2s_mj.benchmark.jobs import plan_jobs
     from l2s_mj.executor import cpu_model

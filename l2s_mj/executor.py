@@ -66,10 +66,12 @@ def probe_ray_address(address: str | None, label: str) -> None:
                        "or use --ray local") from None
 
 
-def _worker_setup(parent_pid: int) -> None:
-    """In a pool worker: die with the parent, headless GL, one thread per library."""
+def _worker_setup(parent_pid: int, one_thread: bool = True) -> None:
+    """In a pool worker: die with the parent, headless GL, one thread per library (``one_thread``)."""
     die_with_parent(parent_pid)
     os.environ.setdefault("MUJOCO_GL", "egl")
+    if not one_thread:
+        return
     os.environ.update(WORKER_ENV)
     if "numba" in sys.modules:  # imported with the parent's main module, before this setup: read the new threads
         sys.modules["numba"].core.config.reload_config()
@@ -88,13 +90,15 @@ class Executor:
     """Runs ``function(*args, **kwargs, **shared)`` for each ``submit(*args, **kwargs)``: inline for one worker, in a
     pool of ``workers`` processes, or as Ray tasks at ``ray_address`` (a cluster, or ``local``).
 
-    ``always_pool`` runs even one worker as a process (work beside the caller's own).
+    ``always_pool`` runs even one worker as a process (work beside the caller's own);
+    ``fresh_process_per_task`` gives each task a new pool process (nothing a task built outlives it)
+    with the caller's threads (a step the caller waits for, not a share of a full pool).
     ``label`` starts its error lines. ``next_result()`` returns the result of the earliest
     submitted task among those finished (inline: runs the earliest one).
     """
 
     def __init__(self, function: Callable, workers: int = 1, ray_address: str | None = None, label: str = "run",
-                 always_pool: bool = False, **shared):
+                 always_pool: bool = False, fresh_process_per_task: bool = False, **shared):
         self.function = function
         self.label = label
         self.shared = shared
@@ -111,9 +115,11 @@ class Executor:
         self._ray_started = False
         if ray_address:
             self._start_ray(ray_address)
-        elif self.workers > 1 or always_pool:
+        elif self.workers > 1 or always_pool or fresh_process_per_task:
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_worker_setup, initargs=(os.getpid(),))
+                                             initializer=_worker_setup,
+                                             initargs=(os.getpid(), not fresh_process_per_task),
+                                             max_tasks_per_child=1 if fresh_process_per_task else None)
 
     def _start_ray(self, address: str) -> None:
         import ray  # ray: only with a Ray address

@@ -42,3 +42,17 @@ def test_close_with_pending_tasks_stops_the_pool():
     started = time.monotonic()
     executor.close()
     assert time.monotonic() - started < 20 and executor.busy() == 0
+
+
+def _process_and_threads(_):
+    return os.getpid(), os.environ.get("OMP_NUM_THREADS")
+
+
+def test_a_fresh_process_per_task_keeps_the_callers_threads(monkeypatch):
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    with Executor(_process_and_threads, fresh_process_per_task=True) as executor:
+        first, second = executor.results([(0,), (1,)])
+    assert first[0] != second[0] != os.getpid()
+    assert first[1] == second[1] == "2"
+    with Executor(_process_and_threads, workers=2, always_pool=True) as pool:
+        assert {threads for _, threads in pool.results([(0,), (1,)])} == {"1"}

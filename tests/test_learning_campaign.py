@@ -130,6 +130,7 @@ def test_the_state_is_refused_when_it_does_not_match_its_ledger(tmp_path):
     ("[train]", "[trian]\n[train]"),
     ('loss = "l2+pairwise"', 'loss = "hinge"'),
     ("episodes_per_round = 2", "episodes_per_round = 0"),
+    ('init = "learned.pt"', 'init = "no_such_checkpoint.pt"'),
 ])
 def test_bad_campaign_files_are_one_line(tmp_path, capsys, change, message):
     campaign = write_campaign(tmp_path, TINY.replace(change, message))

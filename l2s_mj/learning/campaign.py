@@ -67,7 +67,7 @@ from l2s_mj.scorenet import (
     load_tagged,
     save_checkpoint,
 )
-from l2s_mj.utilities.learned import BFLOAT16, DEFAULT_CHECKPOINT, resolve_inference_dtype
+from l2s_mj.utilities.learned import BFLOAT16, find_checkpoint, resolve_inference_dtype
 
 LEDGER = "ledger.json"
 LEDGER_FORMAT = "l2s-campaign-ledger"
@@ -660,7 +660,6 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
         return ledger, Trainer(config, model, optimiser, meta, device, autocast)
     if state.exists() and any(state.iterdir()):
         raise L2SError(f"learn: state folder {state} holds files but no {LEDGER}; give an empty or new --state")
-    state.mkdir(parents=True, exist_ok=True)
     if config.init:
         init = resolve_init(config.init, config_path)
         model, meta = load_checkpoint(init, device=device)
@@ -674,6 +673,7 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
         init_sha = None
     meta.extra["campaign"] = {"config_digest": config.digest()}
     optimiser = torch.optim.Adam(model.parameters(), lr=config.train.lr)
+    state.mkdir(parents=True, exist_ok=True)
     return Ledger.new(config, init_sha), Trainer(config, model, optimiser, meta, device, autocast)
 
 
@@ -684,10 +684,10 @@ def _input_layout() -> dict:
 
 def resolve_init(init: str, config_path: Path) -> Path:
     """The init checkpoint: a path relative to the campaign file, the working folder, or a shipped name."""
-    for candidate in (config_path.parent / init, Path(init), Path(DEFAULT_CHECKPOINT).parent / init):
-        if candidate.is_file():
-            return candidate
-    raise L2SError(f"campaign {config_path}: init checkpoint {init!r} not found")
+    found = find_checkpoint(init, config_path.parent)
+    if found is None:
+        raise L2SError(f"campaign {config_path}: init checkpoint {init!r} not found")
+    return found
 
 
 def _consumed(ledger: Ledger) -> str:

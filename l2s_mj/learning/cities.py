@@ -34,6 +34,8 @@ from l2s_mj.scenes.osm import OSM_SCENES
 from l2s_mj.starts import scene_fingerprint
 
 EVALUATION_SCENES = ("osm_munich", "osm_sanfrancisco", "washington1", "paris", "neighborhood")
+HELDOUT_SEED = 100  # the held-out sets' datagen seed: training data is generated from other seeds
+TRAINING_CITY = "washington2"  # the training city, of which a held-out set gives fresh episodes
 TRAINING_STYLES = ("washington2", "washington1", "paris", "sanfrancisco", "neighborhood")  # default and
 # paris_small are the washington2 and paris generators at 80 m and 90 m
 SCENES_DIR = "scenes"
@@ -41,6 +43,27 @@ DATA_DIR = "data"
 CITIES_FILE = "cities.json"
 MAX_CITIES = 1000
 PROCEDURAL_NAMES = tuple(name for name in SOURCES if seeded(name))  # the catalogue's seeded scenes
+
+
+def heldout_scenes() -> tuple[str, ...]:
+    """The scenes with a held-out set: a fresh set of the training city, then every evaluation scene."""
+    return (TRAINING_CITY, *EVALUATION_SCENES)
+
+
+def heldout_sets(out: Path, episodes: int, steps: int, camera: CameraSpec, workers: int = 1,
+                 scenes: tuple[str, ...] | None = None, forward_shift: float = 0.0) -> dict[str, Path]:
+    """Each scene's held-out set (default ``heldout_scenes()``), generated or finished into a folder of
+    ``out`` named by what decides its samples: ``episodes`` oracle episodes of ``steps`` steps at
+    ``HELDOUT_SEED``; same arguments, same samples."""
+    folders = {}
+    for scene in scenes or heldout_scenes():
+        name = f"{scene}-s{HELDOUT_SEED}-e{episodes}-t{steps}-{camera.width}x{camera.height}"
+        folder = Path(out) / (name + (f"-shift{forward_shift:g}" if forward_shift else ""))
+        config = DatagenConfig(scene=scene, samples=10**9, steps=steps, seed=HELDOUT_SEED, max_episodes=episodes,
+                               camera=camera, forward_shift=forward_shift)
+        run_datagen(config, folder, workers=workers, progress=False)
+        folders[scene] = folder
+    return folders
 
 
 def city_seed(base_seed: int, style: str, index: int) -> int:

@@ -27,7 +27,8 @@ from l2s_mj.errors import L2SError
 from l2s_mj.mapping import MultiScaleConfig, multiscale_input
 from l2s_mj.utilities.base import Utility
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "learned.pt"
+CHECKPOINTS_DIR = Path(__file__).resolve().parent.parent / "data" / "checkpoints"  # the shipped checkpoints
+DEFAULT_CHECKPOINT = CHECKPOINTS_DIR / "learned.pt"
 BATCH = 256
 FLOAT32, BFLOAT16, AUTO = "float32", "bfloat16", "auto"
 INFERENCE_DTYPE_CHOICES = (AUTO, FLOAT32, BFLOAT16)
@@ -57,6 +58,15 @@ def check_device(device: str):
 
 
 @functools.lru_cache(maxsize=1)
+def find_checkpoint(name: str | Path, *folders: Path) -> Path | None:
+    """``name`` inside one of ``folders`` (in order), else as a path, else the shipped checkpoint of that
+    file name; None when none is a file."""
+    for candidate in (*(Path(folder) / name for folder in folders), Path(name), CHECKPOINTS_DIR / name):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
 def cpu_supports_bfloat16() -> bool:
     """Whether this CPU has native bfloat16 arithmetic (an AMX or AVX512-BF16 flag in /proc/cpuinfo)."""
     try:
