@@ -94,7 +94,7 @@ def test_a_resumed_campaign_equals_an_uninterrupted_one(tmp_path):
     readme = (tmp_path / "shipped" / "campaign.README.md").read_text()
     best = ledger_sliced["best"]
     assert f"highest {best['metric']}" in readme and f"round {best['round']}" in readme
-    assert "Rounds: 3, fresh samples consumed" in readme and "| 1 |" in readme and "--rounds 3" in readme
+    assert "Rounds: 3, fresh samples consumed" in readme and "| 1 |" in readme and "--replay" in readme
     users = tmp_path / "shipped" / "users.pt"
     users.write_bytes(b"a user's file")
     assert main(export[:-1] + [str(users)]) == 2 and users.read_bytes() == b"a user's file"
@@ -228,3 +228,49 @@ def test_listwise_loss_is_the_cross_entropy_of_each_steps_softmax():
     loss.backward()
     assert prediction.grad[4] == 0 and prediction.grad[2] > 0 > prediction.grad[3]
     assert float(listwise_loss(prediction.detach(), target, torch.arange(5))) == 0.0
+
+
+def test_a_new_phase_is_recorded_and_its_replay_equals_the_state(tmp_path):
+    from l2s_mj.learning.campaign import replay, run_slice
+
+    campaign, state, work = write_campaign(tmp_path), tmp_path / "state", tmp_path / "work"
+    run_slice(campaign, state=state, work=work, max_rounds=2, progress=False)
+    second = TINY.replace('loss = "l2+pairwise"', 'loss = "l2+pairwise"\nema = 0.5\nlr = 5e-5') \
+        + '[selection]\nmetric = "mean_spearman"\n'
+    write_campaign(tmp_path, second)
+    before = digests(state)
+    with pytest.raises(L2SError, match="--new-phase"):
+        run_slice(campaign, state=state, work=work, max_rounds=1, progress=False)
+    write_campaign(tmp_path, second.replace("seed = 3", "seed = 4"))
+    with pytest.raises(L2SError, match="campaign.seed 4 differs"):
+        run_slice(campaign, state=state, work=work, max_rounds=1, progress=False, new_phase=True)
+    assert digests(state) == before
+    write_campaign(tmp_path, second)
+    run_slice(campaign, state=state, work=work, max_rounds=2, progress=False, new_phase=True)
+    ledger = json.loads((state / "ledger.json").read_text())
+    assert [phase["first_round"] for phase in ledger["phases"]] == [0, 2] and len(ledger["rounds"]) == 4
+    assert ledger["config"]["train"]["ema"] == 0.5 and ledger["phases"][0]["config"]["train"]["ema"] == 0.0
+    assert ledger["best"]["phase"] == 1 and ledger["best"]["metric"] == "mean_spearman"
+    assert digests(state)["average.pt"] != digests(state)["model.pt"]
+    readme = (state / "README.md").read_text()
+    assert "train.ema 0.0 -> 0.5" in readme and "train.lr 0.0001 -> 5e-05" in readme and "--replay" in readme
+    with pytest.raises(L2SError, match="same as|those of"):
+        run_slice(campaign, state=state, work=work, max_rounds=1, progress=False, new_phase=True)
+
+    replayed = tmp_path / "replayed"
+    replay(campaign, state / "ledger.json", replayed, work=work, progress=False)
+    again = json.loads((replayed / "ledger.json").read_text())
+    assert digests(replayed) == digests(state)
+    assert [r["episodes"] for r in again["rounds"]] == [r["episodes"] for r in ledger["rounds"]]
+    assert again["phases"] == ledger["phases"] and again["best"] == ledger["best"]
+    with pytest.raises(L2SError, match="not empty"):
+        replay(campaign, state / "ledger.json", replayed, work=work, progress=False)
+
+
+def test_selection_values_are_larger_for_better():
+    from l2s_mj.learning.campaign import selection_value
+
+    pooled = {"all": {"spearman": 0.8, "within_step_spearman": 0.6, "top1_regret": 0.2}}
+    assert selection_value(pooled, "mean_spearman") == pytest.approx(0.7)
+    assert selection_value(pooled, "top1_regret") == -0.2
+    assert selection_value({"all": {**pooled["all"], "spearman": None}}, "mean_spearman") == -float("inf")

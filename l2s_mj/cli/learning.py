@@ -104,6 +104,10 @@ def register(subparsers) -> None:
     learn.add_argument("--threads", type=int, default=None, help="torch CPU threads of the trainer")
     learn.add_argument("--device", default="auto", help="torch device; auto (default): cuda when present, else cpu")
     learn.add_argument("--quiet", action="store_true", help="no progress bar")
+    learn.add_argument("--new-phase", action="store_true", help="continue the state under the campaign file's "
+                       "changed settings (same seed and init); the ledger keeps every phase's settings")
+    learn.add_argument("--replay", default=None, metavar="LEDGER", help="replay that ledger's lineage, every phase "
+                       "with its own settings, into a new --state")
     learn.add_argument("--export", default=None, metavar="OUT.pt", help="run nothing: write the state's best "
                        "development checkpoint to OUT.pt with OUT.README.md beside it (ledger, selection, hardware)")
     learn.add_argument("--force", action="store_true", help="with --export: replace existing files of those names")
@@ -191,6 +195,7 @@ def run_learn_command(args) -> int:
     from l2s_mj.learning.campaign import (  # imports torch: only where a network runs
         export_best,
         parse_budget,
+        replay,
         run_slice,
     )
 
@@ -204,9 +209,16 @@ def run_learn_command(args) -> int:
     check_int(args.workers, "learn: --workers", 1, 1024)
     if args.threads is not None:
         check_int(args.threads, "learn: --threads", 1, 1024)
-    result = run_slice(args.campaign, state=args.state, work=args.work, budget=budget, max_rounds=args.rounds,
-                       workers=args.workers, ray_address=args.ray, threads=args.threads,
-                       device=_check_device(args.device), progress=not args.quiet)
+    if args.replay:
+        if not args.state:
+            raise L2SError("learn: --replay needs --state NEW (the replay's own state folder)")
+        result = replay(args.campaign, args.replay, args.state, work=args.work, workers=args.workers,
+                        ray_address=args.ray, threads=args.threads, device=_check_device(args.device),
+                        progress=not args.quiet)
+    else:
+        result = run_slice(args.campaign, state=args.state, work=args.work, budget=budget, max_rounds=args.rounds,
+                           workers=args.workers, ray_address=args.ray, threads=args.threads,
+                           device=_check_device(args.device), progress=not args.quiet, new_phase=args.new_phase)
     print(json.dumps({"state": str(result.state), "rounds": result.rounds, "new_rounds": result.new_rounds,
                       "samples": result.samples, "new_samples": result.new_samples,
                       "seconds": round(result.seconds, 1), "best": result.best,

@@ -15,9 +15,13 @@ episode seeds, sample counts, policy rounds, code version, CPU and time of every
 
 A round uses only its own samples and reseeds every random choice from (seed, round), so a
 campaign resumed from its state on any machine continues exactly where an uninterrupted run would
-be, with samples no round has used before; no dataset is kept between slices. Replaying a
-lineage is running the same file on a new state folder for the ledger's number of rounds
-(``--rounds``), with as many workers (or a Ray cluster) as there are.
+be, with samples no round has used before; no dataset is kept between slices. A campaign's
+settings may change between slices (``--new-phase``; the same seed and init): the ledger keeps
+each **phase**'s settings and first round, and the kept ``best.pt`` is rescored on the new phase's
+development set and rule. Replaying a lineage (``--replay LEDGER`` into a new state folder) runs
+each phase with its own settings for its number of rounds, with as many workers (or a Ray
+cluster) as there are. With ``train.ema`` the trainer keeps a moving average of the weights
+(``average.pt``); the development set, ``best.pt`` and ``policy.pt`` see the average.
 
 On-policy rounds (DAgger): in policy round ``k`` (rounds ``k P .. k P + P - 1``, ``P =
 policy_every``) the first ``on_policy_episodes`` episodes of each round are driven by the
@@ -29,6 +33,7 @@ is best on them by the file's ``[selection]`` metric is kept as ``best.pt``.
 
 from __future__ import annotations
 
+import copy
 import fcntl
 import hashlib
 import io
@@ -74,9 +79,10 @@ LEDGER_FORMAT = "l2s-campaign-ledger"
 CAMPAIGN_VERSION = 1  # bumped when a round's semantics (seeds, sampling, training step) change
 MODEL, OPTIMISER, BEST, POLICY, METRICS, README = "model.pt", "optimiser.pt", "best.pt", "policy.pt", \
     "metrics.jsonl", "README.md"
+AVERAGE = "average.pt"  # the weights' moving average (train.ema > 0)
 OPTIMISER_FORMAT = "l2s-campaign-optimiser"
 LOSSES = ("l2", "pairwise", "l2+pairwise", "listwise", "l2+listwise")  # L2, a ranking term, or both
-SELECTION_METRICS = ("within_step_spearman", "spearman", "top1_regret")
+SELECTION_METRICS = ("within_step_spearman", "spearman", "top1_regret", "mean_spearman")  # mean: of the first two
 PRECISIONS = ("auto", "float32", "bfloat16")
 DEV_SALT = 0x444556  # the development layouts' seed stream, apart from the training layouts'
 DEV_EPISODE_BASE = 900_000  # development episode numbers, apart from any training episode's
@@ -114,6 +120,7 @@ class TrainSection:
     pairwise_weight: float = 1.0  # the weight of the ranking term, pairwise or listwise
     mirror: bool = True
     precision: str = "auto"
+    ema: float = 0.0  # per-batch decay of the weights' moving average (0: none); it is what is evaluated and kept
 
 
 @dataclass(frozen=True)
@@ -171,6 +178,8 @@ class CampaignConfig:
         check_float(t.weight_reg, "campaign: train.weight_reg", 0.0)
         check_int(t.passes, "campaign: train.passes", 1, 1000)
         check_float(t.pairwise_weight, "campaign: train.pairwise_weight", 0.0)
+        if check_float(t.ema, "campaign: train.ema", 0.0, 1.0) == 1.0:
+            raise L2SError("campaign: train.ema must be below 1 (1 would never move the average)")
         for key, value, known in (("train.loss", t.loss, LOSSES), ("train.precision", t.precision, PRECISIONS),
                                   ("selection.metric", self.selection.metric, SELECTION_METRICS)):
             if value not in known:
@@ -187,7 +196,16 @@ class CampaignConfig:
     def from_toml(cls, path) -> "CampaignConfig":
         """Read a campaign file; unknown sections or keys are one L2SError line."""
         path = Path(path)
-        raw = read_toml(path, f"campaign {path}", "a campaign file is TOML, see campaigns/scorenet.toml")
+        return cls.from_dict(read_toml(path, f"campaign {path}", "a campaign file is TOML, see campaigns/scorenet.toml"),
+                             path)
+
+    @classmethod
+    def from_dict(cls, raw: dict, path) -> "CampaignConfig":
+        """The settings of a campaign file's tables (as ``from_toml`` reads them, or a ledger phase's
+        ``config`` with its top-level seed and init); ``path`` names them in error lines."""
+        if "campaign" not in raw and "seed" in raw:
+            raw = {"campaign": {key: raw[key] for key in ("seed", "init") if raw.get(key) is not None},
+                   **{key: value for key, value in raw.items() if key not in ("seed", "init")}}
         sections = {f.name: f.default_factory for f in fields(cls) if f.name not in ("seed", "init")}
         unknown = sorted(set(raw) - {"campaign", *sections})
         if unknown:
@@ -288,11 +306,14 @@ class Ledger:
     def new(cls, config: CampaignConfig, init_sha256: str | None) -> "Ledger":
         return cls({"format": LEDGER_FORMAT, "campaign_version": CAMPAIGN_VERSION, "config": config.to_dict(),
                     "config_digest": config.digest(), "init_sha256": init_sha256, "rounds": [], "slices": [],
-                    "files": {}, "best": None, "policy_round": 0})
+                    "files": {}, "best": None, "policy_round": 0,
+                    "phases": [{"first_round": 0, "config": config.to_dict(), "config_digest": config.digest()}]})
 
     @classmethod
-    def load(cls, state: Path, config: CampaignConfig) -> "Ledger":
-        """The ledger of ``state``, checked against the campaign file and the state's files."""
+    def load(cls, state: Path, config: CampaignConfig, new_phase: bool = False) -> "Ledger":
+        """The ledger of ``state``, checked against the campaign file and the state's files. With
+        ``new_phase`` the file's changed settings start a new phase (same seed and init: the same
+        campaign); the ledger keeps every phase's settings and first round."""
         path = state / LEDGER
         try:
             data = json.loads(path.read_text())
@@ -303,14 +324,32 @@ class Ledger:
         if data.get("campaign_version") != CAMPAIGN_VERSION:
             raise L2SError(f"learn: ledger {path}: written by campaign code version {data.get('campaign_version')}, "
                            f"this code is version {CAMPAIGN_VERSION}; continue it with that code or start a new state")
-        if data.get("config_digest") != config.digest():
-            raise L2SError(f"learn: ledger {path}: made with another campaign file (its settings are in the ledger's "
-                           "'config'); use the same file or a new --state")
         for name, digest in data.get("files", {}).items():
             if not (state / name).is_file() or file_sha256(state / name) != digest:
                 raise L2SError(f"learn: {state / name} does not match the ledger (missing or changed since the "
                                "ledger was written); restore the state folder from git")
+        data.setdefault("phases", [{"first_round": 0, "config": data["config"], "config_digest": data["config_digest"]}])
+        same = data["config_digest"] == config.digest()
+        if same and new_phase:
+            raise L2SError(f"learn: --new-phase: the campaign file's settings are those of {path}'s current phase")
+        if not same and not new_phase:
+            raise L2SError(f"learn: ledger {path}: made with other campaign settings (they are in the ledger's "
+                           "'config'); use the same file, a new --state, or --new-phase to continue this state "
+                           "under the file's settings")
+        if not same:
+            for key in ("seed", "init"):
+                if data["config"][key] != getattr(config, key):
+                    raise L2SError(f"learn: --new-phase: campaign.{key} {getattr(config, key)!r} differs from the "
+                                   f"state's {data['config'][key]!r}; a new phase keeps the campaign's seed and init")
+            data["phases"].append({"first_round": len(data["rounds"]), "config": config.to_dict(),
+                                   "config_digest": config.digest()})
+            data["config"], data["config_digest"] = config.to_dict(), config.digest()
         return cls(data)
+
+    @property
+    def phase(self) -> int:
+        """The index of the current phase (0 for a campaign whose settings never changed)."""
+        return len(self.data["phases"]) - 1
 
     @property
     def rounds(self) -> int:
@@ -325,7 +364,8 @@ class Ledger:
 
 @dataclass
 class Trainer:
-    """The model, its optimiser and normalisation, trained one round at a time."""
+    """The model, its optimiser and normalisation, trained one round at a time; with ``train.ema``
+    also the moving average of its weights (``average``), which is what is evaluated and kept."""
 
     config: CampaignConfig
     model: object
@@ -333,6 +373,21 @@ class Trainer:
     meta: object
     device: str
     autocast: bool
+    average: object = None
+
+    @property
+    def evaluated(self):
+        """The network the development set, ``best.pt`` and ``policy.pt`` see."""
+        return self.model if self.average is None else self.average
+
+    def _update_average(self) -> None:
+        decay = self.config.train.ema
+        with torch.no_grad():
+            for kept, current in zip(self.average.state_dict().values(), self.model.state_dict().values()):
+                if kept.dtype.is_floating_point:
+                    kept.mul_(decay).add_(current, alpha=1.0 - decay)
+                else:
+                    kept.copy_(current)
 
     def train_round(self, round_index: int, samples: list) -> dict:
         """``passes`` passes over one round's samples, whole steps per batch; returns the mean losses."""
@@ -364,6 +419,8 @@ class Trainer:
                 self.optimiser.zero_grad(set_to_none=True)
                 loss.backward()
                 self.optimiser.step()
+                if self.average is not None:
+                    self._update_average()
                 totals["loss"] += float(loss.detach())
                 totals["mse"] += float(mse.detach())
                 totals[term] += float(ranking.detach())
@@ -371,8 +428,8 @@ class Trainer:
         return {key: value / max(batches, 1) for key, value in totals.items()} | {"batches": batches}
 
     def predict(self, inputs: np.ndarray) -> np.ndarray:
-        """Scores in oracle units (eval mode, BatchNorm folded)."""
-        return predict_scores(self.model, self.meta, inputs, self.device, self.autocast)
+        """Scores of the evaluated network in oracle units (eval mode, BatchNorm folded)."""
+        return predict_scores(self.evaluated, self.meta, inputs, self.device, self.autocast)
 
 
 def predict_scores(model, meta, inputs: np.ndarray, device: str = "cpu", autocast: bool = False) -> np.ndarray:
@@ -432,7 +489,12 @@ def development_metrics(predict, development: list) -> dict:
 
 def selection_value(metrics: dict, metric: str) -> float:
     """The campaign file's selection metric on the pooled development set, larger is better."""
-    value = metrics["all"][metric]
+    pooled = metrics["all"]
+    if metric == "mean_spearman":
+        parts = (pooled["spearman"], pooled["within_step_spearman"])
+        value = None if None in parts else sum(parts) / 2
+    else:
+        value = pooled[metric]
     if value is None:
         return -math.inf
     return -value if metric == "top1_regret" else value
@@ -458,19 +520,22 @@ def default_folders(config_path: Path, state=None, work=None) -> tuple[Path, Pat
 
 def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_rounds: int | None = None,
               workers: int = 1, ray_address: str | None = None, threads: int | None = None, device: str = "cpu",
-              progress: bool = True) -> SliceResult:
+              progress: bool = True, new_phase: bool = False, config: CampaignConfig | None = None) -> SliceResult:
     """One slice of the campaign in ``config_path``: resume its state, run rounds within ``budget``
-    seconds (at most ``max_rounds``), leave the state ready to commit."""
+    seconds (at most ``max_rounds``), leave the state ready to commit. ``new_phase`` continues the
+    state under the file's changed settings; ``config`` stands for the file's settings (a replay)."""
     config_path = Path(config_path)
-    config = CampaignConfig.from_toml(config_path)
+    config = config or CampaignConfig.from_toml(config_path)
     state, work = default_folders(config_path, state, work)
     if threads:
         torch.set_num_threads(threads)
     started = time.perf_counter()
-    ledger, trainer = _open_state(config, config_path, state, device)
+    ledger, trainer = _open_state(config, config_path, state, device, new_phase)
     start_rounds, start_samples = ledger.rounds, ledger.samples()
     initial_policy = str(resolve_init(config.init, config_path)) if config.init else None
     development = development_set(config, work, workers, ray_address, progress)
+    if ledger.data["best"] and ledger.data["best"].get("phase", 0) != ledger.phase:
+        _rescore_best(ledger, state, config, development, device, trainer.autocast)
     slice_row = {"slice": len(ledger.data["slices"]), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                  "code_version": code_version(), **machine(), "threads": torch.get_num_threads(),
                  "workers": workers, "ray": bool(ray_address), "device": device,
@@ -517,7 +582,7 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
                 if best is None or value > best["value"]:
                     _save_checkpoint(state / BEST, trainer)
                     ledger.data["best"] = {"round": r, "metric": config.selection.metric, "value": value,
-                                           "development": metrics["all"]}
+                                           "development": metrics["all"], "phase": ledger.phase}
                 if progress:
                     pooled = metrics["all"]
                     tqdm.write(f"learn: round {r} ({ledger.samples()} samples): development rho "
@@ -538,6 +603,45 @@ def run_slice(config_path, state=None, work=None, budget: float = 7200.0, max_ro
         raise L2SError(f"learn: the budget of {budget:.0f} s ended before one round finished; give a larger --budget")
     return SliceResult(state, ledger.rounds, ledger.rounds - start_rounds, ledger.samples(),
                        ledger.samples() - start_samples, time.perf_counter() - started, metrics, ledger.data["best"])
+
+
+def _rescore_best(ledger: Ledger, state: Path, config: CampaignConfig, development: list, device: str,
+                  autocast: bool) -> None:
+    """A new phase may bring another development set or rule: the kept ``best.pt`` is scored by them
+    before any new checkpoint is compared with it."""
+    model, meta = load_checkpoint(state / BEST, device=device)
+    metrics = development_metrics(lambda inputs: predict_scores(model, meta, inputs, device, autocast), development)
+    ledger.data["best"] |= {"metric": config.selection.metric, "value": selection_value(metrics, config.selection.metric),
+                            "development": metrics["all"], "phase": ledger.phase}
+
+
+def replay(config_path, source: Path, state, work=None, workers: int = 1, ray_address: str | None = None,
+           threads: int | None = None, device: str = "cpu", progress: bool = True) -> SliceResult:
+    """Replay the lineage of the ledger ``source`` into the new state folder ``state``: each of its
+    phases with that phase's settings for that phase's rounds, in one go."""
+    source = Path(source)
+    try:
+        data = json.loads(source.read_text())
+    except (OSError, ValueError) as error:
+        raise L2SError(f"learn --replay: {source}: unreadable ({type(error).__name__})") from None
+    if not isinstance(data, dict) or data.get("format") != LEDGER_FORMAT:
+        raise L2SError(f"learn --replay: {source}: not a campaign ledger")
+    if Path(state).exists() and any(Path(state).iterdir()):
+        raise L2SError(f"learn --replay: --state {state} is not empty; a replay starts a new state folder")
+    phases = data.get("phases") or [{"first_round": 0, "config": data["config"]}]
+    ends = [phase["first_round"] for phase in phases[1:]] + [len(data["rounds"])]
+    result, previous = None, None
+    for phase, end in zip(phases, ends):
+        rounds = end - phase["first_round"]
+        if rounds <= 0:
+            continue
+        config = CampaignConfig.from_dict(phase["config"], source)
+        result = run_slice(config_path, state, work, math.inf, rounds, workers, ray_address, threads, device, progress,
+                           new_phase=previous is not None and config.digest() != previous, config=config)
+        previous = config.digest()
+    if result is None:
+        raise L2SError(f"learn --replay: {source} records no rounds")
+    return result
 
 
 def _set_normalisation(meta, samples: list) -> None:
@@ -622,17 +726,21 @@ def development_set(config: CampaignConfig, work: Path, workers: int = 1, ray_ad
 
 
 def _save_checkpoint(path: Path, trainer: Trainer) -> None:
-    save_checkpoint(path, trainer.model, trainer.meta)
+    """The evaluated network (the moving average when there is one) as a checkpoint."""
+    save_checkpoint(path, trainer.evaluated, trainer.meta)
 
 
 def _append_metrics(path: Path, line: dict) -> None:
+    """Rewritten whole and atomically (a few tens of kB): a killed slice never leaves half a line."""
     previous = path.read_text() if path.is_file() else ""
     atomic_write_text(path, previous + json.dumps(line, sort_keys=True) + "\n")
 
 
 def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict) -> None:
     """Write model, optimiser and ledger (with the digests of every state file), atomically each."""
-    _save_checkpoint(state / MODEL, trainer)
+    save_checkpoint(state / MODEL, trainer.model, trainer.meta)
+    if trainer.average is not None:
+        save_checkpoint(state / AVERAGE, trainer.average, trainer.meta)
     buffer = io.BytesIO()
     torch.save({"format": OPTIMISER_FORMAT, "optimiser": trainer.optimiser.state_dict()}, buffer)
     atomic_write_bytes(state / OPTIMISER, buffer.getvalue())
@@ -641,23 +749,40 @@ def _save_state(state: Path, ledger: Ledger, trainer: Trainer, slice_row: dict) 
         slices[-1] = dict(slice_row)
     else:
         slices.append(dict(slice_row))
-    names = [MODEL, OPTIMISER, *(name for name in (BEST, POLICY, METRICS) if (state / name).is_file())]
+    names = [MODEL, OPTIMISER, *(name for name in (AVERAGE, BEST, POLICY, METRICS) if (state / name).is_file())]
     ledger.data["files"] = {name: file_sha256(state / name) for name in names}
     atomic_write_text(state / LEDGER, json.dumps(ledger.data, indent=1, sort_keys=True) + "\n")
 
 
-def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: str):
-    """The ledger and trainer of ``state``: resumed when it holds a ledger, else started from the init."""
+def _moving_average(config: CampaignConfig, model, saved: Path | None, device: str):
+    """The weights' moving average: resumed from ``saved``, else started at ``model``'s weights; None
+    without ``train.ema``."""
+    if not config.train.ema:
+        return None
+    if saved is not None and saved.is_file():
+        return load_checkpoint(saved, device=device)[0]
+    return copy.deepcopy(model)
+
+
+def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: str, new_phase: bool = False):
+    """The ledger and trainer of ``state``: resumed when it holds a ledger (a new phase with
+    ``new_phase``), else started from the init. The file's learning rate holds from here on."""
     autocast = resolve_inference_dtype(config.train.precision, device) == BFLOAT16
     layout = _input_layout()
     if (state / LEDGER).is_file():
-        ledger = Ledger.load(state, config)
+        ledger = Ledger.load(state, config, new_phase)
         model, meta = load_checkpoint(state / MODEL, device=device)
         optimiser = torch.optim.Adam(model.parameters(), lr=config.train.lr)
         payload = load_tagged(state / OPTIMISER, OPTIMISER_FORMAT, f"learn: {state / OPTIMISER}",
                               "a campaign optimiser state")
         optimiser.load_state_dict(payload["optimiser"])
-        return ledger, Trainer(config, model, optimiser, meta, device, autocast)
+        for group in optimiser.param_groups:
+            group["lr"] = config.train.lr
+        averaged_before = ledger.data["phases"][-2 if new_phase else -1]["config"]["train"].get("ema", 0.0) > 0
+        return ledger, Trainer(config, model, optimiser, meta, device, autocast,
+                               _moving_average(config, model, state / AVERAGE if averaged_before else None, device))
+    if new_phase:
+        raise L2SError(f"learn: --new-phase: {state} holds no campaign state to continue")
     if state.exists() and any(state.iterdir()):
         raise L2SError(f"learn: state folder {state} holds files but no {LEDGER}; give an empty or new --state")
     if config.init:
@@ -674,7 +799,8 @@ def _open_state(config: CampaignConfig, config_path: Path, state: Path, device: 
     meta.extra["campaign"] = {"config_digest": config.digest()}
     optimiser = torch.optim.Adam(model.parameters(), lr=config.train.lr)
     state.mkdir(parents=True, exist_ok=True)
-    return Ledger.new(config, init_sha), Trainer(config, model, optimiser, meta, device, autocast)
+    return Ledger.new(config, init_sha), Trainer(config, model, optimiser, meta, device, autocast,
+                                                 _moving_average(config, model, None, device))
 
 
 def _input_layout() -> dict:
@@ -706,10 +832,32 @@ def _slice_lines(ledger: Ledger, config_path: Path) -> list[str]:
         lines.append(f"| {row['slice']} | {row['started_utc']} | {row.get('rounds', 0)} | {row.get('samples', 0)} | "
                      f"{row.get('seconds', 0)} | {row['cpu']} ({row['cores']} cores) | {row['threads']} | "
                      f"{row['workers']} | {row['code_version']} |")
+    phases = ledger.data["phases"]
+    ends = [phase["first_round"] for phase in phases[1:]] + [ledger.rounds]
+    lines += ["", "## Phases", "", "| phase | rounds | settings digest | changed settings |", "| --- | --- | --- | --- |"]
+    for index, (phase, end) in enumerate(zip(phases, ends)):
+        changed = _changed_settings(phases[index - 1]["config"], phase["config"]) if index else "the first"
+        lines.append(f"| {index} | {phase['first_round']}-{end - 1} | {phase['config_digest'][:16]} | {changed} |")
     return lines + ["", "## Continue, replay", "", "```bash",
                     f"l2s learn {config_path} --budget 2h          # the next slice, from this state",
-                    f"l2s learn {config_path} --state NEW --rounds {ledger.rounds} --workers N   # replay the lineage",
+                    f"l2s learn {config_path} --budget 2h --new-phase   # after changing the file's settings",
+                    f"l2s learn {config_path} --state NEW --replay {Path(config_path).with_suffix('') / LEDGER} "
+                    "--workers N   # replay the lineage, every phase",
                     "```", ""]
+
+
+def _changed_settings(before: dict, after: dict) -> str:
+    """``section.key old -> new`` for each setting a phase changed."""
+    changes = []
+    for section in sorted(set(before) | set(after)):
+        old, new = before.get(section), after.get(section)
+        if isinstance(old, dict) or isinstance(new, dict):
+            old, new = old or {}, new or {}
+            changes += [f"{section}.{key} {old.get(key)} -> {new.get(key)}" for key in sorted(set(old) | set(new))
+                        if old.get(key) != new.get(key)]
+        elif old != new:
+            changes.append(f"{section} {old} -> {new}")
+    return ", ".join(changes) or "none"
 
 
 def campaign_readme(config_path: Path, state: Path, ledger: Ledger) -> str:
