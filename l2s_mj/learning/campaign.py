@@ -824,7 +824,7 @@ def _consumed(ledger: Ledger) -> str:
             f"({sum(e['on_policy'] for e in episodes)} on-policy), cities: {len(cities)}")
 
 
-def _slice_lines(ledger: Ledger, config_path: Path) -> list[str]:
+def _slice_lines(ledger: Ledger, config_path: Path, state: Path) -> list[str]:
     """The slices table and the commands that continue and replay the lineage."""
     lines = ["## Slices", "", "| slice | started (UTC) | rounds | samples | seconds | CPU | threads | workers | code |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -841,7 +841,7 @@ def _slice_lines(ledger: Ledger, config_path: Path) -> list[str]:
     return lines + ["", "## Continue, replay", "", "```bash",
                     f"l2s learn {config_path} --budget 2h          # the next slice, from this state",
                     f"l2s learn {config_path} --budget 2h --new-phase   # after changing the file's settings",
-                    f"l2s learn {config_path} --state NEW --replay {Path(config_path).with_suffix('') / LEDGER} "
+                    f"l2s learn {config_path} --state NEW --replay {Path(state) / LEDGER} "
                     "--workers N   # replay the lineage, every phase",
                     "```", ""]
 
@@ -868,7 +868,7 @@ def campaign_readme(config_path: Path, state: Path, ledger: Ledger) -> str:
              + (f"round {data['best']['round']}, {data['best']['metric']} {data['best']['value']:.4f}"
                 if data["best"] else "none yet"),
              f"- Campaign code version {CAMPAIGN_VERSION}; settings digest {data['config_digest'][:16]}", ""]
-    return "\n".join(lines + _slice_lines(ledger, config_path))
+    return "\n".join(lines + _slice_lines(ledger, config_path, state))
 
 
 def export_best(config_path, out, state=None, force: bool = False) -> tuple[Path, Path]:
@@ -902,7 +902,7 @@ def export_best(config_path, out, state=None, force: bool = False) -> tuple[Path
              f"{_shown(metrics['within_step_spearman'])}, top-1 regret {_shown(metrics['top1_regret'])}",
              f"- Campaign settings digest {ledger.data['config_digest'][:16]}; the ledger `{state / LEDGER}` lists "
              "every episode (city, generator seed, episode seed, policy, samples)", "",
-             *_slice_lines(ledger, config_path),
+             *_slice_lines(ledger, config_path, state),
              "## Evaluate", "", "```bash",
              f"python eval/campaign_eval.py --checkpoints {out} --campaign {config_path}", "```", ""]
     atomic_write_bytes(out, payload)
