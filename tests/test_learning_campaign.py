@@ -265,6 +265,9 @@ def test_a_new_phase_is_recorded_and_its_replay_equals_the_state(tmp_path):
     assert again["phases"] == ledger["phases"] and again["best"] == ledger["best"]
     with pytest.raises(L2SError, match="not empty"):
         replay(campaign, state / "ledger.json", replayed, work=work, progress=False)
+    assert main(["learn", str(campaign), "--replay", str(campaign), "--state", str(tmp_path / "r2"), "--quiet"]) == 2
+    assert main(["learn", str(campaign), "--replay", str(state / "ledger.json"), "--quiet"]) == 2
+    assert not (tmp_path / "r2").exists()
 
 
 def test_selection_values_are_larger_for_better():

@@ -296,6 +296,20 @@ def machine() -> dict:
     return {"cpu": cpu_model(), "cores": os.cpu_count(), "gpu": gpu, "torch": torch.__version__}
 
 
+def read_ledger(path: Path, label: str) -> dict:
+    """A ledger file's data, refused in one line when unreadable, not a ledger or of another code version."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:
+        raise L2SError(f"{label}: ledger {path}: unreadable ({type(error).__name__}); restore it from git") from None
+    if not isinstance(data, dict) or data.get("format") != LEDGER_FORMAT:
+        raise L2SError(f"{label}: ledger {path}: not a campaign ledger")
+    if data.get("campaign_version") != CAMPAIGN_VERSION:
+        raise L2SError(f"{label}: ledger {path}: written by campaign code version {data.get('campaign_version')}, "
+                       f"this code is version {CAMPAIGN_VERSION}; continue it with that code or start a new state")
+    return data
+
+
 class Ledger:
     """What a campaign has consumed: its rounds (episodes, cities, seeds, samples) and slices."""
 
@@ -315,15 +329,7 @@ class Ledger:
         ``new_phase`` the file's changed settings start a new phase (same seed and init: the same
         campaign); the ledger keeps every phase's settings and first round."""
         path = state / LEDGER
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError) as error:
-            raise L2SError(f"learn: ledger {path}: unreadable ({type(error).__name__}); restore it from git") from None
-        if not isinstance(data, dict) or data.get("format") != LEDGER_FORMAT:
-            raise L2SError(f"learn: ledger {path}: not a campaign ledger")
-        if data.get("campaign_version") != CAMPAIGN_VERSION:
-            raise L2SError(f"learn: ledger {path}: written by campaign code version {data.get('campaign_version')}, "
-                           f"this code is version {CAMPAIGN_VERSION}; continue it with that code or start a new state")
+        data = read_ledger(path, "learn")
         for name, digest in data.get("files", {}).items():
             if not (state / name).is_file() or file_sha256(state / name) != digest:
                 raise L2SError(f"learn: {state / name} does not match the ledger (missing or changed since the "
@@ -620,12 +626,7 @@ def replay(config_path, source: Path, state, work=None, workers: int = 1, ray_ad
     """Replay the lineage of the ledger ``source`` into the new state folder ``state``: each of its
     phases with that phase's settings for that phase's rounds, in one go."""
     source = Path(source)
-    try:
-        data = json.loads(source.read_text())
-    except (OSError, ValueError) as error:
-        raise L2SError(f"learn --replay: {source}: unreadable ({type(error).__name__})") from None
-    if not isinstance(data, dict) or data.get("format") != LEDGER_FORMAT:
-        raise L2SError(f"learn --replay: {source}: not a campaign ledger")
+    data = read_ledger(source, "learn --replay")
     if Path(state).exists() and any(Path(state).iterdir()):
         raise L2SError(f"learn --replay: --state {state} is not empty; a replay starts a new state folder")
     phases = data.get("phases") or [{"first_round": 0, "config": data["config"]}]
