@@ -309,6 +309,23 @@ def observed_terms(flat, counts, table, out):
 
 
 @njit(cache=True)
+def positive_voxels(logodds):
+    """Ascending flat indices of the voxels with log-odds > 0 (``np.flatnonzero(logodds > 0)``
+    without its grid-sized temporary: two passes over the map, no large allocation)."""
+    n = 0
+    for v in range(logodds.shape[0]):
+        if logodds[v] > 0:
+            n += 1
+    out = np.empty(n, np.int64)
+    k = 0
+    for v in range(logodds.shape[0]):
+        if logodds[v] > 0:
+            out[k] = v
+            k += 1
+    return out
+
+
+@njit(cache=True)
 def footprint_gain(flat, counts, u_table, max_count):
     """The ObsSurf increase one more observation of the voxels ``flat`` would give (summed in
     their order)."""

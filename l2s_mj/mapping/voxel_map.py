@@ -234,7 +234,7 @@ class VoxelMap:
     def occupied_beyond_half(self) -> np.ndarray:
         """[N, 3] indices (C order) of the voxels with p > 0.5; only positive log-odds can have it,
         so the sigmoid runs on those alone (identical to ``np.argwhere(occupancy() > 0.5)``)."""
-        positive = np.flatnonzero(self.logodds.reshape(-1) > 0)
+        positive = kernels.positive_voxels(self.logodds.reshape(-1))
         return np.stack(np.unravel_index(positive[self.occupancy(positive) > 0.5], self.grid.shape), axis=1)
 
     def uncertainty(self) -> np.ndarray:
