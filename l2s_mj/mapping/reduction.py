@@ -97,8 +97,9 @@ def _bin_keys(directions, ranges, no_return, bin_deg, n_yaw, n_pitch):
 
 @njit(cache=True)
 def _select_packed(values, rank):
-    """The element of rank ``rank`` of ``values`` (reordered in place): quickselect with a
-    median-of-three pivot, an insertion sort below a dozen values."""
+    """The element of rank ``rank`` of ``values`` (distinct; reordered in place): quickselect with
+    a median-of-three pivot and a branch-free partition (each value swapped into the boundary slot,
+    the boundary advanced when it is below the pivot), an insertion sort below a dozen values."""
     lo, hi = 0, values.shape[0] - 1
     while hi - lo >= 12:
         mid = (lo + hi) // 2
@@ -112,9 +113,10 @@ def _select_packed(values, rank):
         pivot = values[hi]
         store = lo
         for i in range(lo, hi):
-            if values[i] < pivot:
-                values[i], values[store] = values[store], values[i]
-                store += 1
+            value = values[i]
+            values[i] = values[store]
+            values[store] = value
+            store += value < pivot
         values[store], values[hi] = values[hi], values[store]
         if rank == store:
             return values[store]
