@@ -5,7 +5,16 @@ import pytest
 
 from l2s_mj.errors import L2SError
 from l2s_mj.geometry import CameraSpec, Pose, Rays
-from l2s_mj.mapping import Grid, VoxelMap, obs_surf, oracle_gain, oracle_gains, rays_from_depth, surface_mask
+from l2s_mj.mapping import (
+    Grid,
+    ObsSurfTracker,
+    VoxelMap,
+    obs_surf,
+    oracle_gain,
+    oracle_gains,
+    rays_from_depth,
+    surface_mask,
+)
 
 GRID = Grid((0.0, 0.0, 0.0), (30, 20, 12), 0.4)
 SPEC = CameraSpec(40, 30, 90.0)
@@ -35,6 +44,27 @@ def test_oracle_equals_realised_gain():
         realised = obs_surf(voxel_map, surface) - before
         assert predicted > 0
         assert predicted == pytest.approx(realised, rel=1e-12, abs=1e-9)
+
+
+def test_obs_surf_tracker_equals_obs_surf():
+    """Followed through integrations, a trial and a direct edit (with refresh), the tracker reads
+    exactly ``obs_surf``; an unsorted surface array reads the same too."""
+    rng = np.random.default_rng(3)
+    voxel_map = VoxelMap(GRID)
+    surface = np.unique(rng.integers(0, GRID.size, 3000))
+    tracker = ObsSurfTracker(voxel_map, surface)
+    shuffled = ObsSurfTracker(voxel_map, rng.permutation(surface))
+    assert tracker.value() == obs_surf(voxel_map, surface) == 0.0
+    for step in range(8):
+        tracker.integrate(random_scan(rng))
+        if step == 3:
+            with voxel_map.trial(random_scan(rng)):
+                assert tracker.value() == obs_surf(voxel_map, surface)
+        if step == 5:
+            voxel_map.obs_count.reshape(-1)[surface[::7]] += 3
+            voxel_map.refresh()
+        assert tracker.value() == obs_surf(voxel_map, surface) > 0
+        assert shuffled.value() == obs_surf(voxel_map, shuffled.surface_flat)
 
 
 def test_batched_oracle_matches_single_and_formula():

@@ -12,7 +12,7 @@ import numpy as np
 from l2s_mj.episode.config import EpisodeConfig
 from l2s_mj.episode.dynamics import Dynamics, wrongly_occupied
 from l2s_mj.errors import L2SError
-from l2s_mj.mapping import Grid, VoxelMap, frame_rays, obs_surf
+from l2s_mj.mapping import Grid, ObsSurfTracker, VoxelMap, frame_rays
 from l2s_mj.planning import sample_path
 from l2s_mj.scenes import load_scene, scene_model
 from l2s_mj.scenes.rig import HULL_GROUP, RIG_GEOM, RIG_JOINT, place_rig
@@ -78,6 +78,7 @@ class World:
         self.grid = Grid.from_scene(self.scene)
         self.surface_flat = self.scene.surface_flat
         self.map = None
+        self._obs_surf = None
         self._ground_truth_cache: OrderedDict[bytes, object] = OrderedDict()
         self._ground_truth_frames: OrderedDict[bytes, object] = OrderedDict()
         self._truth = None  # the scene's ground-truth occupancy, for swept paths
@@ -130,11 +131,17 @@ class World:
 
     def integrate(self, rays) -> float:
         start = time.perf_counter()
-        self.map.integrate(rays)
+        self._tracker().integrate(rays)
         return time.perf_counter() - start
 
     def obs_surf(self) -> float:
-        return float(obs_surf(self.map, self.surface_flat))
+        return self._tracker().value()
+
+    def _tracker(self) -> ObsSurfTracker:
+        """The map's ObsSurf, followed through ``integrate`` (a new one for a new map)."""
+        if self._obs_surf is None or self._obs_surf.map is not self.map:
+            self._obs_surf = ObsSurfTracker(self.map, self.surface_flat)
+        return self._obs_surf
 
     def wrongly_occupied(self) -> dict:
         return wrongly_occupied(self.scene, self.map)

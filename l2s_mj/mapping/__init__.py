@@ -4,7 +4,7 @@ multi-scale input.
 Modules: ``grid`` (Grid), ``sensor_model`` (SensorModel), ``traversal`` (the exact 3D DDA
 kernel, reusable: ``walk``/``traverse_ray``/``dda_init``/``dda_next_axes``), ``kernels`` (map
 update kernels), ``voxel_map`` (VoxelMap), ``reduction`` (reduce_rays, stride_rays,
-rays_from_depth, binned_depth_rays, frame_rays), ``surface`` (obs_surf, oracle_gain, oracle_gains, SurfaceCounter), ``multiscale``
+rays_from_depth, binned_depth_rays, frame_rays), ``surface`` (obs_surf, ObsSurfTracker, oracle_gain, oracle_gains, SurfaceCounter), ``multiscale``
 (multiscale_input), ``rerun_log`` (log_map, log_camera_frustum).
 
 Stable ``VoxelMap`` attributes for other rooms (arrays shaped ``grid.shape`` = [nx, ny, nz],
@@ -34,13 +34,13 @@ from l2s_mj.mapping.reduction import (
 )
 from l2s_mj.mapping.rerun_log import log_camera_frustum, log_map
 from l2s_mj.mapping.sensor_model import SensorModel
-from l2s_mj.mapping.surface import SurfaceCounter, obs_surf, oracle_gain, oracle_gains, surface_mask
+from l2s_mj.mapping.surface import ObsSurfTracker, SurfaceCounter, obs_surf, oracle_gain, oracle_gains, surface_mask
 from l2s_mj.mapping.traversal import max_voxels_per_ray, traverse_ray, walk
 from l2s_mj.mapping.voxel_map import FREE, OCCUPIED, UNKNOWN, IntegrationResult, VoxelMap, map_nbytes
 
 __all__ = [
     "DEFAULT_RAY_BIN_DEG", "DEFAULT_RAY_BIN_STATISTIC", "RAY_BIN_STATISTICS", "FREE", "OCCUPIED", "UNKNOWN", "Grid",
-    "IntegrationResult", "MultiScaleConfig", "SensorModel", "SurfaceCounter",
+    "IntegrationResult", "MultiScaleConfig", "ObsSurfTracker", "SensorModel", "SurfaceCounter",
     "VoxelMap", "log_camera_frustum", "log_map", "map_nbytes", "max_voxels_per_ray",
     "multiscale_input", "obs_surf", "oracle_gain", "oracle_gains", "rays_from_depth",
     "reduce_rays", "resolve_ray_bin_statistic", "stride_rays", "binned_depth_rays", "frame_rays", "surface_mask", "traverse_ray", "walk",

@@ -326,6 +326,42 @@ def positive_voxels(logodds):
 
 
 @njit(cache=True)
+def count_terms(counts, table, out):
+    """out[i] = table[counts[i]] (ObsSurf's terms from counts kept in surface order)."""
+    for i in range(counts.shape[0]):
+        out[i] = table[counts[i]]
+
+
+@njit(cache=True)
+def update_surface_counts(flat, surface, counts, surface_counts):
+    """surface_counts[q] = counts[surface[q]] for every voxel of ``flat`` that is a surface voxel;
+    ``flat`` and ``surface`` ascending (``surface`` strictly): one galloping merge."""
+    n = surface.shape[0]
+    q = 0
+    for f in flat:
+        if q >= n:
+            break
+        if surface[q] < f:
+            lo = q
+            step = 1
+            hi = lo + step
+            while hi < n and surface[hi] < f:
+                lo = hi
+                step *= 2
+                hi = lo + step
+            hi = min(hi, n)
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if surface[mid] < f:
+                    lo = mid
+                else:
+                    hi = mid
+            q = hi
+        if q < n and surface[q] == f:
+            surface_counts[q] = counts[f]
+
+
+@njit(cache=True)
 def footprint_gain(flat, counts, u_table, max_count):
     """The ObsSurf increase one more observation of the voxels ``flat`` would give (summed in
     their order)."""

@@ -65,6 +65,41 @@ def obs_surf(voxel_map: VoxelMap, surface_flat) -> float:
     return float(np.sum(terms))
 
 
+class ObsSurfTracker:
+    """``obs_surf(voxel_map, surface_flat)`` of one map, followed through the integrations made by
+    ``integrate``: the surface voxels' observation counts are kept in surface order and updated
+    from each integration's observed voxels, so a reading gathers only the surface's own counts
+    (the same terms, summed the same way: the same value). A change of the counts made otherwise
+    (``VoxelMap.count_version``) makes the next reading gather them from the map again."""
+
+    def __init__(self, voxel_map: VoxelMap, surface_flat):
+        self.map = voxel_map
+        self.surface_flat = _checked_indices(voxel_map.grid, surface_flat)
+        self._ascending = bool(np.all(self.surface_flat[1:] > self.surface_flat[:-1]))
+        self._counts = None
+        self._version = None
+
+    def integrate(self, rays):
+        """``map.integrate(rays)``, its observed voxels' counts carried into the surface's."""
+        followed = self._counts is not None and self._version == self.map.count_version
+        result = self.map.integrate(rays)
+        if followed:
+            kernels.update_surface_counts(result.flat, self.surface_flat, self.map.obs_count.reshape(-1), self._counts)
+            self._version = self.map.count_version
+        return result
+
+    def value(self) -> float:
+        """ObsSurf of the map now."""
+        if not self._ascending:
+            return obs_surf(self.map, self.surface_flat)
+        if self._counts is None or self._version != self.map.count_version:
+            self._counts = self.map.obs_count.reshape(-1)[self.surface_flat]
+            self._version = self.map.count_version
+        terms = np.empty(len(self._counts), np.float64)
+        kernels.count_terms(self._counts, self.map._observed_table, terms)
+        return float(np.sum(terms))
+
+
 def _check_mask(voxel_map: VoxelMap, mask) -> np.ndarray:
     mask = np.asarray(mask)
     if mask.dtype != np.bool_ or mask.size != voxel_map.grid.size:

@@ -95,6 +95,10 @@ class VoxelMap:
     the map's contents), so the oracle's planner and datagen's labels, asking for the same
     candidate again on the same or a later map, run its rays once and then only read the
     footprint's observation counts. A scored ``Rays`` object is taken as unchanged from then on.
+
+    ``count_version`` changes whenever the observation counts may have (``integrate``, the end of a
+    ``trial``, ``refresh``), so a reader that follows the counts from integrations can tell when
+    it missed a change.
     """
 
     def __init__(self, grid: Grid, sensor_model: SensorModel | None = None, *, n_levels: int = 3,
@@ -132,6 +136,7 @@ class VoxelMap:
         self._behind_scratch = {}
         self._footprints = {}
         self._surface_mask = None
+        self.count_version = 0
         self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
         self._observed_table = 1.0 - self._u_table  # 1 - u(n), ObsSurf's terms
         self._levels = []
@@ -172,6 +177,7 @@ class VoxelMap:
         )
         kernels.record_occlusion(*behind, self._states.reshape(-1), self.occlusion_distance.reshape(-1))
         self._stale_cells.append(out_cells[:n_cells].copy())
+        self.count_version += 1
         return IntegrationResult(out_flat[:k].copy(), out_hit[:k].copy(), valid, visits)
 
     def _behind_buffers(self, n: int, record: bool):
@@ -335,6 +341,7 @@ class VoxelMap:
             for array, values in zip(arrays, saved):
                 array[region] = values
                 self._refresh_region(lo, hi)
+            self.count_version += 1
 
     def _reach_box(self, rays: Rays) -> tuple[np.ndarray, np.ndarray]:
         """Inclusive voxel index box (clipped to the grid) holding every voxel ``integrate(rays)`` may touch."""
@@ -357,6 +364,7 @@ class VoxelMap:
         self._states[self.logodds > model.log_occupied_above] = OCCUPIED
         self._stale_cells = []
         self._refresh_levels(np.arange(self._levels[0][0].size, dtype=np.int64))
+        self.count_version += 1
 
     def _refresh_levels(self, cells: np.ndarray) -> None:
         """Recompute the listed level-1 cells (flat indices) and their ancestors."""
