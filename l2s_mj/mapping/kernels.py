@@ -309,6 +309,59 @@ def observed_terms(flat, counts, table, out):
 
 
 @njit(cache=True)
+def positive_voxels(logodds):
+    """Ascending flat indices of the voxels with log-odds > 0 (``np.flatnonzero(logodds > 0)``
+    without its grid-sized temporary: two passes over the map, no large allocation)."""
+    n = 0
+    for v in range(logodds.shape[0]):
+        if logodds[v] > 0:
+            n += 1
+    out = np.empty(n, np.int64)
+    k = 0
+    for v in range(logodds.shape[0]):
+        if logodds[v] > 0:
+            out[k] = v
+            k += 1
+    return out
+
+
+@njit(cache=True)
+def count_terms(counts, table, out):
+    """out[i] = table[counts[i]] (ObsSurf's terms from counts kept in surface order)."""
+    for i in range(counts.shape[0]):
+        out[i] = table[counts[i]]
+
+
+@njit(cache=True)
+def update_surface_counts(flat, surface, counts, surface_counts):
+    """surface_counts[q] = counts[surface[q]] for every voxel of ``flat`` that is a surface voxel;
+    ``flat`` and ``surface`` ascending (``surface`` strictly): one galloping merge."""
+    n = surface.shape[0]
+    q = 0
+    for f in flat:
+        if q >= n:
+            break
+        if surface[q] < f:
+            lo = q
+            step = 1
+            hi = lo + step
+            while hi < n and surface[hi] < f:
+                lo = hi
+                step *= 2
+                hi = lo + step
+            hi = min(hi, n)
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if surface[mid] < f:
+                    lo = mid
+                else:
+                    hi = mid
+            q = hi
+        if q < n and surface[q] == f:
+            surface_counts[q] = counts[f]
+
+
+@njit(cache=True)
 def footprint_gain(flat, counts, u_table, max_count):
     """The ObsSurf increase one more observation of the voxels ``flat`` would give (summed in
     their order)."""
