@@ -108,9 +108,9 @@ def dynamics_table(results_root: Path, cases: dict = CASES) -> dict:
             pooled[utility][case] = _relative(runs, base)
         masked = pooled[utility]["on_masked"]["ratio"]
         pooled[utility]["meets_target_with_masking"] = bool(masked >= TARGET)
-    actors = loaded["on"]["config"]["actors"]
+    actors = loaded["on"]["config"]["episode"]["actors"]
     return {"cases": cases, "actors": actors, "scenes": scenes, "utilities": utilities,
-            "starts": loaded["off"]["config"]["episodes"], "steps": loaded["off"]["config"]["steps"],
+            "starts": loaded["off"]["config"]["episodes"], "steps": loaded["off"]["config"]["episode"]["steps"],
             "target": f"relative efficiency with masking >= {TARGET}", "cells": cells, "pooled": pooled,
             "wall_time_s": {case: results["wall_time_s"] for case, results in loaded.items()},
             "machine": loaded["on"]["machine"], "git_commit": {case: r["git_commit"] for case, r in loaded.items()}}

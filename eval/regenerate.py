@@ -94,7 +94,10 @@ ENTRIES = (
 
 
 def commit() -> str:
-    done = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    """The code version the numbers come from: the last commit that changed ``l2s_mj`` (``+dirty`` with
+    uncommitted changes there), so that commits of results or docs between entries keep it."""
+    done = subprocess.run(["git", "-C", str(ROOT), "log", "-1", "--format=%h", "--", "l2s_mj"], capture_output=True,
+                          text=True)
     dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no", "l2s_mj"],
                            capture_output=True, text=True).stdout.strip()
     return done.stdout.strip() + ("+dirty" if dirty else "")
