@@ -43,8 +43,9 @@ def install_example(into: Path) -> Path:
     return target
 
 
-def timed_bench(arguments: list[str], env: dict) -> dict:
-    """One ``l2s bench`` process: its wall and CPU seconds (its children included)."""
+def timed_bench(arguments: list[str], env: dict, temp: Path) -> dict:
+    """One ``l2s bench`` process: its wall and CPU seconds (its children included); its command as
+    recorded names the temporary folder ``TEMP``."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "l2s_mj", "bench", *arguments, "--quiet"], cwd=ROOT, env=env,
@@ -55,7 +56,7 @@ def timed_bench(arguments: list[str], env: dict) -> dict:
         raise SystemExit(f"bench_add: l2s bench {' '.join(arguments)} failed (exit {done.returncode}): "
                          f"{done.stderr.strip().splitlines()[-1] if done.stderr.strip() else ''}")
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return {"command": "l2s bench " + " ".join(arguments), "wall_seconds": round(wall, 1), "cpu_seconds": round(cpu, 1)}
+    return {"command": ("l2s bench " + " ".join(arguments)).replace(str(temp), "TEMP"), "wall_seconds": round(wall, 1), "cpu_seconds": round(cpu, 1)}
 
 
 def plugin_rows(results: dict) -> dict:
@@ -81,8 +82,9 @@ def main(argv=None) -> int:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]).rstrip(
             os.pathsep), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
         common = ["--config", args.config, "--workers", str(args.workers)]
-        whole = timed_bench([*common, "--out", str(temp / "whole")], env)
-        added = timed_bench([*common, "--add", PLUGIN, "--baselines", baselines, "--out", str(temp / "added")], env)
+        whole = timed_bench([*common, "--out", str(temp / "whole")], env, temp)
+        added = timed_bench([*common, "--add", PLUGIN, "--baselines", baselines, "--out", str(temp / "added")], env,
+                            temp)
         results = json.loads((temp / "added" / "results.json").read_text())
     output = {"benchmark": "bench_add", "command": "python eval/bench_add.py " + " ".join(
         sys.argv[1:] if argv is None else argv), "config": args.config, "baselines": baselines, "plugin": PLUGIN,
