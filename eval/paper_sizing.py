@@ -10,13 +10,18 @@ job of the paper config (its camera, manifest start 0 of ``--scene``: one episod
 and frontier with each noise level, its ground-truth replay included) the two paths run in
 alternating order (old, new, then new, old for the next repeat, ...), each run a fresh process in
 the environment of that path's pool workers (``WORKER_ENV``: one thread per library). A run first
-runs a 2-step episode untimed (imports, numba's cache or compilation, the renderer), then CPU seconds (user +
-system over all its threads, so the figure is per core and holds on a busy machine) of a 0-step
-episode (the per-episode set-up and first measurement) and of a ``--steps`` episode; the config's
-``steps``-step episode is estimated as set-up + per-step cost x steps (the candidate set grows
-over an episode, so a short ``--steps`` gives a lower bound). The medians over ``--repeats`` scale
-to the config's job list: core-hours and episodes per core-hour of each path, and their ratio.
-``same_efficiency`` tells per kind whether both paths' timed episodes explored the same
+runs a 2-step episode untimed (imports, numba's cache or compilation, the renderer), then one
+``--steps`` episode whose observer reads the process's CPU seconds (user + system over all its
+threads, so the figure is per core and holds on a busy machine) at the end of every step: the
+set-up up to step 0's end, the steps after it and the finish (the trace) are each timed within
+the one episode, so the set-up's variance (allocating and first touching the map) stays out of
+the per-step cost; a noise case's ground-truth replay is timed after it. The config's
+``steps``-step episode is estimated as set-up + finish + per-step cost x steps (the candidate set
+grows over an episode, so a short ``--steps`` gives a lower bound). The medians over ``--repeats``
+scale to the config's job list: core-hours and episodes per core-hour of each path, and their
+ratio. ``random_floor_ms`` is a random episode's render + integrate per step after step 0 (the
+episode's own phase clock, wall seconds in a one-thread process), old and new, and
+``random_floor_ratio`` their ratio. ``same_efficiency`` tells per kind whether both paths' timed episodes explored the same
 (sum_t ObsSurf equal). Timings depend on the machine's load; the JSON records it.
 """
 
@@ -34,6 +39,7 @@ from pathlib import Path
 from bench_datagen import unpack_baseline
 
 ROOT = Path(__file__).resolve().parents[1]
+RANDOM_KIND = "random.none"  # the floor: a random episode's render + integrate per step
 CHILD = """
 import json, os, resource, sys
 from l2s_mj.executor import WORKER_ENV
@@ -43,20 +49,39 @@ from l2s_mj.geometry import CameraSpec
 a = json.loads(sys.argv[1])
 
 
-def episode(steps):
-    before = resource.getrusage(resource.RUSAGE_SELF)
-    trace = run_episode(EpisodeConfig(scene=a["scene"], utility=a["utility"], steps=steps, noise=a["noise"],
-                                      camera=CameraSpec(a["width"], a["height"]), rerun_mesh=False))
-    if a["noise"] != "none":
-        replay_efficiency(trace)
-    after = resource.getrusage(resource.RUSAGE_SELF)
-    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), trace.efficiency
+def cpu():
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+class StepClock:
+    def __init__(self):
+        self.marks = []
+
+    def on_step(self, state):
+        self.marks.append(cpu())
+
+
+def episode(steps, observer=None):
+    return run_episode(EpisodeConfig(scene=a["scene"], utility=a["utility"], steps=steps, noise=a["noise"],
+                                     camera=CameraSpec(a["width"], a["height"]), rerun_mesh=False), observer=observer)
 
 
 episode(2)
-setup, _ = episode(0)
-seconds, efficiency = episode(a["steps"])
-print(json.dumps({"setup_cpu_seconds": setup, "cpu_seconds": seconds, "efficiency": efficiency}))
+clock = StepClock()
+start = cpu()
+trace = episode(a["steps"], clock)
+end = cpu()
+replay = 0.0
+if a["noise"] != "none":
+    before = cpu()
+    replay_efficiency(trace)
+    replay = cpu() - before
+floor = [r + i for r, i in zip(trace.phase_times["render"][1:], trace.phase_times["integrate"][1:])]
+print(json.dumps({"setup_cpu_seconds": clock.marks[0] - start, "finish_cpu_seconds": end - clock.marks[-1],
+                  "step_cpu_seconds": (clock.marks[-1] - clock.marks[0]) / a["steps"],
+                  "replay_cpu_seconds": replay, "cpu_seconds": end - start + replay,
+                  "floor_ms": 1000.0 * sum(floor) / len(floor), "efficiency": trace.efficiency}))
 """
 
 
@@ -123,12 +148,14 @@ def main(argv=None) -> int:
                   file=sys.stderr, flush=True)
 
     def per_step(rows: list) -> float:
-        """The median CPU seconds of a step beyond the set-up (episode and replay)."""
-        return statistics.median((r["cpu_seconds"] - r["setup_cpu_seconds"]) / args.steps for r in rows)
+        """The median CPU seconds of a step after step 0 (the episode's step and its replay's share)."""
+        return statistics.median(r["step_cpu_seconds"] + r["replay_cpu_seconds"] / (args.steps + 1) for r in rows)
 
     def per_episode(rows: list) -> float:
-        """The config's episode, from the median set-up and the median per-step cost."""
-        return statistics.median(r["setup_cpu_seconds"] for r in rows) + per_step(rows) * config.settings.steps
+        """The config's episode: the median set-up (to step 0's end) and finish, and the median
+        per-step cost times its steps."""
+        fixed = statistics.median(r["setup_cpu_seconds"] + r["finish_cpu_seconds"] for r in rows)
+        return fixed + per_step(rows) * config.settings.steps
 
     seconds = {name: {key: per_episode(rows) for key, rows in by_kind.items()} for name, by_kind in runs.items()}
     steps = {name: {key: round(per_step(rows), 5) for key, rows in by_kind.items()} for name, by_kind in runs.items()}
@@ -140,12 +167,16 @@ def main(argv=None) -> int:
         "cpu_seconds_per_episode": {name: {k: round(v, 3) for k, v in s.items()} for name, s in seconds.items()},
         "cpu_seconds_per_step": steps,
         "per_step_ratio": {key: steps["old"][key] / steps["new"][key] for key in steps["new"] if steps["new"][key] > 0},
+        "random_floor_ms": {name: round(statistics.median(r["floor_ms"] for r in runs[name][RANDOM_KIND]), 3)
+                            for name in runs},
         "runs": runs,
         "same_efficiency": {key: len({r["efficiency"] for r in runs["old"][key] + runs["new"][key]}) == 1
                             for key in runs["new"]},
         "episodes": len(jobs), "core_hours": hours,
         "episodes_per_core_hour": {name: len(jobs) / h for name, h in hours.items()},
         "speedup": hours["old"] / hours["new"],
+        "random_floor_ratio": (statistics.median(r["floor_ms"] for r in runs["old"][RANDOM_KIND])
+                               / statistics.median(r["floor_ms"] for r in runs["new"][RANDOM_KIND])),
         "cpu": cpu_model(), "cores": os.cpu_count(),
         "load_average_before_after": [list(load_before), list(os.getloadavg())],
         "note": "noise cases scale the frontier noise/clean cost ratio to each utility; Table 1's held-out "

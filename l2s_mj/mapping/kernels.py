@@ -217,43 +217,49 @@ def apply_marks(mark, words, box, shape, logodds, counts, states, log_hit, log_m
     """Update every marked voxel of the box once (hit or miss, count + 1), clear marks, list them.
 
     Also lists (once each, flagged in ``cell_flags``) the level-1 cells holding updated voxels.
-    Returns (voxels, cells). ``words`` is ``mark`` as uint64 (``mark_words``).
+    Returns (voxels, cells). ``words`` is ``mark`` as uint64 (``mark_words``). The update is
+    written without branches (clamp by min/max, the state from the two threshold tests, which
+    the sensor model keeps apart), so only the scan's own tests branch.
     """
     ny, nz = shape[1], shape[2]
     cy_size, cz_size = cell_flags.shape[1], cell_flags.shape[2]
+    hit_step = np.float32(log_hit)
+    miss_step = np.float32(log_miss)
+    lowest = np.float32(log_min)
+    highest = np.float32(log_max)
+    free_below = np.float32(log_free)
+    occupied_above = np.float32(log_occupied)
     k = 0
     n_cells = 0
     for ix in range(box[0], box[3] + 1):
+        cx = ix >> 1
         for iy in range(box[1], box[4] + 1):
+            cy = iy >> 1
             row = (ix * ny + iy) * nz
             end = row + box[5] + 1
-            v = _next_marked(mark, words, row + box[2], end)
+            v = row + box[2]
             while v < end:
-                iz = v - row
+                if (v & 7) == 0 and v + 8 <= end and words[v >> 3] == 0:
+                    v += 8
+                    continue
                 m = mark[v]
-                mark[v] = 0
-                value = logodds[v] + (log_hit if m == 2 else log_miss)
-                if value < log_min:
-                    value = log_min
-                elif value > log_max:
-                    value = log_max
-                logodds[v] = value
-                if counts[v] < max_count:
-                    counts[v] += 1
-                if value < log_free:
-                    states[v] = FREE
-                elif value > log_occupied:
-                    states[v] = OCCUPIED
-                else:
-                    states[v] = UNKNOWN
-                if cell_flags[ix >> 1, iy >> 1, iz >> 1] == 0:
-                    cell_flags[ix >> 1, iy >> 1, iz >> 1] = 1
-                    out_cells[n_cells] = ((ix >> 1) * cy_size + (iy >> 1)) * cz_size + (iz >> 1)
-                    n_cells += 1
-                out_flat[k] = v
-                out_hit[k] = m == 2
-                k += 1
-                v = _next_marked(mark, words, v + 1, end)
+                if m != 0:
+                    mark[v] = 0
+                    hit = m == 2
+                    value = min(max(logodds[v] + (hit_step if hit else miss_step), lowest), highest)
+                    logodds[v] = value
+                    count = counts[v]
+                    counts[v] = count + (count < max_count)
+                    states[v] = (value < free_below) * FREE + (value > occupied_above) * OCCUPIED
+                    cz = (v - row) >> 1
+                    if cell_flags[cx, cy, cz] == 0:
+                        cell_flags[cx, cy, cz] = 1
+                        out_cells[n_cells] = (cx * cy_size + cy) * cz_size + cz
+                        n_cells += 1
+                    out_flat[k] = v
+                    out_hit[k] = hit
+                    k += 1
+                v += 1
     return k, n_cells
 
 
