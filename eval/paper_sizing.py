@@ -10,7 +10,8 @@ job of the paper config (its camera, manifest start 0 of ``--scene``: one episod
 and frontier with each noise level, its ground-truth replay included) the two paths run in
 alternating order (old, new, then new, old for the next repeat, ...), each run a fresh process in
 the environment of that path's pool workers (``WORKER_ENV``: one thread per library). A run first
-runs a 2-step episode untimed (imports, numba's cache or compilation, the renderer), then one
+runs two 2-step episodes untimed (imports, numba's cache or compilation, the renderer, and a
+map whose arrays the next episode reuses, as every episode after a pool worker's first), then one
 ``--steps`` episode whose observer reads the process's CPU seconds (user + system over all its
 threads, so the figure is per core and holds on a busy machine) at the end of every step: the
 set-up up to step 0's end, the steps after it and the finish (the trace) are each timed within
@@ -67,6 +68,7 @@ def episode(steps, observer=None):
                                      camera=CameraSpec(a["width"], a["height"]), rerun_mesh=False), observer=observer)
 
 
+episode(2)
 episode(2)
 clock = StepClock()
 start = cpu()

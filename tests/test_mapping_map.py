@@ -362,3 +362,36 @@ def test_levels_read_late_equal_levels_read_after_every_change():
     for level in (1, 2, 3):
         for a, b, c in zip(eager.level(level), late.level(level), full.level(level)):
             assert np.array_equal(a, b) and np.array_equal(b, c)
+
+
+def _map_contents(voxel_map):
+    levels = [voxel_map.level(level) for level in range(1, voxel_map.n_levels + 1)]
+    return [voxel_map.logodds.copy(), voxel_map.obs_count.copy(), voxel_map.states().copy(),
+            voxel_map.occlusion_distance.copy(), *[a.copy() for pair in levels for a in pair]]
+
+
+def test_a_new_map_on_a_freed_maps_arrays_is_a_fresh_map():
+    from l2s_mj.mapping import voxel_map as voxel_map_module
+
+    fresh = _map_contents(VoxelMap(GRID))
+    used = VoxelMap(GRID)
+    used.integrate(Rays([0.25, 1.25, 1.25], np.array([[1.0, 0.1, 0.05], [1.0, -0.2, 0.1]]), [4.0, 3.0], [False, False]))
+    used.clear_box(np.array([5.0, 3.0, 2.5]), 2.0)
+    used.level(1)
+    logodds = id(used.logodds)
+    del used
+    again = VoxelMap(GRID)
+    assert id(again.logodds) == logodds  # the freed map's arrays, refilled
+    assert all(np.array_equal(a, b) for a, b in zip(_map_contents(again), fresh))
+    assert not voxel_map_module._RELEASED
+
+
+def test_arrays_still_held_outside_a_freed_map_are_not_reused():
+    held = VoxelMap(GRID)
+    counts = held.obs_count.reshape(-1)
+    held.integrate(ray_along_x())
+    before = counts.copy()
+    del held
+    other = VoxelMap(GRID)
+    other.integrate(ray_along_x(y=2.25))
+    assert np.array_equal(counts, before) and np.shares_memory(counts, other.obs_count) is False

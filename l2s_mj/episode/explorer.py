@@ -255,7 +255,8 @@ class Explorer:
     def close(self) -> None:
         """Release the renderer, and the references back to this explorer (the selector holds
         ``self._score``, the path finder a closure over the map), so the map is freed at once
-        rather than at the next full garbage collection (a 290 m city's map is about 2 GB)."""
+        rather than at the next full garbage collection (a 290 m city's map is about 2 GB), and
+        the next episode's map reuses its arrays."""
         if self.recorder is not None:
             self.recorder.abort()
             self.recorder = None

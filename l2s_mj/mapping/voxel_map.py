@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+import weakref
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -20,6 +22,7 @@ MAX_COUNT = np.iinfo(np.uint16).max
 DEFAULT_MEMORY_BUDGET = 4 << 30
 LEVEL_REDUCTIONS = ("mean", "max")
 FOOTPRINTS_KEPT = 1024  # candidate views whose observed surface voxels are kept (a lazy greedy episode's)
+_RELEASED: dict = {}  # (grid shape, n_levels) -> the arrays of the last map freed in this process
 
 
 @dataclass
@@ -78,6 +81,47 @@ def mark_voxels(grid: Grid, max_range: float, mark: np.ndarray, rays: Rays, exte
     return int(valid), int(visits), np.array(box, np.int64)
 
 
+def _fresh_arrays(grid: Grid, n_levels: int) -> dict:
+    shape = grid.shape
+    level_shapes = [tuple(-(-n // (1 << level)) for n in shape) for level in range(1, n_levels + 1)]
+    return {"logodds": np.zeros(shape, np.float32), "obs_count": np.zeros(shape, np.uint16),
+            "states": np.zeros(shape, np.int8), "occlusion_distance": np.full(shape, np.inf, np.float32),
+            "mark": kernels.mark_words(grid.size),
+            "occupancy": tuple(np.full(s, 0.5, np.float32) for s in level_shapes),
+            "uncertainty": tuple(np.ones(s, np.float32) for s in level_shapes),
+            "flags": tuple(np.zeros(s, np.uint8) for s in level_shapes)}
+
+
+def _map_arrays(grid: Grid, n_levels: int) -> dict:
+    """A new map's arrays: the released ones of the same grid shape and levels refilled with a
+    new map's values (a memset: fresh arrays fault their pages in while the episode runs, and
+    under transparent huge pages may stall in compaction), else fresh ones (after letting go of
+    released arrays of another shape, so a process never holds more than one idle map)."""
+    kept = _RELEASED.pop((grid.shape, n_levels), None)
+    _RELEASED.clear()
+    if kept is None:
+        return _fresh_arrays(grid, n_levels)
+    for name, value in (("logodds", 0), ("obs_count", 0), ("states", 0), ("occlusion_distance", np.inf), ("mark", 0)):
+        kept[name].fill(value)
+    for name, value in (("occupancy", 0.5), ("uncertainty", 1.0), ("flags", 0)):
+        for array in kept[name]:
+            array.fill(value)
+    return kept
+
+
+def _keep_released(key: tuple, arrays: dict) -> None:
+    """Keep a freed map's arrays for the next map (``_map_arrays``), unless something outside the
+    map still refers to one of them (a view, a kept attribute)."""
+    every = [arrays[name] for name in ("logodds", "obs_count", "states", "occlusion_distance", "mark")]
+    every += [array for name in ("occupancy", "uncertainty", "flags") for array in arrays[name]]
+    for array in every:
+        # Held by the dying map, ``arrays``, ``every``, this loop and getrefcount's argument: 5.
+        if sys.getrefcount(array) > 5:
+            return
+    _RELEASED.clear()
+    _RELEASED[key] = arrays
+
+
 def box_volume(box) -> int:
     """Voxels in a bounding box [lo_x, lo_y, lo_z, hi_x, hi_y, hi_z] (inclusive)."""
     return int(np.prod(box[3:] - box[:3] + 1))
@@ -99,6 +143,10 @@ class VoxelMap:
     ``count_version`` changes whenever the observation counts may have (``integrate``, the end of a
     ``trial``, ``refresh``), so a reader that follows the counts from integrations can tell when
     it missed a change.
+
+    A freed map's arrays are kept (one map's per process) and refilled for the next map of the same
+    grid shape, unless something outside the map still refers to one of them: episodes run back to
+    back in a worker then touch no new memory (a fresh map's pages fault in while the episode runs).
     """
 
     def __init__(self, grid: Grid, sensor_model: SensorModel | None = None, *, n_levels: int = 3,
@@ -127,25 +175,22 @@ class VoxelMap:
         self.level_reduction = level_reduction
         self.occlusion_extent = extent
         self.memory_budget = memory_budget
-        shape = grid.shape
-        self.logodds = np.zeros(shape, np.float32)
-        self.obs_count = np.zeros(shape, np.uint16)
-        self._states = np.zeros(shape, np.int8)
-        self.occlusion_distance = np.full(shape, np.inf, np.float32)
-        self._mark = kernels.mark_words(grid.size)
+        arrays = _map_arrays(grid, n_levels)
+        self.logodds = arrays["logodds"]
+        self.obs_count = arrays["obs_count"]
+        self._states = arrays["states"]
+        self.occlusion_distance = arrays["occlusion_distance"]
+        self._mark = arrays["mark"]
         self._behind_scratch = {}
         self._footprints = {}
         self._surface_mask = None
         self.count_version = 0
         self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
         self._observed_table = 1.0 - self._u_table  # 1 - u(n), ObsSurf's terms
-        self._levels = []
-        self._level_flags = []
+        self._levels = list(zip(arrays["occupancy"], arrays["uncertainty"]))
+        self._level_flags = list(arrays["flags"])
         self._stale_cells = []  # level-1 cells (flat index arrays, flagged) whose levels await a refresh
-        for level in range(1, n_levels + 1):
-            level_shape = tuple(-(-n // (1 << level)) for n in shape)
-            self._levels.append((np.full(level_shape, 0.5, np.float32), np.ones(level_shape, np.float32)))
-            self._level_flags.append(np.zeros(level_shape, np.uint8))
+        weakref.finalize(self, _keep_released, (grid.shape, n_levels), arrays).atexit = False
 
     # ---------------------------------------------------------------- integration
     @property
