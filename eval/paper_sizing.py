@@ -2,7 +2,7 @@
 one episode per job kind.
 
     python eval/paper_sizing.py [--scene washington2] [--steps 100] [--repeats 1] --baseline COMMIT
-                                [--out eval/results/paper_sizing.json]
+                                [--kinds UTILITY.NOISE ...] [--out eval/results/paper_sizing.json]
 
 The old path is the ``l2s_mj`` package of ``--baseline`` unpacked with ``git archive`` into a
 temporary folder (as ``eval/bench_datagen.py`` does); the new one is this tree's. For each kind of
@@ -125,6 +125,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=1, help="runs per path and kind (alternating order)")
     parser.add_argument("--baseline", required=True, help="commit of the old path (the code without the change measured)")
     parser.add_argument("--out", type=Path, default=Path("eval/results/paper_sizing.json"))
+    parser.add_argument("--kinds", nargs="+", metavar="UTILITY.NOISE",
+                        help="measure only these job kinds (then no core-hours; default: every kind)")
     args = parser.parse_args(argv)
     if args.steps < 1 or args.repeats < 1:
         raise SystemExit("paper_sizing: --steps and --repeats must be at least 1")
@@ -132,6 +134,12 @@ def main(argv=None) -> int:
     camera = config.settings.camera
     jobs = plan_jobs(config)
     kinds = [(utility, NOISE_FREE) for utility in config.utilities] + [("frontier", noise) for noise in config.noise_levels]
+    if args.kinds:
+        unknown = sorted(set(args.kinds) - {f"{u}.{n}" for u, n in kinds})
+        if unknown:
+            parser.error(f"--kinds: {', '.join(unknown)} not among the paper config's kinds "
+                         f"({', '.join(f'{u}.{n}' for u, n in kinds)})")
+        kinds = [(u, n) for u, n in kinds if f"{u}.{n}" in args.kinds]
     scene_dir = str(Path(load_scene(args.scene).dir).resolve())
     load_before = os.getloadavg()
     runs = {"old": {}, "new": {}}
@@ -161,7 +169,13 @@ def main(argv=None) -> int:
 
     seconds = {name: {key: per_episode(rows) for key, rows in by_kind.items()} for name, by_kind in runs.items()}
     steps = {name: {key: round(per_step(rows), 5) for key, rows in by_kind.items()} for name, by_kind in runs.items()}
-    hours = {name: core_hours(seconds[name], config, jobs) for name in runs}
+    every_kind = len(kinds) == len(config.utilities) + len(config.noise_levels)
+    hours = {name: core_hours(seconds[name], config, jobs) for name in runs} if every_kind else None
+
+    def floor(name: str) -> float | None:
+        rows = runs[name].get(RANDOM_KIND)
+        return statistics.median(r["floor_ms"] for r in rows) if rows else None
+
     report = {
         "command": "python " + " ".join([Path(__file__).relative_to(ROOT).as_posix(), *(argv or sys.argv[1:])]),
         "config": "paper", "scene_measured": args.scene, "steps_measured": args.steps, "steps": config.settings.steps,
@@ -169,16 +183,14 @@ def main(argv=None) -> int:
         "cpu_seconds_per_episode": {name: {k: round(v, 3) for k, v in s.items()} for name, s in seconds.items()},
         "cpu_seconds_per_step": steps,
         "per_step_ratio": {key: steps["old"][key] / steps["new"][key] for key in steps["new"] if steps["new"][key] > 0},
-        "random_floor_ms": {name: round(statistics.median(r["floor_ms"] for r in runs[name][RANDOM_KIND]), 3)
-                            for name in runs},
+        "random_floor_ms": {name: floor(name) for name in runs},
         "runs": runs,
         "same_efficiency": {key: len({r["efficiency"] for r in runs["old"][key] + runs["new"][key]}) == 1
                             for key in runs["new"]},
         "episodes": len(jobs), "core_hours": hours,
-        "episodes_per_core_hour": {name: len(jobs) / h for name, h in hours.items()},
-        "speedup": hours["old"] / hours["new"],
-        "random_floor_ratio": (statistics.median(r["floor_ms"] for r in runs["old"][RANDOM_KIND])
-                               / statistics.median(r["floor_ms"] for r in runs["new"][RANDOM_KIND])),
+        "episodes_per_core_hour": {name: len(jobs) / h for name, h in hours.items()} if hours else None,
+        "speedup": hours["old"] / hours["new"] if hours else None,
+        "random_floor_ratio": floor("old") / floor("new") if floor("new") else None,
         "cpu": cpu_model(), "cores": os.cpu_count(),
         "load_average_before_after": [list(load_before), list(os.getloadavg())],
         "note": "noise cases scale the frontier noise/clean cost ratio to each utility; Table 1's held-out "

@@ -240,19 +240,19 @@ def trace_ray(ox, oy, oz, dx, dy, dz, max_range, grid_origin, resolution, shape,
 
 @njit(cache=True, parallel=True)
 def _count_class(origins, rotations, directions, max_range, grid_origin, resolution, shape, logodds,
-                 free_below, occupied_above, wanted_class, groups, steps):
+                 free_below, occupied_above, wanted_class, bit_sets, steps):
     """Per pose, count the distinct traversed voxels of ``wanted_class``.
 
-    The poses fall into ``groups`` (run in parallel); a group owns one bit set over the whole grid
-    (flat index = bit index) and runs its poses one after another, clearing the bits a pose set
-    before the next, so only the pages around the group's rays are ever touched.
+    The poses fall into groups, one per row of ``bit_sets`` (run in parallel); a group owns that
+    bit set over the whole grid (flat index = bit index, all clear) and runs its poses one after
+    another, clearing the bits a pose set before the next, so the sets are clear again at the end.
     """
     poses = origins.shape[0]
     per_pose = directions.shape[0]
     counts = np.zeros(poses, np.int64)
-    grid_bytes = (shape[0] * shape[1] * shape[2] + 7) // 8
+    groups = bit_sets.shape[0]
     for group in prange(groups):
-        bits = np.zeros(grid_bytes, np.uint8)
+        bits = bit_sets[group]
         voxels = np.empty(steps, np.int64)
         counted = np.empty(per_pose * steps, np.int64)
         for k in range(group, poses, groups):
@@ -280,13 +280,25 @@ def count_distinct(arrays: MapArrays, rays: CandidateRays, max_range: float, fre
                    occupied_above: float, wanted_class: int) -> np.ndarray:
     """Per pose, the number of distinct traversed voxels of ``wanted_class`` (int64 [K]).
 
-    One bit set over the grid per numba thread (``np.zeros``, calloc: only the pages around the
-    rays are touched), reused pose after pose.
+    One bit set over the grid per numba thread, reused pose after pose and call after call (they
+    are clear between calls): a new set per call faulted its pages in every time.
     """
     groups = max(1, min(rays.poses, numba.get_num_threads()))
     return _count_class(rays.origins, rays.rotations, rays.directions, float(max_range), arrays.origin,
                         arrays.resolution, arrays.shape, arrays.logodds, logit(free_below), logit(occupied_above),
-                        int(wanted_class), groups, max_steps(arrays, max_range))
+                        int(wanted_class), _clear_bit_sets(groups, (arrays.size + 7) // 8), max_steps(arrays, max_range))
+
+
+_BIT_SETS: dict = {}  # bytes per set -> the clear bit sets [groups, bytes] of count_distinct
+
+
+def _clear_bit_sets(groups: int, size: int) -> np.ndarray:
+    """``groups`` clear bit sets of ``size`` bytes (kept for the next call of that size only)."""
+    sets = _BIT_SETS.get(size)
+    if sets is None or sets.shape[0] < groups:
+        _BIT_SETS.clear()
+        sets = _BIT_SETS[size] = np.zeros((groups, size), np.uint8)
+    return sets[:groups]
 
 
 class KernelArgs(NamedTuple):
