@@ -26,7 +26,9 @@ from l2s_mj.io import die_with_parent
 
 # LP_NUM_THREADS=0: Mesa's llvmpipe rasterises in the rendering thread instead of handing tiles to
 # helper threads (the same pixels, tests/test_sensor_camera.py; a worker already has a core of its own).
-WORKER_ENV = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1", "LP_NUM_THREADS": "0"}
+# OPENCV_FOR_THREADS_NUM=1: OpenCV's stereo matching in one thread (the same disparities; two threads
+# spent 146 instead of 129 CPU ms on a 640 x 480 pair on a 2-core AMD EPYC).
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1", "LP_NUM_THREADS": "0", "OPENCV_FOR_THREADS_NUM": "1"}
 LOCAL_RAY = "local"
 LOCAL_RAY_CPUS = os.cpu_count() or 1
 RAY_CONNECT_TIMEOUT_S = 10.0  # a cluster address is probed for this long before Ray is asked to join it

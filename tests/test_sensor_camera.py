@@ -300,6 +300,29 @@ def test_stereo_on_textured_wall():
     assert SGBMParameters().num_disparities(320.0) == 160
 
 
+def test_stereo_matching_in_the_workers_one_opencv_thread_finds_the_same_disparities():
+    """The pool workers' OPENCV_FOR_THREADS_NUM (executor.WORKER_ENV) changes no disparity."""
+    import cv2
+
+    from l2s_mj.executor import WORKER_ENV
+
+    geoms = (f'<geom type="box" pos="8 0 0" size="0.5 20 8" material="noise" {VISUAL}/>'
+             f'<geom type="box" pos="4 -2 0" euler="0 0 30" size="0.5 1.5 3" material="noise" {VISUAL}/>')
+    model = mujoco.MjModel.from_xml_string(scene_xml(geoms, textured=True))
+    threads = cv2.getNumThreads()
+    try:
+        with DepthCamera(model, CameraSpec(320, 240, 90.0)) as camera:
+            stereo = StereoDepth(camera, SGBMParameters())
+            left, right = camera.render_stereo(Pose(0, 0, 0))
+            found = []
+            for count in (max(threads, 2), int(WORKER_ENV["OPENCV_FOR_THREADS_NUM"])):
+                cv2.setNumThreads(count)
+                found.append(stereo.disparities(left, right))
+    finally:
+        cv2.setNumThreads(threads)
+    assert all(np.array_equal(a, b) for a, b in zip(*found)) and (found[0][0] > 0).mean() > 0.3
+
+
 def test_sensor_check_on_a_small_scene(tmp_path):
     xml = tmp_path / "scene.xml"
     xml.write_text(blocks_xml())
