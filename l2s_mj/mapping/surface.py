@@ -60,7 +60,7 @@ def obs_surf(voxel_map: VoxelMap, surface_flat) -> float:
     if surface_flat.ndim != 1 or not np.issubdtype(surface_flat.dtype, np.integer):
         _checked_indices(voxel_map.grid, surface_flat)  # raises the one-line error
     terms = np.empty(len(surface_flat), np.float64)
-    if not kernels.observed_terms(surface_flat, voxel_map.obs_count.reshape(-1), voxel_map._observed_table, terms):
+    if not kernels.observed_terms(surface_flat, voxel_map.obs_count.reshape(-1), voxel_map.observed_table, terms):
         _checked_indices(voxel_map.grid, surface_flat)  # raises the one-line error
     return float(np.sum(terms))
 
@@ -96,7 +96,7 @@ class ObsSurfTracker:
             self._counts = self.map.obs_count.reshape(-1)[self.surface_flat]
             self._version = self.map.count_version
         terms = np.empty(len(self._counts), np.float64)
-        kernels.count_terms(self._counts, self.map._observed_table, terms)
+        kernels.count_terms(self._counts, self.map.observed_table, terms)
         return float(np.sum(terms))
 
 

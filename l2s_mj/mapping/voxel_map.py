@@ -132,7 +132,8 @@ class VoxelMap:
 
     Stable attributes (read by other rooms; arrays of shape ``grid.shape`` unless said):
     ``grid``, ``sensor_model``, ``logodds`` float32, ``obs_count`` uint16, ``occlusion_distance``
-    float32 (+inf where none was recorded), ``occlusion_extent`` (m), ``n_levels``.
+    float32 (+inf where none was recorded), ``occlusion_extent`` (m), ``n_levels``, ``observed_table``
+    float64 [MAX_COUNT + 1] (1 - u(n), ObsSurf's term of a voxel observed n times).
 
     ``observation_gain`` keeps, for the latest ``FOOTPRINTS_KEPT`` (rays, surface mask) pairs, the
     surface voxels those rays observe (its footprint: it depends on the rays and the grid, not on
@@ -186,7 +187,7 @@ class VoxelMap:
         self._surface_mask = None
         self.count_version = 0
         self._u_table = self.sensor_model.uncertainty_table(MAX_COUNT)
-        self._observed_table = 1.0 - self._u_table  # 1 - u(n), ObsSurf's terms
+        self.observed_table = 1.0 - self._u_table  # 1 - u(n) for n = 0..MAX_COUNT, ObsSurf's terms
         self._levels = list(zip(arrays["occupancy"], arrays["uncertainty"]))
         self._level_flags = list(arrays["flags"])
         self._stale_cells = []  # level-1 cells (flat index arrays, flagged) whose levels await a refresh
