@@ -121,3 +121,23 @@ def test_the_checkpoint_readme_regenerates_a_cities_run(tmp_path):
     toml_text = command.split("<<'EOF'\n", 1)[1].split("\nEOF", 1)[0]
     (tmp_path / "again.toml").write_text(toml_text)
     assert CitiesConfig.from_toml(tmp_path / "again.toml").to_dict() == config.to_dict()
+
+
+def test_natural_terrain_is_a_style_new_layouts_are_drawn_of(tmp_path):
+    from l2s_mj.learning.campaign import CampaignConfig, CitiesSection, episode_plan
+    from l2s_mj.learning.cities import STYLES, build_city, city_seed
+    from l2s_mj.scenes import read_scene
+
+    assert STYLES[:len(TRAINING_STYLES)] == TRAINING_STYLES and "terrain_medium" in STYLES
+    assert city_seed(0, "terrain_medium", 0) not in {city_seed(0, style, 0) for style in TRAINING_STYLES}
+    config = CampaignConfig(cities=CitiesSection(styles=("washington2", "terrain_medium"), fixed=(), size=40.0,
+                                                 episodes_per_layout=1))
+    city = episode_plan(config, 1)["city"]
+    assert city == {"name": f"terrain_medium_s{city_seed(0, 'terrain_medium', 0)}", "style": "terrain_medium",
+                    "seed": city_seed(0, "terrain_medium", 0)}
+    scene = read_scene(build_city(city, 40.0, tmp_path))
+    assert scene.name == city["name"] and len(scene.surface_flat) > 0
+    assert CitiesConfig(samples=10, styles=("terrain_medium",), per_style=1, catalogue=(), osm=()).cities()[0]["style"] \
+        == "terrain_medium"
+    with pytest.raises(L2SError, match="style 'forest' is not one of"):
+        CampaignConfig(cities=CitiesSection(styles=("forest",)))

@@ -55,7 +55,7 @@ from l2s_mj.errors import L2SError, check_float, check_int
 from l2s_mj.executor import Executor, cpu_model
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import atomic_write_bytes, atomic_write_text, file_sha256, output_file, read_toml
-from l2s_mj.learning.cities import EVALUATION_SCENES, PROCEDURAL_NAMES, TRAINING_STYLES, build_city, city_seed
+from l2s_mj.learning.cities import EVALUATION_SCENES, PROCEDURAL_NAMES, STYLES, TRAINING_STYLES, build_city, city_seed
 from l2s_mj.learning.datagen import DatagenConfig, episode_seed, generate_episode, map_configuration
 from l2s_mj.learning.dataset import EpisodeSamples
 from l2s_mj.learning.ranking import listwise_loss, mirror_inputs, pairwise_loss, step_groups, within_step_metrics
@@ -152,8 +152,8 @@ class CampaignConfig:
         check_int(self.seed, "campaign: seed", 0, MAX_SEED)
         c, d, t, v = self.cities, self.datagen, self.train, self.development
         for style in (*c.styles, *v.styles):
-            if style not in TRAINING_STYLES:
-                raise L2SError(f"campaign: style {style!r} is not one of {', '.join(TRAINING_STYLES)}")
+            if style not in STYLES:
+                raise L2SError(f"campaign: style {style!r} is not one of {', '.join(STYLES)}")
         for name in c.fixed:
             if name in EVALUATION_SCENES:
                 raise L2SError(f"campaign: cities.fixed {name!r} is an evaluation scene; evaluation scenes "

@@ -38,6 +38,8 @@ HELDOUT_SEED = 100  # the held-out sets' datagen seed: training data is generate
 TRAINING_CITY = "washington2"  # the training city, of which a held-out set gives fresh episodes
 TRAINING_STYLES = ("washington2", "washington1", "paris", "sanfrancisco", "neighborhood")  # default and
 # paris_small are the washington2 and paris generators at 80 m and 90 m
+STYLES = (*TRAINING_STYLES, "terrain_medium")  # what new layouts may be drawn of: the city styles (the
+# default) and natural terrain, whose rolling ground is not surface (as a hilly city's streets are not)
 SCENES_DIR = "scenes"
 DATA_DIR = "data"
 CITIES_FILE = "cities.json"
@@ -67,8 +69,9 @@ def heldout_sets(out: Path, episodes: int, steps: int, camera: CameraSpec, worke
 
 
 def city_seed(base_seed: int, style: str, index: int) -> int:
-    """The generator seed of the ``index``-th new layout of ``style`` in a run seeded ``base_seed``."""
-    salt = TRAINING_STYLES.index(style)
+    """The generator seed of the ``index``-th new layout of ``style`` in a run seeded ``base_seed``
+    (a style's salt is its place in ``STYLES``: styles are only ever appended)."""
+    salt = STYLES.index(style)
     return int(np.random.SeedSequence([int(base_seed), salt, int(index), 0x43495459]).generate_state(1)[0] >> 1)
 
 
@@ -138,7 +141,7 @@ class CitiesConfig:
         self.datagen_seed = check_int(self.datagen_seed, "cities: datagen_seed", 0, MAX_SEED)
         self.steps = check_int(self.steps, "cities: steps", 0, MAX_STEPS)
         self.styles, self.catalogue, self.osm = tuple(self.styles), tuple(self.catalogue), tuple(self.osm)
-        for key, values, known in (("styles", self.styles, TRAINING_STYLES), ("catalogue", self.catalogue,
+        for key, values, known in (("styles", self.styles, STYLES), ("catalogue", self.catalogue,
                                    PROCEDURAL_NAMES), ("osm", self.osm, tuple(OSM_SCENES))):
             for value in values:
                 if value not in known:
