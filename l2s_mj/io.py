@@ -146,6 +146,15 @@ def _read_ledger(folder) -> dict | None:
     return data
 
 
+def _first_marker(folder) -> bool:
+    """Whether ``folder``'s mark is the first one l2s wrote, ``{"command": NAME}`` only."""
+    try:
+        data = json.loads((Path(folder) / OUTPUT_MARK).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and set(data) == {"command"} and isinstance(data["command"], str)
+
+
 def _ledger_entry(folder, command: str) -> dict | None:
     """What ``l2s COMMAND`` recorded in ``folder``'s ledger: {"files": {...}, "folders": [...]} or None."""
     ledger = _read_ledger(folder)
@@ -469,6 +478,10 @@ def _check_claimable(path: Path, command: str, force: bool, files, folders, forc
         return True
     contents = [p.name for p in path.iterdir() if p.name != LOCK_FILE]
     if _read_ledger(path) is None:
+        if _first_marker(path):
+            raise L2SError(f"output folder {path}: its {OUTPUT_MARK} is the marker of an older l2s (a command "
+                           "name, no file digests), so its files cannot be told from others'; move it away or "
+                           "choose another --out")
         raise L2SError(f"output folder {path}: its {OUTPUT_MARK} is not an l2s output ledger (damaged, or a "
                        "user's file); move it away or choose another --out")
     if contents and not is_own_output(path, command) and not force:

@@ -65,11 +65,11 @@ def test_a_users_files_of_common_names_are_refused_and_the_folder_receives_nothi
 
 
 def test_a_forged_or_old_mark_does_not_make_a_folder_the_commands(user, capsys):
-    for mark in ('{"command": "bench"}', "not json"):
+    for mark, says in (('{"command": "bench"}', "the marker of an older l2s"), ("not json", "not an l2s output ledger")):
         (user / io.OUTPUT_MARK).write_text(mark)
         before = tree(user)
         code, stderr = run_cli(["bench", "--config", "tiny.toml", "--out", "mine", "--force"], capsys)
-        assert code == 2 and tree(user) == before, stderr
+        assert code == 2 and tree(user) == before and says in stderr and len(stderr.strip().splitlines()) == 1, stderr
 
 
 def test_an_output_changed_by_the_user_is_no_longer_the_commands_own(tmp_path, capsys):
