@@ -1,7 +1,7 @@
 """Data efficiency of the learning campaign at equal compute: one ingredient of the campaign file off per arm.
 
     python eval/campaign_ablation.py [--campaign campaigns/scorenet.toml] [--rounds 6] [--threads 1] \
-        [--arms base no_mirror l2_loss listwise_loss off_policy fixed_cities] [--out build/campaign_ablation] \
+        [--arms base no_mirror l2_loss listwise_loss off_policy fixed_cities terrain_style] [--out build/campaign_ablation] \
         [--heldout-out build/campaign_eval --episodes 2 --steps 100 --width 320 --height 240] \
         [--json eval/results/campaign_ablation.json]
 
@@ -41,7 +41,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from l2s_mj.geometry import CameraSpec
 from l2s_mj.io import atomic_write_json
-from l2s_mj.learning.cities import HELDOUT_SEED, heldout_sets
+from l2s_mj.learning.cities import HELDOUT_SEED, TRAINING_STYLES, heldout_sets
 
 BASE = "base"
 ARMS = {
@@ -51,6 +51,7 @@ ARMS = {
     "listwise_loss": {"train": {"loss": "l2+listwise"}},
     "off_policy": {"datagen": {"on_policy_episodes": 0}},
     "fixed_cities": {"cities": {"styles": []}},
+    "terrain_style": {"cities": {"styles": [*TRAINING_STYLES, "terrain_medium"]}},  # sloped ground, not surface
 }
 # Every arm: no development evaluation inside the run (the arms are compared on their final checkpoint here).
 COMMON = {"development": {"every_rounds": 1_000_000}}
